@@ -1,0 +1,82 @@
+"""The narrow interface every estimator implements.
+
+A filter is a function ``(problem, spec, rng, hooks) -> FilterOutput``. It sees the measured
+bearings and the cameras, never the truth. Per-frame posteriors are exposed to observers as
+weighted samples (a particle cloud, or draws from a Gaussian), so metrics that need the truth
+(posterior mass near it) and cloud snapshots are computed outside the filter.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from engine.errors import Cancelled
+from engine.geometry import BoolArray, FloatArray
+from engine.spec import FilterSpec
+
+
+@dataclass(frozen=True)
+class TrackingProblem:
+    """What a filter is given.
+
+    bearings_rad ``(T, M, C)`` (NaN = not observed), cameras_m ``(C, 2)``, noise_std_rad
+    ``(C,)``, prior_mean_m ``(M, 2)`` (the prior is N(prior_mean_m, prior_std_m^2 I)).
+    """
+
+    bearings_rad: FloatArray
+    cameras_m: FloatArray
+    noise_std_rad: FloatArray
+    prior_mean_m: FloatArray
+    frame_period_s: float
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(T, M, C)."""
+        t, m, c = self.bearings_rad.shape
+        return t, m, c
+
+
+@dataclass(frozen=True)
+class FilterOutput:
+    """Per frame and marker: posterior mean ``(T, M, 2)``, covariance ``(T, M, 2, 2)``,
+    effective sample size ``(T, M)`` (N for non-particle methods), whether the marker's filter
+    resampled ``(T, M)``, and whether its update was degenerate ``(T, M)`` (every particle's
+    likelihood underflowed, or a singular innovation: the estimate fell back on the prediction
+    or on the best particles)."""
+
+    estimates_m: FloatArray
+    covariances_m2: FloatArray
+    ess: FloatArray
+    resampled: BoolArray
+    degenerate: BoolArray
+
+
+FrameObserver = Callable[[int, FloatArray, FloatArray], None]
+"""Called as ``observer(k, positions_m (N, M, 2), weights (N, M))`` with each frame's posterior."""
+
+
+@dataclass(frozen=True)
+class FilterHooks:
+    """Progress report (frames done, total), a stop check between frames, and observers."""
+
+    progress: Callable[[int, int], None] | None = None
+    should_stop: Callable[[], bool] | None = None
+    observers: tuple[FrameObserver, ...] = field(default_factory=tuple)
+
+    def frame_done(self, frame: int, frames: int) -> None:
+        """Report progress after ``frame``; raise Cancelled if asked to stop."""
+        if self.progress is not None:
+            self.progress(frame + 1, frames)
+        if self.should_stop is not None and frame + 1 < frames and self.should_stop():
+            raise Cancelled(f"stopped after frame {frame + 1} of {frames}")
+
+    def observe(self, frame: int, positions_m: FloatArray, weights: FloatArray) -> None:
+        """Hand the frame's weighted posterior sample to every observer."""
+        for observer in self.observers:
+            observer(frame, positions_m, weights)
+
+
+Filter = Callable[[TrackingProblem, FilterSpec, np.random.Generator, FilterHooks], FilterOutput]

@@ -1,0 +1,98 @@
+"""Sequential importance sampling with resampling (the thesis' algorithms 8 and 9).
+
+One independent filter per marker, all advanced together: states ``(N, M, D)``, log-weights
+``(N, M)``. Only the current frame's particles are kept.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import logsumexp
+
+from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
+from engine.filters.likelihood import bearing_log_likelihood
+from engine.geometry import FloatArray
+from engine.motion_models import MOTION_MODELS
+from engine.resampling import RESAMPLERS
+from engine.spec import FilterSpec
+
+LOG_UNDERFLOW = float(np.log(np.finfo(float).tiny))
+"""Below this log-likelihood a weight underflows to zero in the linear domain."""
+
+
+def weighted_moments(positions_m: FloatArray, weights: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Posterior mean ``(M, 2)`` and covariance ``(M, 2, 2)`` of a weighted cloud ``(N, M, 2)``."""
+    mean = np.einsum("nm,nmi->mi", weights, positions_m)
+    centred = positions_m - mean
+    cov = np.einsum("nm,nmi,nmj->mij", weights, centred, centred)
+    return mean, cov
+
+
+def run_particle_filter(
+    problem: TrackingProblem,
+    spec: FilterSpec,
+    rng: np.random.Generator,
+    hooks: FilterHooks,
+    ess_fraction: float,
+) -> FilterOutput:
+    """SIS that resamples a marker's filter when its ESS < ess_fraction * N.
+
+    At frame k: propagate x_k ~ p(x_k | x_{k-1}) (the prior at k = 0), then
+    log w_k = log w_{k-1} + log p(z_k | x_k), normalised by log-sum-exp; ESS = 1 / sum w^2.
+    ``ess_fraction`` > 1 resamples every frame (bootstrap SIR). A marker whose every particle
+    likelihood underflows is flagged degenerate; the log domain still ranks its particles, so
+    no weight becomes NaN. A non-finite likelihood skips the update (prediction only).
+    """
+    frames, markers, _ = problem.shape
+    n = spec.particles
+    model = MOTION_MODELS[spec.motion_model](spec, problem.frame_period_s)
+    resample = RESAMPLERS[spec.resampling]
+    estimates = np.empty((frames, markers, 2))
+    covariances = np.empty((frames, markers, 2, 2))
+    ess = np.empty((frames, markers))
+    resampled = np.zeros((frames, markers), dtype=bool)
+    degenerate = np.zeros((frames, markers), dtype=bool)
+    columns = np.arange(markers)
+
+    states = model.sample_prior(problem.prior_mean_m, spec.prior_std_m, n, rng)
+    log_weights = np.full((n, markers), -np.log(n))
+    for k in range(frames):
+        if k > 0:
+            states = model.propagate(states, rng)
+        positions = states[..., :2]
+        log_lik = bearing_log_likelihood(
+            positions, problem.bearings_rad[k], problem.cameras_m, problem.noise_std_rad
+        )
+        finite = np.isfinite(log_lik).all(axis=0)
+        best = log_lik.max(axis=0, initial=-np.inf)
+        degenerate[k] = (best < LOG_UNDERFLOW) | ~finite
+        log_weights = np.where(finite, log_weights + log_lik, log_weights)
+        log_weights -= logsumexp(log_weights, axis=0)
+        weights = np.exp(log_weights)
+        ess[k] = 1.0 / np.sum(weights * weights, axis=0)
+        estimates[k], covariances[k] = weighted_moments(positions, weights)
+        hooks.observe(k, positions, weights)
+
+        due = ess[k] < ess_fraction * n
+        if due.any():
+            ancestors = resample(weights, rng)
+            ancestors = np.where(due, ancestors, np.arange(n)[:, None])
+            states = states[ancestors, columns]
+            log_weights = np.where(due, -np.log(n), log_weights)
+            resampled[k] = due
+        hooks.frame_done(k, frames)
+    return FilterOutput(estimates, covariances, ess, resampled, degenerate)
+
+
+def bootstrap(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
+) -> FilterOutput:
+    """Bootstrap SIR (algorithm 9): prior as proposal, resample every frame."""
+    return run_particle_filter(problem, spec, rng, hooks, ess_fraction=np.inf)
+
+
+def sis(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
+) -> FilterOutput:
+    """SIS with adaptive resampling (algorithm 8): resample when ESS < ess_threshold * N."""
+    return run_particle_filter(problem, spec, rng, hooks, ess_fraction=spec.ess_threshold)

@@ -1,0 +1,112 @@
+"""Accuracy of a reconstruction: error series, per-marker statistics, posterior mass, occlusions."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from engine.geometry import BoolArray, FloatArray
+from engine.resampling import inverse_cdf
+
+
+def radius_key(radius_mm: float) -> str:
+    """Field suffix for a radius: 100.0 -> '100mm', 12.5 -> '12.5mm'."""
+    return f"{radius_mm:g}mm"
+
+
+def error_series_mm(estimates_m: FloatArray, truth_m: FloatArray) -> FloatArray:
+    """Euclidean error ``(T, M)`` in mm; NaN where the truth is unknown."""
+    return 1000.0 * np.linalg.norm(estimates_m - truth_m, axis=-1)
+
+
+def marker_statistics(errors_mm: FloatArray, radii_mm: list[float]) -> list[dict[str, Any]]:
+    """Per marker: ERM (mean), std, max, RMSE, and P(error <= r) as the fraction of frames.
+
+    Frames without truth (NaN errors) are left out; a marker with no evaluated frame gets
+    None rather than NaN.
+    """
+    rows = []
+    for m in range(errors_mm.shape[1]):
+        e = errors_mm[:, m]
+        e = e[~np.isnan(e)]
+        row: dict[str, Any] = {"marker": m + 1, "frames_evaluated": int(e.size)}
+        if e.size:
+            row |= {
+                "mean_error_mm": float(e.mean()),
+                "std_error_mm": float(e.std()),
+                "max_error_mm": float(e.max()),
+                "rmse_mm": float(np.sqrt(np.mean(e * e))),
+            }
+            row |= {f"p_within_{radius_key(r)}": float(np.mean(e <= r)) for r in radii_mm}
+        else:
+            row |= dict.fromkeys(["mean_error_mm", "std_error_mm", "max_error_mm", "rmse_mm"])
+            row |= {f"p_within_{radius_key(r)}": None for r in radii_mm}
+        rows.append(row)
+    return rows
+
+
+class PosteriorMass:
+    """Observer accumulating the posterior probability within r of the truth, per frame.
+
+    mass[r, k, m] = sum_i w_i 1(|x_i - x_true| <= r) for marker m's posterior at frame k;
+    NaN where the truth is unknown.
+    """
+
+    def __init__(self, truth_m: FloatArray, radii_mm: list[float]) -> None:
+        self.truth_m = truth_m
+        self.radii_m = np.asarray(radii_mm, dtype=float) / 1000.0
+        self.mass = np.full((len(radii_mm), *truth_m.shape[:2]), np.nan)
+
+    def __call__(self, frame: int, positions_m: FloatArray, weights: FloatArray) -> None:
+        distance = np.linalg.norm(positions_m - self.truth_m[frame], axis=-1)  # (N, M)
+        within = distance[None] <= self.radii_m[:, None, None]
+        mass = np.einsum("rnm,nm->rm", within, weights)
+        known = ~np.isnan(self.truth_m[frame, :, 0])
+        self.mass[:, frame] = np.where(known, mass, np.nan)
+
+    def marker_means(self) -> FloatArray:
+        """Mass averaged over the frames with truth: ``(R, M)`` (NaN for a marker with none)."""
+        counts = np.sum(~np.isnan(self.mass), axis=1)
+        totals = np.nansum(self.mass, axis=1)
+        return np.where(counts > 0, totals / np.maximum(counts, 1), np.nan)
+
+
+class CloudSampler:
+    """Observer keeping a bounded sample of the particle cloud at every ``every``-th frame.
+
+    The sample is deterministic given the weights (systematic selection with a fixed offset),
+    so it draws nothing from the filter's random stream. ``cloud_m`` is ``(F, S, M, 2)``.
+    """
+
+    def __init__(self, frames: int, every: int, particles: int, max_frames: int = 100) -> None:
+        chosen = np.arange(0, frames, every)
+        if chosen.size > max_frames:
+            chosen = np.unique(np.linspace(0, frames - 1, max_frames).round().astype(int))
+        self.frames = chosen
+        self.particles = particles
+        self._slot = {int(k): i for i, k in enumerate(chosen)}
+        self.cloud_m: FloatArray | None = None
+
+    def __call__(self, frame: int, positions_m: FloatArray, weights: FloatArray) -> None:
+        slot = self._slot.get(frame)
+        if slot is None or self.particles == 0:
+            return
+        m = positions_m.shape[1]
+        if self.cloud_m is None:
+            self.cloud_m = np.full((self.frames.size, self.particles, m, 2), np.nan)
+        u = np.broadcast_to(((np.arange(self.particles) + 0.5) / self.particles)[:, None],
+                            (self.particles, m))
+        index = inverse_cdf(weights, u)
+        self.cloud_m[slot] = positions_m[index, np.arange(m)]
+
+
+def cameras_not_seeing(visible: BoolArray) -> FloatArray:
+    """The occlusion chronogram ``(T, M)``: how many cameras do not see each marker."""
+    return visible.shape[-1] - visible.sum(axis=-1)
+
+
+def hypothesis_violations(visible: BoolArray, evaluated: BoolArray, min_cameras: int = 2) -> list[int]:
+    """Frames in which some evaluated marker is seen by fewer than ``min_cameras`` cameras."""
+    broken = (visible.sum(axis=-1) < min_cameras) & evaluated
+    return [int(k) for k in np.flatnonzero(broken.any(axis=1))]

@@ -1,0 +1,55 @@
+"""The result of a run: a JSON summary and named arrays, with the API's field names."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from engine.geometry import FloatArray
+
+ARRAY_AXES: dict[str, str] = {
+    "truth_m": "(T, M, 2) true positions, NaN where unknown",
+    "estimates_m": "(T, M, 2) posterior means",
+    "covariances_m2": "(T, M, 2, 2) posterior covariances",
+    "errors_mm": "(T, M) Euclidean error, NaN where the truth is unknown",
+    "bearings_rad": "(T, M, C) measured bearings, NaN = not observed",
+    "visible": "(T, M, C) camera c measured marker m",
+    "occluded": "(T, M, C) the sight line crosses an obstacle",
+    "cameras_not_seeing": "(T, M) occlusion chronogram",
+    "ess": "(T, M) effective sample size",
+    "resampled": "(T, M) the marker's filter resampled",
+    "degenerate": "(T, M) degenerate update (likelihood underflow or singular innovation)",
+    "posterior_mass": "(R, T, M) posterior probability within radii_mm[r] of the truth",
+    "cloud_frames": "(F,) frames of the particle-cloud samples",
+    "cloud_m": "(F, S, M, 2) particle-cloud samples",
+}
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """``summary`` is JSON-ready (no NaN: unknown numbers are None); ``arrays`` per ARRAY_AXES."""
+
+    summary: dict[str, Any]
+    arrays: dict[str, np.ndarray] = field(repr=False)
+
+    def to_json(self, include_arrays: bool = True) -> dict[str, Any]:
+        """The summary, plus every array as nested lists (NaN -> None) when asked."""
+        out = dict(self.summary)
+        if include_arrays:
+            out["arrays"] = {name: to_jsonable(value) for name, value in self.arrays.items()}
+        return out
+
+
+def finite_or_none(value: float) -> float | None:
+    """A float for JSON: NaN and infinities become None."""
+    return None if not math.isfinite(value) else float(value)
+
+
+def to_jsonable(array: np.ndarray | FloatArray) -> Any:
+    """Nested lists with None for NaN (JSON has no NaN)."""
+    if array.dtype.kind == "f":
+        return np.where(np.isnan(array), None, array.astype(object)).tolist()
+    return array.tolist()

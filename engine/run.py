@@ -1,0 +1,236 @@
+"""One run, end to end: spec -> scene -> capture -> filter -> estimates -> metrics -> result."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from engine.errors import SpecError
+from engine.filters import FILTERS, FilterHooks, TrackingProblem
+from engine.geometry import FloatArray
+from engine.measurement import Capture, recorded_capture, simulate_capture
+from engine.metrics import (
+    CloudSampler,
+    PosteriorMass,
+    cameras_not_seeing,
+    error_series_mm,
+    hypothesis_violations,
+    marker_statistics,
+    radius_key,
+)
+from engine.result import RunResult, finite_or_none
+from engine.scene import Scene, build_scene
+from engine.spec import DEFAULT_MAX_WORK_UNITS, FilterSpec, RunSpec
+
+MEASUREMENT_STREAM, FILTER_STREAM = 0, 1
+
+
+def random_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """Independent Generators for the measurements and the filter, both from ``seed``.
+
+    Changing the filter (its method, particle count...) never changes the measurements.
+    """
+    measurement, filtering = np.random.SeedSequence(seed).spawn(2)
+    return np.random.default_rng(measurement), np.random.default_rng(filtering)
+
+
+def scene_size(spec: RunSpec) -> tuple[int, int]:
+    """(T, M) of the spec's scene, without simulating it."""
+    scene = spec.scene
+    if scene.recording is not None:
+        return len(scene.recording.bearings_rad), len(scene.recording.bearings_rad[0])
+    motion = scene.motion
+    if motion is not None and motion.kind == "explicit":
+        return len(motion.positions_m), len(motion.positions_m[0])  # type: ignore[union-attr]
+    body = scene.body
+    markers = 8 if body is None or body.kind == "cube" else len(body.offsets_m)  # type: ignore[union-attr]
+    return scene.frames, markers
+
+
+def work_units(spec: RunSpec) -> int:
+    """particles x markers x frames: the quantity the work budget bounds."""
+    frames, markers = scene_size(spec)
+    return spec.filter.particles * markers * frames
+
+
+def check_budget(spec: RunSpec, max_work_units: int) -> None:
+    """Raise SpecError when the run exceeds the work budget."""
+    units = work_units(spec)
+    if units > max_work_units:
+        frames, markers = scene_size(spec)
+        raise SpecError(
+            "filter.particles",
+            f"particles x markers x frames = {spec.filter.particles} x {markers} x {frames} = "
+            f"{units} exceeds the work budget of {max_work_units}",
+        )
+
+
+def triangulate(bearings_rad: FloatArray, cameras_m: FloatArray) -> FloatArray:
+    """Least-squares intersection of the bearing lines, per frame and marker: ``(T, M, 2)``.
+
+    Line c: n_c . (p - camera_c) = 0 with n_c = (-sin z_c, cos z_c); p solves
+    (sum n n^T) p = sum n n^T camera_c. NaN where fewer than two non-parallel lines exist.
+    """
+    observed = ~np.isnan(bearings_rad)
+    z = np.where(observed, bearings_rad, 0.0)
+    normals = np.stack([-np.sin(z), np.cos(z)], axis=-1) * observed[..., None]  # (T, M, C, 2)
+    a = np.einsum("tmci,tmcj->tmij", normals, normals)
+    b = np.einsum("tmci,tmcj,cj->tmi", normals, normals, cameras_m)
+    det = a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] * a[..., 1, 0]
+    good = det > 1e-6
+    safe = np.where(good[..., None, None], a, np.eye(2))
+    points = np.linalg.solve(safe, b[..., None])[..., 0]
+    return np.where(good[..., None], points, np.nan)
+
+
+def prior_mean(scene: Scene, capture: Capture, spec: FilterSpec) -> FloatArray:
+    """Prior mean ``(M, 2)``: the truth at frame 0 plus ``prior_offset_m``; else the spec's
+    ``prior_mean_m``; else the first triangulated position of the marker."""
+    markers = scene.markers
+    if spec.prior_mean_m is not None:
+        if len(spec.prior_mean_m) != markers:
+            raise SpecError(
+                "filter.prior_mean_m",
+                f"expected one (x, y) per marker: {markers}, got {len(spec.prior_mean_m)}",
+            )
+        fallback = np.asarray(spec.prior_mean_m, dtype=float)
+    else:
+        points = triangulate(capture.bearings_rad, scene.cameras_m)
+        fallback = np.full((markers, 2), np.nan)
+        for m in range(markers):
+            found = np.flatnonzero(~np.isnan(points[:, m, 0]))
+            if found.size:
+                fallback[m] = points[found[0], m]
+    mean = fallback
+    if scene.truth_m is not None:
+        truth0 = scene.truth_m[0] + np.asarray(spec.prior_offset_m)
+        mean = np.where(np.isnan(truth0), fallback, truth0)
+    missing = np.flatnonzero(np.isnan(mean).any(axis=1))
+    if missing.size:
+        raise SpecError(
+            "filter.prior_mean_m",
+            f"no prior for marker(s) {[int(m) + 1 for m in missing]}: no truth at frame 0 and "
+            "never seen by two cameras at once; give filter.prior_mean_m",
+        )
+    return mean
+
+
+def run(
+    spec: RunSpec,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    max_work_units: int = DEFAULT_MAX_WORK_UNITS,
+) -> RunResult:
+    """Simulate (or take the recorded) capture, run the filter, and measure the result.
+
+    ``progress(frames_done, frames)`` is called after every frame; ``should_stop()`` is
+    checked between frames and raises ``engine.Cancelled`` when true. Raises ``SpecError``
+    for a spec that validates field by field but cannot run (budget, prior).
+    """
+    check_budget(spec, max_work_units)
+    measurement_rng, filter_rng = random_streams(spec.seed)
+
+    started = time.perf_counter()
+    scene = build_scene(spec.scene)
+    capture = (
+        recorded_capture(scene) if scene.recorded_bearings_rad is not None
+        else simulate_capture(scene, measurement_rng)
+    )
+    simulation_runtime_s = time.perf_counter() - started
+
+    problem = TrackingProblem(
+        bearings_rad=capture.bearings_rad,
+        cameras_m=scene.cameras_m,
+        noise_std_rad=scene.noise_std_rad,
+        prior_mean_m=prior_mean(scene, capture, spec.filter),
+        frame_period_s=scene.frame_period_s,
+    )
+    observers: list[Any] = []
+    mass = None
+    if scene.truth_m is not None:
+        mass = PosteriorMass(scene.truth_m, spec.radii_mm)
+        observers.append(mass)
+    cloud = CloudSampler(scene.frames, spec.cloud_every_frames, spec.cloud_particles)
+    observers.append(cloud)
+    hooks = FilterHooks(progress=progress, should_stop=should_stop, observers=tuple(observers))
+
+    started = time.perf_counter()
+    output = FILTERS[spec.filter.method](problem, spec.filter, filter_rng, hooks)
+    filter_runtime_s = time.perf_counter() - started
+    return assemble_result(spec, scene, capture, output, mass, cloud,
+                           simulation_runtime_s, filter_runtime_s)
+
+
+def assemble_result(
+    spec: RunSpec,
+    scene: Scene,
+    capture: Capture,
+    output: Any,
+    mass: PosteriorMass | None,
+    cloud: CloudSampler,
+    simulation_runtime_s: float,
+    filter_runtime_s: float,
+) -> RunResult:
+    """Metrics and arrays of a finished run."""
+    frames, markers = scene.frames, scene.markers
+    truth = scene.truth_m if scene.truth_m is not None else np.full((frames, markers, 2), np.nan)
+    errors = error_series_mm(output.estimates_m, truth)
+    evaluated = ~np.isnan(truth[..., 0]) if scene.truth_m is not None else np.ones(
+        (frames, markers), dtype=bool
+    )
+    not_seeing = cameras_not_seeing(capture.visible)
+    rows = marker_statistics(errors, spec.radii_mm)
+    mass_means = mass.marker_means() if mass is not None else None
+    for m, row in enumerate(rows):
+        for r, radius in enumerate(spec.radii_mm):
+            value = None if mass_means is None else finite_or_none(mass_means[r, m])
+            row[f"posterior_mass_within_{radius_key(radius)}"] = value
+        row["max_occluded_cameras"] = int(not_seeing[evaluated[:, m], m].max(initial=0))
+        row["degenerate_frames"] = int(output.degenerate[:, m].sum())
+        row["mean_ess"] = float(output.ess[:, m].mean())
+    violations = hypothesis_violations(capture.visible, evaluated)
+    undefined = np.argwhere(capture.undefined)
+    summary: dict[str, Any] = {
+        "method": spec.filter.method,
+        "particles": spec.filter.particles,
+        "resampling": spec.filter.resampling,
+        "seed": spec.seed,
+        "frames": frames,
+        "marker_count": markers,
+        "camera_count": scene.cameras,
+        "radii_mm": list(spec.radii_mm),
+        "has_truth": scene.truth_m is not None,
+        "markers": rows,
+        "hypothesis_holds": not violations,
+        "hypothesis_violations": violations,
+        "degenerate_frames": [int(k) for k in np.flatnonzero(output.degenerate.any(axis=1))],
+        "undefined_bearings": [
+            {"frame": int(k), "marker": int(m) + 1, "camera": int(c) + 1} for k, m, c in undefined
+        ],
+        "simulation_runtime_s": simulation_runtime_s,
+        "filter_runtime_s": filter_runtime_s,
+        "runtime_s": simulation_runtime_s + filter_runtime_s,
+    }
+    arrays: dict[str, np.ndarray] = {
+        "truth_m": truth,
+        "estimates_m": output.estimates_m,
+        "covariances_m2": output.covariances_m2,
+        "errors_mm": errors,
+        "bearings_rad": capture.bearings_rad,
+        "visible": capture.visible,
+        "occluded": capture.occluded,
+        "cameras_not_seeing": not_seeing,
+        "ess": output.ess,
+        "resampled": output.resampled,
+        "degenerate": output.degenerate,
+    }
+    if mass is not None:
+        arrays["posterior_mass"] = mass.mass
+    if cloud.cloud_m is not None:
+        arrays["cloud_frames"] = cloud.frames
+        arrays["cloud_m"] = cloud.cloud_m
+    return RunResult(summary=summary, arrays=arrays)

@@ -1,0 +1,266 @@
+"""Specifications of a run: the scene, the filter and the seed, as validated pydantic models.
+
+A scene is either built from parts (cameras, obstacles, a rigid body and its motion) or given
+as a recording (measured bearings and optionally the truth). ``{"preset": NAME, ...}`` starts
+from a named preset (``engine.presets``) and overrides its fields. Every field carries its unit.
+Validation errors name the field (pydantic's ``loc``) and the rule broken.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+Point = tuple[float, float]
+PositiveFloat = Annotated[float, Field(gt=0)]
+
+
+class _Spec(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class CameraSpec(_Spec):
+    """A camera measuring bearings in the plane."""
+
+    position_m: Point
+    heading_rad: float = Field(0.0, description="Direction the camera looks at.")
+    fov_rad: float = Field(
+        2 * math.pi, gt=0, description="Full field of view; 2 pi (default) sees all around."
+    )
+    max_range_m: PositiveFloat | None = None
+    noise_std_rad: PositiveFloat | None = Field(
+        None, description="This camera's bearing noise; default: the scene's noise_std_rad."
+    )
+
+
+class ObstacleSpec(_Spec):
+    """An opaque line segment."""
+
+    start_m: Point
+    end_m: Point
+
+    @model_validator(mode="after")
+    def _has_length(self) -> ObstacleSpec:
+        if self.start_m == self.end_m:
+            raise ValueError("an obstacle must have non-zero length (start_m != end_m)")
+        return self
+
+
+class CubeBody(_Spec):
+    """The thesis' cube: 8 vertices of an axis-aligned cube drawn in oblique projection."""
+
+    kind: Literal["cube"] = "cube"
+    edge_m: PositiveFloat = 2.1
+    projection_scale: float = Field(0.5, ge=0, description="Depth scale of the projection.")
+    projection_angle_rad: float = math.pi / 6
+
+
+class MarkersBody(_Spec):
+    """Any rigid marker layout, as offsets from the body centre in the body frame."""
+
+    kind: Literal["markers"] = "markers"
+    offsets_m: list[Point] = Field(min_length=1)
+
+
+BodySpec = Annotated[CubeBody | MarkersBody, Field(discriminator="kind")]
+
+
+class _Rotating(_Spec):
+    rotation_rad: float = Field(0.0, description="Body rotation at t = 0.")
+    rotation_rate_rad_s: float = Field(0.0, description="Body rotation speed.")
+
+
+class ReferenceMotion(_Spec):
+    """The thesis' path: centre (-10 + 20 t, 1.5 sin(2 pi t)) m, rotation (pi/2) t, t in s."""
+
+    kind: Literal["reference"] = "reference"
+
+
+class LineMotion(_Rotating):
+    """Straight line from start to end at constant speed over the run."""
+
+    kind: Literal["line"] = "line"
+    start_m: Point
+    end_m: Point
+
+
+class CircleMotion(_Rotating):
+    """Constant-speed circle."""
+
+    kind: Literal["circle"] = "circle"
+    centre_m: Point = (0.0, 0.0)
+    radius_m: PositiveFloat
+    revolutions: float = Field(1.0, description="Turns over the whole run.")
+    start_angle_rad: float = 0.0
+
+
+class WaypointsMotion(_Rotating):
+    """Smooth (cubic spline) interpolation through waypoints reached at evenly spaced times."""
+
+    kind: Literal["waypoints"] = "waypoints"
+    points_m: list[Point] = Field(min_length=2)
+
+
+class ExplicitMotion(_Spec):
+    """Uploaded truth: per-frame marker positions ``(T, M, 2)``; null where not recorded."""
+
+    kind: Literal["explicit"] = "explicit"
+    positions_m: list[list[tuple[float | None, float | None]]] = Field(min_length=1)
+
+    @field_validator("positions_m")
+    @classmethod
+    def _rectangular(
+        cls, value: list[list[tuple[float | None, float | None]]]
+    ) -> list[list[tuple[float | None, float | None]]]:
+        markers = len(value[0])
+        if markers == 0:
+            raise ValueError("expected (T, M, 2) positions with M >= 1 markers")
+        for k, frame in enumerate(value):
+            if len(frame) != markers:
+                raise ValueError(
+                    f"expected (T, M, 2) positions: frame {k} has {len(frame)} markers, "
+                    f"frame 0 has {markers}"
+                )
+        return value
+
+
+MotionSpec = Annotated[
+    ReferenceMotion | LineMotion | CircleMotion | WaypointsMotion | ExplicitMotion,
+    Field(discriminator="kind"),
+]
+
+
+class RecordingSpec(_Spec):
+    """Measured bearings ``(T, M, C)`` in radians (null = not observed) and optional truth."""
+
+    bearings_rad: list[list[list[float | None]]] = Field(min_length=1)
+    truth_m: list[list[tuple[float | None, float | None]]] | None = None
+
+
+class SceneSpec(_Spec):
+    """A 2D capture scene. Give ``body`` + ``motion`` to simulate, or ``recording`` to filter data."""
+
+    cameras: list[CameraSpec] = Field(min_length=1)
+    obstacles: list[ObstacleSpec] = Field(default_factory=list)
+    body: BodySpec | None = None
+    motion: MotionSpec | None = None
+    frames: int = Field(201, ge=2, description="Number of frames T.")
+    frame_period_s: PositiveFloat = 1 / 200
+    noise_std_rad: PositiveFloat = math.pi / 180
+    dropout_p: float = Field(0.0, ge=0, lt=1, description="Chance a visible marker is missed.")
+    recording: RecordingSpec | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _apply_preset(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "preset" in data:
+            from engine.presets import preset_scene
+
+            overrides = {k: v for k, v in data.items() if k != "preset"}
+            data = _deep_merge(preset_scene(data["preset"]), overrides)
+        return data
+
+    @model_validator(mode="after")
+    def _consistent(self) -> SceneSpec:
+        if self.recording is not None:
+            _check_recording(self.recording, len(self.cameras))
+        elif self.motion is None:
+            raise ValueError("a scene needs a motion (with a body) or a recording")
+        elif self.motion.kind != "explicit" and self.body is None:
+            raise ValueError(f"motion '{self.motion.kind}' needs a body (cube or markers)")
+        return self
+
+
+def _check_recording(recording: RecordingSpec, cameras: int) -> None:
+    frames = len(recording.bearings_rad)
+    markers = len(recording.bearings_rad[0])
+    if markers == 0:
+        raise ValueError("recording.bearings_rad: expected (T, M, C) with M >= 1 markers")
+    for k, frame in enumerate(recording.bearings_rad):
+        if len(frame) != markers or any(len(row) != cameras for row in frame):
+            raise ValueError(
+                f"recording.bearings_rad: expected shape (T, M, C) = ({frames}, {markers}, "
+                f"{cameras}) (C = number of cameras); frame {k} does not match"
+            )
+    truth = recording.truth_m
+    if truth is not None and (len(truth) != frames or any(len(f) != markers for f in truth)):
+        raise ValueError(
+            f"recording.truth_m: expected shape (T, M, 2) = ({frames}, {markers}, 2) "
+            "to match recording.bearings_rad"
+        )
+
+
+def _deep_merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    merged = dict(base)
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            if value.get("kind", merged[key].get("kind")) == merged[key].get("kind"):
+                value = _deep_merge(merged[key], value)
+        merged[key] = value
+    return merged
+
+
+class FilterSpec(_Spec):
+    """The estimator and its parameters (fields unused by the chosen method are ignored)."""
+
+    method: str = Field("bootstrap", description="A name in engine.filters.FILTERS.")
+    particles: int = Field(5000, gt=0, description="Number of particles N.")
+    resampling: str = Field("multinomial", description="A name in engine.resampling.RESAMPLERS.")
+    ess_threshold: float = Field(
+        0.5, gt=0, le=1, description="SIS resamples when ESS < ess_threshold * N."
+    )
+    motion_model: str = Field("random_walk", description="A name in engine.motion_models.")
+    process_noise_m: PositiveFloat = Field(0.1, description="Random-walk step std per frame.")
+    prior_std_m: PositiveFloat = 0.05
+    prior_offset_m: Point = (0.0, 0.0)
+    prior_mean_m: list[Point] | None = Field(
+        None, description="Per-marker prior mean when no truth is known at frame 0."
+    )
+
+    @field_validator("method")
+    @classmethod
+    def _known_method(cls, value: str) -> str:
+        from engine.filters import FILTERS
+
+        return _known("method", value, FILTERS)
+
+    @field_validator("resampling")
+    @classmethod
+    def _known_resampler(cls, value: str) -> str:
+        from engine.resampling import RESAMPLERS
+
+        return _known("resampling", value, RESAMPLERS)
+
+    @field_validator("motion_model")
+    @classmethod
+    def _known_motion_model(cls, value: str) -> str:
+        from engine.motion_models import MOTION_MODELS
+
+        return _known("motion_model", value, MOTION_MODELS)
+
+
+def _known(field: str, value: str, registry: dict[str, Any]) -> str:
+    if value not in registry:
+        raise ValueError(f"unknown {field} '{value}'; expected one of {sorted(registry)}")
+    return value
+
+
+class RunSpec(_Spec):
+    """One run: a scene, a filter, the seed of every random draw, and what to report."""
+
+    scene: SceneSpec
+    filter: FilterSpec = Field(default_factory=FilterSpec)
+    seed: int = Field(0, ge=0)
+    radii_mm: list[PositiveFloat] = Field(default_factory=lambda: [100.0], min_length=1)
+    cloud_every_frames: int = Field(
+        10, ge=1, description="Keep a particle-cloud sample every this many frames."
+    )
+    cloud_particles: int = Field(
+        200, ge=0, le=2000, description="Particles kept per marker per sampled frame (0: none)."
+    )
+
+
+DEFAULT_MAX_WORK_UNITS = 5_000_000_000
+"""Default budget on particles x markers x frames for one run."""
