@@ -37,13 +37,23 @@ def body_offsets(body: CubeBody | MarkersBody) -> FloatArray:
         return np.asarray(body.offsets_m, dtype=float)
     h = body.edge_m / 2
     signs = np.array(
-        [(-1, -1, -1), (1, -1, -1), (1, 1, -1), (-1, 1, -1),
-         (-1, -1, 1), (1, -1, 1), (1, 1, 1), (-1, 1, 1)],
+        [
+            (-1, -1, -1),
+            (1, -1, -1),
+            (1, 1, -1),
+            (-1, 1, -1),
+            (-1, -1, 1),
+            (1, -1, 1),
+            (1, 1, 1),
+            (-1, 1, 1),
+        ],
         dtype=float,
     )
     xyz = h * signs
     s, a = body.projection_scale, body.projection_angle_rad
-    return np.stack([xyz[:, 0] + s * xyz[:, 2] * math.cos(a), xyz[:, 1] + s * xyz[:, 2] * math.sin(a)], axis=1)
+    return np.stack(
+        [xyz[:, 0] + s * xyz[:, 2] * math.cos(a), xyz[:, 1] + s * xyz[:, 2] * math.sin(a)], axis=1
+    )
 
 
 def _reference(motion: ReferenceMotion, t_s: FloatArray) -> Pose:

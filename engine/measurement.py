@@ -43,12 +43,14 @@ def simulate_capture(scene: Scene, rng: np.random.Generator) -> Capture:
     """
     truth = scene.truth_m
     assert truth is not None, "simulation needs a truth"
-    known = ~np.isnan(truth).any(axis=-1)
+    known = ~(np.isnan(truth[..., 0]) | np.isnan(truth[..., 1]))
     safe_truth = np.where(known[..., None], truth, 0.0)
     true_bearings = bearings(safe_truth, scene.cameras_m)
     undefined = np.isnan(true_bearings) & known[..., None]
     distance = np.linalg.norm(safe_truth[..., :, None, :] - scene.cameras_m, axis=-1)
-    occluded = occluded_by_obstacles(safe_truth, scene.cameras_m, scene.obstacles_m) & known[..., None]
+    occluded = (
+        occluded_by_obstacles(safe_truth, scene.cameras_m, scene.obstacles_m) & known[..., None]
+    )
     in_view = in_field_of_view(np.nan_to_num(true_bearings), scene.heading_rad, scene.fov_rad)
     visible = known[..., None] & ~occluded & ~undefined & in_view & (distance <= scene.max_range_m)
     # Noise and dropout are drawn for every (frame, marker, camera) so that the draws of one
@@ -66,5 +68,9 @@ def recorded_capture(scene: Scene) -> Capture:
     measured = wrap_angle(scene.recorded_bearings_rad)
     visible = ~np.isnan(measured)
     none = np.zeros_like(visible)
-    return Capture(bearings_rad=np.where(visible, measured, np.nan), occluded=none,
-                   visible=visible, undefined=none)
+    return Capture(
+        bearings_rad=np.where(visible, measured, np.nan),
+        occluded=none,
+        visible=visible,
+        undefined=none,
+    )

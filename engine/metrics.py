@@ -59,9 +59,11 @@ class PosteriorMass:
         self.mass = np.full((len(radii_mm), *truth_m.shape[:2]), np.nan)
 
     def __call__(self, frame: int, positions_m: FloatArray, weights: FloatArray) -> None:
-        distance = np.linalg.norm(positions_m - self.truth_m[frame], axis=-1)  # (N, M)
-        within = distance[None] <= self.radii_m[:, None, None]
-        mass = np.einsum("rnm,nm->rm", within, weights)
+        offset = positions_m - self.truth_m[frame]
+        squared = offset[..., 0] ** 2 + offset[..., 1] ** 2  # (N, M)
+        mass = np.stack(
+            [np.where(squared <= r * r, weights, 0.0).sum(axis=0) for r in self.radii_m]
+        )
         known = ~np.isnan(self.truth_m[frame, :, 0])
         self.mass[:, frame] = np.where(known, mass, np.nan)
 
@@ -95,8 +97,9 @@ class CloudSampler:
         m = positions_m.shape[1]
         if self.cloud_m is None:
             self.cloud_m = np.full((self.frames.size, self.particles, m, 2), np.nan)
-        u = np.broadcast_to(((np.arange(self.particles) + 0.5) / self.particles)[:, None],
-                            (self.particles, m))
+        u = np.broadcast_to(
+            ((np.arange(self.particles) + 0.5) / self.particles)[:, None], (self.particles, m)
+        )
         index = inverse_cdf(weights, u)
         self.cloud_m[slot] = positions_m[index, np.arange(m)]
 
@@ -106,7 +109,9 @@ def cameras_not_seeing(visible: BoolArray) -> FloatArray:
     return visible.shape[-1] - visible.sum(axis=-1)
 
 
-def hypothesis_violations(visible: BoolArray, evaluated: BoolArray, min_cameras: int = 2) -> list[int]:
+def hypothesis_violations(
+    visible: BoolArray, evaluated: BoolArray, min_cameras: int = 2
+) -> list[int]:
     """Frames in which some evaluated marker is seen by fewer than ``min_cameras`` cameras."""
     broken = (visible.sum(axis=-1) < min_cameras) & evaluated
     return [int(k) for k in np.flatnonzero(broken.any(axis=1))]

@@ -20,7 +20,10 @@ from engine.spec import FilterSpec
 class MotionModel(Protocol):
     """x_k ~ p(x_k | x_{k-1}) for every particle of every marker."""
 
-    state_dim: int
+    @property
+    def state_dim(self) -> int:
+        """D, the state dimension."""
+        ...
 
     def sample_prior(
         self, mean_m: FloatArray, std_m: float, particles: int, rng: np.random.Generator

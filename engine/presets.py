@@ -12,13 +12,15 @@ from typing import Any
 
 from engine.errors import SpecError
 
+Segment = tuple[tuple[float, float], tuple[float, float]]
+
 CAMERA_CIRCLE_RADIUS_M = 15.0
-SEED_OBSTACLES_M = [
+SEED_OBSTACLES_M: list[Segment] = [
     ((-3.5, 4.0), (3.5, 4.0)),
     ((-3.5, -4.0), (3.5, -4.0)),
     ((8.0, -7.0), (8.0, -2.5)),
 ]
-CORRIDOR_WALLS_M = [((-6.0, 3.4), (6.0, 3.4)), ((-6.0, -3.4), (6.0, -3.4))]
+CORRIDOR_WALLS_M: list[Segment] = [((-6.0, 3.4), (6.0, 3.4)), ((-6.0, -3.4), (6.0, -3.4))]
 
 
 def ring_cameras(count: int, radius_m: float = CAMERA_CIRCLE_RADIUS_M) -> list[dict[str, Any]]:
@@ -27,7 +29,7 @@ def ring_cameras(count: int, radius_m: float = CAMERA_CIRCLE_RADIUS_M) -> list[d
     return [{"position_m": (radius_m * math.cos(a), radius_m * math.sin(a))} for a in angles]
 
 
-def _scene(cameras: int, obstacles: list[tuple[tuple[float, float], ...]]) -> dict[str, Any]:
+def _scene(cameras: int, obstacles: list[Segment]) -> dict[str, Any]:
     return {
         "cameras": ring_cameras(cameras),
         "obstacles": [{"start_m": a, "end_m": b} for a, b in obstacles],
@@ -54,6 +56,8 @@ PRESETS: dict[str, dict[str, Any]] = {
 def preset_scene(name: object) -> dict[str, Any]:
     """A fresh copy of a preset's scene, as the JSON a client would send."""
     if not isinstance(name, str) or name not in PRESETS:
-        raise SpecError("scene.preset", f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
+        raise SpecError(
+            "scene.preset", f"unknown preset {name!r}; expected one of {sorted(PRESETS)}"
+        )
     scene = PRESETS[name]
     return {**scene, "cameras": [dict(c) for c in scene["cameras"]]}

@@ -51,5 +51,7 @@ def finite_or_none(value: float) -> float | None:
 def to_jsonable(array: np.ndarray | FloatArray) -> Any:
     """Nested lists with None for NaN (JSON has no NaN)."""
     if array.dtype.kind == "f":
-        return np.where(np.isnan(array), None, array.astype(object)).tolist()
+        values = array.astype(object)
+        values[np.isnan(array)] = None
+        return values.tolist()
     return array.tolist()

@@ -44,9 +44,9 @@ def scene_size(spec: RunSpec) -> tuple[int, int]:
         return len(scene.recording.bearings_rad), len(scene.recording.bearings_rad[0])
     motion = scene.motion
     if motion is not None and motion.kind == "explicit":
-        return len(motion.positions_m), len(motion.positions_m[0])  # type: ignore[union-attr]
+        return len(motion.positions_m), len(motion.positions_m[0])
     body = scene.body
-    markers = 8 if body is None or body.kind == "cube" else len(body.offsets_m)  # type: ignore[union-attr]
+    markers = 8 if body is None or body.kind == "cube" else len(body.offsets_m)
     return scene.frames, markers
 
 
@@ -137,7 +137,8 @@ def run(
     started = time.perf_counter()
     scene = build_scene(spec.scene)
     capture = (
-        recorded_capture(scene) if scene.recorded_bearings_rad is not None
+        recorded_capture(scene)
+        if scene.recorded_bearings_rad is not None
         else simulate_capture(scene, measurement_rng)
     )
     simulation_runtime_s = time.perf_counter() - started
@@ -161,8 +162,9 @@ def run(
     started = time.perf_counter()
     output = FILTERS[spec.filter.method](problem, spec.filter, filter_rng, hooks)
     filter_runtime_s = time.perf_counter() - started
-    return assemble_result(spec, scene, capture, output, mass, cloud,
-                           simulation_runtime_s, filter_runtime_s)
+    return assemble_result(
+        spec, scene, capture, output, mass, cloud, simulation_runtime_s, filter_runtime_s
+    )
 
 
 def assemble_result(
@@ -179,8 +181,10 @@ def assemble_result(
     frames, markers = scene.frames, scene.markers
     truth = scene.truth_m if scene.truth_m is not None else np.full((frames, markers, 2), np.nan)
     errors = error_series_mm(output.estimates_m, truth)
-    evaluated = ~np.isnan(truth[..., 0]) if scene.truth_m is not None else np.ones(
-        (frames, markers), dtype=bool
+    evaluated = (
+        ~np.isnan(truth[..., 0])
+        if scene.truth_m is not None
+        else np.ones((frames, markers), dtype=bool)
     )
     not_seeing = cameras_not_seeing(capture.visible)
     rows = marker_statistics(errors, spec.radii_mm)

@@ -66,7 +66,7 @@ def build_scene(spec: SceneSpec) -> Scene:
     else:
         assert spec.motion is not None
         if spec.motion.kind == "explicit":
-            truth = _nullable(spec.motion.positions_m)  # type: ignore[union-attr]
+            truth = _nullable(spec.motion.positions_m)
         else:
             truth = marker_truth(spec.body, spec.motion, spec.frames, spec.frame_period_s)
     return Scene(

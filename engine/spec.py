@@ -140,7 +140,7 @@ class RecordingSpec(_Spec):
 
 
 class SceneSpec(_Spec):
-    """A 2D capture scene. Give ``body`` + ``motion`` to simulate, or ``recording`` to filter data."""
+    """A 2D capture scene: ``body`` + ``motion`` to simulate, or ``recording`` to filter data."""
 
     cameras: list[CameraSpec] = Field(min_length=1)
     obstacles: list[ObstacleSpec] = Field(default_factory=list)
@@ -195,9 +195,12 @@ def _check_recording(recording: RecordingSpec, cameras: int) -> None:
 def _deep_merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
     merged = dict(base)
     for key, value in overrides.items():
-        if isinstance(value, dict) and isinstance(merged.get(key), dict):
-            if value.get("kind", merged[key].get("kind")) == merged[key].get("kind"):
-                value = _deep_merge(merged[key], value)
+        current = merged.get(key)
+        same_kind = isinstance(current, dict) and isinstance(value, dict) and (
+            value.get("kind", current.get("kind")) == current.get("kind")
+        )
+        if same_kind:
+            value = _deep_merge(current, value)  # type: ignore[arg-type]
         merged[key] = value
     return merged
 
@@ -217,6 +220,29 @@ class FilterSpec(_Spec):
     prior_offset_m: Point = (0.0, 0.0)
     prior_mean_m: list[Point] | None = Field(
         None, description="Per-marker prior mean when no truth is known at frame 0."
+    )
+    ukf_alpha: PositiveFloat = Field(
+        1e-3, le=1, description="UKF sigma-point spread alpha (dimensionless; Wan & van der "
+        "Merwe's default 1e-3)."
+    )
+    ukf_beta: float = Field(
+        2.0, ge=0, description="UKF prior-distribution parameter beta (dimensionless; 2 is "
+        "optimal for a Gaussian prior)."
+    )
+    ukf_kappa: float = Field(
+        0.0, gt=-1, description="UKF secondary scaling kappa (dimensionless; default 0; "
+        "alpha^2 (D + kappa) must stay > 0)."
+    )
+    iekf_iterations: int = Field(
+        10, ge=1, le=100, description="Most Gauss-Newton iterations of one iterated-EKF update "
+        "(1 = the EKF)."
+    )
+    iekf_tolerance_m: PositiveFloat = Field(
+        1e-9, description="The iterated EKF stops once no marker's iterate moves more than this."
+    )
+    gaussian_samples: int = Field(
+        1000, gt=0, le=100_000, description="Kalman-family methods: draws from each posterior "
+        "handed to observers per frame (posterior mass, clouds); reported as their ESS."
     )
 
     @field_validator("method")

@@ -6,8 +6,9 @@ One independent filter per marker, all advanced together: states ``(N, M, D)``, 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
-from scipy.special import logsumexp
 
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.likelihood import bearing_log_likelihood
@@ -21,11 +22,44 @@ LOG_UNDERFLOW = float(np.log(np.finfo(float).tiny))
 
 
 def weighted_moments(positions_m: FloatArray, weights: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Posterior mean ``(M, 2)`` and covariance ``(M, 2, 2)`` of a weighted cloud ``(N, M, 2)``."""
-    mean = np.einsum("nm,nmi->mi", weights, positions_m)
-    centred = positions_m - mean
-    cov = np.einsum("nm,nmi,nmj->mij", weights, centred, centred)
+    """Posterior mean ``(M, 2)`` and covariance ``(M, 2, 2)`` of a weighted cloud ``(N, M, 2)``.
+
+    mu = sum_i w_i x_i, Sigma = sum_i w_i (x_i - mu)(x_i - mu)^T.
+    """
+    x, y = positions_m[..., 0], positions_m[..., 1]
+    wx, wy = weights * x, weights * y
+    mean = np.stack([wx.sum(axis=0), wy.sum(axis=0)], axis=-1)
+    # E[x x^T] - mu mu^T: positions are metres from the origin and spreads are >= micrometres,
+    # far from float64 cancellation.
+    sxx = (wx * x).sum(axis=0) - mean[:, 0] ** 2
+    sxy = (wx * y).sum(axis=0) - mean[:, 0] * mean[:, 1]
+    syy = (wy * y).sum(axis=0) - mean[:, 1] ** 2
+    cov = np.stack([np.stack([sxx, sxy], axis=-1), np.stack([sxy, syy], axis=-1)], axis=-2)
     return mean, cov
+
+
+def normalise_log_weights(log_weights: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Log-weights minus their log-sum-exp per column, and the linear weights ``(N, M)``."""
+    peak = log_weights.max(axis=0)
+    shifted = log_weights - peak
+    weights = np.exp(shifted)
+    total = weights.sum(axis=0)
+    weights /= total
+    return shifted - np.log(total), weights
+
+
+LogLikelihood = Callable[[int, FloatArray], FloatArray]
+
+
+def bearing_likelihood_of(problem: TrackingProblem) -> LogLikelihood:
+    """The bearing log-likelihood of frame k's measurements in ``problem``."""
+
+    def log_likelihood(frame: int, positions_m: FloatArray) -> FloatArray:
+        return bearing_log_likelihood(
+            positions_m, problem.bearings_rad[frame], problem.cameras_m, problem.noise_std_rad
+        )
+
+    return log_likelihood
 
 
 def run_particle_filter(
@@ -34,8 +68,13 @@ def run_particle_filter(
     rng: np.random.Generator,
     hooks: FilterHooks,
     ess_fraction: float,
+    log_likelihood: LogLikelihood | None = None,
 ) -> FilterOutput:
     """SIS that resamples a marker's filter when its ESS < ess_fraction * N.
+
+    ``log_likelihood(k, positions (N, M, 2)) -> (N, M)`` defaults to the bearing likelihood of
+    ``problem``; passing another measurement model reuses the same filter (the tests do, with a
+    linear-Gaussian one, against an exact Kalman filter).
 
     At frame k: propagate x_k ~ p(x_k | x_{k-1}) (the prior at k = 0), then
     log w_k = log w_{k-1} + log p(z_k | x_k), normalised by log-sum-exp; ESS = 1 / sum w^2.
@@ -45,6 +84,8 @@ def run_particle_filter(
     """
     frames, markers, _ = problem.shape
     n = spec.particles
+    if log_likelihood is None:
+        log_likelihood = bearing_likelihood_of(problem)
     model = MOTION_MODELS[spec.motion_model](spec, problem.frame_period_s)
     resample = RESAMPLERS[spec.resampling]
     estimates = np.empty((frames, markers, 2))
@@ -60,15 +101,12 @@ def run_particle_filter(
         if k > 0:
             states = model.propagate(states, rng)
         positions = states[..., :2]
-        log_lik = bearing_log_likelihood(
-            positions, problem.bearings_rad[k], problem.cameras_m, problem.noise_std_rad
-        )
+        log_lik = log_likelihood(k, positions)
         finite = np.isfinite(log_lik).all(axis=0)
         best = log_lik.max(axis=0, initial=-np.inf)
         degenerate[k] = (best < LOG_UNDERFLOW) | ~finite
         log_weights = np.where(finite, log_weights + log_lik, log_weights)
-        log_weights -= logsumexp(log_weights, axis=0)
-        weights = np.exp(log_weights)
+        log_weights, weights = normalise_log_weights(log_weights)
         ess[k] = 1.0 / np.sum(weights * weights, axis=0)
         estimates[k], covariances[k] = weighted_moments(positions, weights)
         hooks.observe(k, positions, weights)

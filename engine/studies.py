@@ -1,0 +1,151 @@
+"""The thesis' chapter-4 studies: error against noise, particle count, obstacles and cameras.
+
+A study is a list of sweep points (a label and the spec overrides it applies to a base run),
+each run ``repeats`` times with seeds ``seed, seed + 1, ...``; a row gives, per marker, the
+mean and std across repeats of its ERM and P(error <= 100 mm), and the filter's wall time.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from engine.run import run
+from engine.spec import RunSpec
+
+Overrides = dict[str, Any]
+Progress = Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class Study:
+    """A named sweep: ``parameter`` is the swept quantity, ``points`` its (value, overrides)."""
+
+    name: str
+    parameter: str
+    points: list[tuple[Any, Overrides]]
+    description: str
+
+
+def apply_overrides(base: dict[str, Any], overrides: Overrides) -> dict[str, Any]:
+    """Set dotted paths ('filter.particles', 'scene.preset') in a copy of a run spec dict."""
+    spec: dict[str, Any] = {k: (dict(v) if isinstance(v, dict) else v) for k, v in base.items()}
+    for path, value in overrides.items():
+        head, *rest = path.split(".")
+        node = spec
+        for key in [head, *rest][:-1]:
+            node[key] = dict(node.get(key) or {})
+            node = node[key]
+        node[[head, *rest][-1]] = value
+    return spec
+
+
+def run_study(
+    study: Study,
+    *,
+    repeats: int = 1,
+    particles: int = 5000,
+    seed: int = 0,
+    base: dict[str, Any] | None = None,
+    progress: Progress | None = None,
+) -> list[dict[str, Any]]:
+    """Run every point ``repeats`` times; one row per point with means and stds across repeats."""
+    if repeats < 1:
+        raise ValueError("repeats: expected an integer >= 1")
+    base = base or {"scene": {"preset": "seed-cube"}, "filter": {"particles": particles}}
+    rows = []
+    total, done = len(study.points) * repeats, 0
+    for value, overrides in study.points:
+        summaries = []
+        for r in range(repeats):
+            spec_dict = apply_overrides(base, {**overrides, "seed": seed + r})
+            summaries.append(run(RunSpec.model_validate(spec_dict)).summary)
+            done += 1
+            if progress is not None:
+                progress(done, total)
+        rows.append(_aggregate(study, value, summaries))
+    return rows
+
+
+def _mean_std(values: list[float | None]) -> tuple[float | None, float | None]:
+    finite = [v for v in values if v is not None and math.isfinite(v)]
+    if not finite:
+        return None, None
+    return float(np.mean(finite)), float(np.std(finite))
+
+
+def _aggregate(study: Study, value: Any, summaries: list[dict[str, Any]]) -> dict[str, Any]:
+    markers = []
+    for m in range(len(summaries[0]["markers"])):
+        entry: dict[str, Any] = {"marker": m + 1}
+        for key in ("mean_error_mm", "max_error_mm", "p_within_100mm"):
+            mean, std = _mean_std([s["markers"][m].get(key) for s in summaries])
+            entry[key], entry[f"{key}_std"] = mean, std
+        markers.append(entry)
+    runtime, runtime_std = _mean_std([s["filter_runtime_s"] for s in summaries])
+    return {
+        "study": study.name,
+        study.parameter: value,
+        "repeats": len(summaries),
+        "markers": markers,
+        "hypothesis_holds": all(s["hypothesis_holds"] for s in summaries),
+        "filter_runtime_s": runtime,
+        "filter_runtime_s_std": runtime_std,
+    }
+
+
+NOISE_LEVELS_RAD = {
+    "pi/90": math.pi / 90,
+    "pi/180": math.pi / 180,
+    "pi/540": math.pi / 540,
+    "pi/900": math.pi / 900,
+}
+PARTICLE_COUNTS = [100, 500, 1000, 5000, 10000, 50000]
+
+STUDIES: dict[str, Study] = {
+    "noise": Study(
+        "noise",
+        "noise_std_rad",
+        [(label, {"scene.noise_std_rad": v}) for label, v in NOISE_LEVELS_RAD.items()],
+        "seed-cube, bearing noise pi/90 .. pi/900 (thesis table 2)",
+    ),
+    "particles": Study(
+        "particles",
+        "particles",
+        [(n, {"filter.particles": n}) for n in PARTICLE_COUNTS],
+        "seed-cube, 100 .. 50000 particles, with wall time (thesis tables 3 and 4)",
+    ),
+    "obstacles": Study(
+        "obstacles",
+        "obstacles",
+        [
+            (k, {"scene": {"preset": p, "noise_std_rad": math.pi / 540}})
+            for k, p in [
+                (1, "seed-cube-1-obstacle"),
+                (2, "seed-cube-2-obstacles"),
+                (3, "seed-cube"),
+            ]
+        ],
+        "1, 2, 3 obstacles at noise pi/540 (thesis section 4.4.3)",
+    ),
+    "cameras": Study(
+        "cameras",
+        "preset",
+        [
+            (p, {"scene": {"preset": p}})
+            for p in [
+                "seed-cube",
+                "seed-cube-6-cams",
+                "seed-cube-7-cams",
+                "corridor-5-cams",
+                "corridor-6-cams",
+                "corridor-7-cams",
+            ]
+        ],
+        "5, 6, 7 cameras around the obstacles and the corridor (thesis table 5)",
+    ),
+}
