@@ -1,0 +1,1 @@
+"""The HTTP API (FastAPI): jobs, results, batches, presets, health. See README "Service"."""

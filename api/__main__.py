@@ -1,0 +1,65 @@
+"""``python -m api [--host H] [--port P] [--workers N]`` serves the API (uvicorn);
+``python -m api migrate`` applies the migrations. Both read MOCAP_DATABASE_URL.
+
+With ``--workers N`` it also starts ``python -m worker --concurrency N`` beside the server
+(the one-command laptop setup); Ctrl-C stops both.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+
+import uvicorn
+
+from store.db import Database
+from store.migrate import upgrade
+from store.settings import get_settings
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point."""
+    parser = argparse.ArgumentParser(prog="python -m api", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("command", nargs="?", choices=["serve", "migrate"], default="serve")
+    parser.add_argument("--host", default="127.0.0.1")
+    parser.add_argument("--port", type=int, default=8000)
+    parser.add_argument("--workers", type=int, default=0,
+                        help="also run this many worker processes (default 0)")
+    parser.add_argument("--log-level", default="info")
+    args = parser.parse_args(argv)
+    settings = get_settings()
+    if args.command == "migrate":
+        database = Database(settings.database_url)
+        upgrade(database)
+        database.dispose()
+        print(f"migrated {database.write.url.render_as_string(hide_password=True)}")
+        return 0
+
+    worker: subprocess.Popen[bytes] | None = None
+    if args.workers > 0:
+        database = Database(settings.database_url)
+        upgrade(database)  # before the workers poll
+        database.dispose()
+        worker = subprocess.Popen(
+            [sys.executable, "-m", "worker", "--concurrency", str(args.workers)],
+            start_new_session=True,  # Ctrl-C reaches it through us, after the server stops
+        )
+    print(f"mocap-pf API on http://{args.host}:{args.port}  (docs: /docs)", flush=True)
+    try:
+        uvicorn.run("api.main:app", host=args.host, port=args.port, log_level=args.log_level)
+    finally:
+        if worker is not None:
+            worker.send_signal(signal.SIGTERM)
+            try:
+                worker.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                os.killpg(worker.pid, signal.SIGKILL)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

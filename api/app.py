@@ -1,0 +1,126 @@
+"""The FastAPI application."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+import orjson
+from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from api import problems
+from api.problems import PROBLEM_MEDIA_TYPE, Problem
+from api.routers import batches, jobs, meta
+from store.db import Database
+from store.migrate import upgrade
+from store.settings import Settings, get_settings
+
+
+class BodyLimit:
+    """413 problem+json for a request body over ``max_bytes`` (declared or streamed)."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        declared = dict(scope["headers"]).get(b"content-length")
+        if declared is not None and declared.isdigit() and int(declared) > self.max_bytes:
+            await self._reject(scope, send)
+            return
+        chunks: list[bytes] = []
+        size = 0
+        more = True
+        while more:
+            message = await receive()
+            if message["type"] != "http.request":
+                break
+            chunk = message.get("body", b"")
+            size += len(chunk)
+            if size > self.max_bytes:
+                await self._reject(scope, send)
+                return
+            chunks.append(chunk)
+            more = message.get("more_body", False)
+        body = b"".join(chunks)
+        replayed = False
+
+        async def replay() -> Message:
+            nonlocal replayed
+            if not replayed:
+                replayed = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()
+
+        await self.app(scope, replay, send)
+
+    async def _reject(self, scope: Scope, send: Send) -> None:
+        body = orjson.dumps({
+            "type": "/problems/body-too-large", "title": "Content Too Large", "status": 413,
+            "detail": f"the request body is over {self.max_bytes} bytes (MOCAP_MAX_BODY_BYTES)",
+            "instance": scope.get("path"),
+        })
+        await send({"type": "http.response.start", "status": 413, "headers": [
+            (b"content-type", PROBLEM_MEDIA_TYPE.encode()),
+            (b"content-length", str(len(body)).encode()),
+            (b"connection", b"close"),
+        ]})
+        await send({"type": "http.response.body", "body": body})
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The API over ``settings.database_url``; on SQLite it migrates at startup."""
+    settings = settings or get_settings()
+    database = Database(settings.database_url, busy_timeout_s=settings.sqlite_busy_timeout_s)
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        if settings.auto_migrate and database.is_sqlite:
+            upgrade(database)
+        yield
+        database.dispose()
+
+    app = FastAPI(
+        title="mocap-pf",
+        version="0.1.0",
+        summary="Particle-filter motion-capture reconstruction as a service.",
+        description=(
+            "Submit scene and filter specifications as jobs; workers run them; results "
+            "(per-marker error series, occlusion chronograms, P(error <= r)) are stored and "
+            "served. Errors are RFC 9457 problem+json."),
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.db = database
+    problems.install(app)
+    app.include_router(jobs.router)
+    app.include_router(batches.router)
+    app.include_router(meta.router)
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = get_openapi(title=app.title, version=app.version, summary=app.summary,
+                                 description=app.description, routes=app.routes)
+            components = schema.setdefault("components", {}).setdefault("schemas", {})
+            problem = Problem.model_json_schema(ref_template="#/components/schemas/{model}")
+            components.update(problem.pop("$defs", {}))
+            components["Problem"] = problem
+            for path in schema.get("paths", {}).values():
+                for operation in path.values():
+                    operation.setdefault("responses", {}).setdefault("413", {
+                        "description": "Content Too Large",
+                        "content": {PROBLEM_MEDIA_TYPE: {
+                            "schema": {"$ref": "#/components/schemas/Problem"}}},
+                    })
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+    return app

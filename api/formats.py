@@ -1,0 +1,144 @@
+"""Per-frame series of a result, as JSON (orjson, NaN -> null) or CSV (NaN -> empty)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import orjson
+
+JSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
+
+
+@dataclass(frozen=True)
+class SeriesKind:
+    """Which stored arrays a series endpoint serves and how it lays them out."""
+
+    arrays: tuple[str, ...]
+    per_marker: Callable[[dict[str, np.ndarray], int], dict[str, Any]]
+    csv_columns: Callable[[dict[str, np.ndarray]], list[tuple[str, np.ndarray]]]
+
+
+def _column(array: np.ndarray, m: int) -> np.ndarray:
+    return np.ascontiguousarray(array[:, m])
+
+
+def _flat(array: np.ndarray) -> np.ndarray:
+    """A (T, M) array frame-major as one column (row order: frame, then marker)."""
+    return np.ascontiguousarray(array).reshape(-1)
+
+
+def _errors_csv(a: dict[str, np.ndarray]) -> list[tuple[str, np.ndarray]]:
+    return [("error_mm", _flat(a["errors_mm"]))]
+
+
+def _ess_csv(a: dict[str, np.ndarray]) -> list[tuple[str, np.ndarray]]:
+    return [("ess", _flat(a["ess"])), ("resampled", _flat(a["resampled"])),
+            ("degenerate", _flat(a["degenerate"]))]
+
+
+def _trajectories_csv(a: dict[str, np.ndarray]) -> list[tuple[str, np.ndarray]]:
+    truth, est = a["truth_m"], a["estimates_m"]
+    return [("truth_x_m", _flat(truth[..., 0])), ("truth_y_m", _flat(truth[..., 1])),
+            ("estimate_x_m", _flat(est[..., 0])), ("estimate_y_m", _flat(est[..., 1]))]
+
+
+def _occlusions_csv(a: dict[str, np.ndarray]) -> list[tuple[str, np.ndarray]]:
+    columns = [("cameras_not_seeing", _flat(a["cameras_not_seeing"]))]
+    visible, occluded = a["visible"], a["occluded"]
+    for c in range(visible.shape[2]):
+        columns.append((f"camera_{c + 1}_visible", _flat(visible[..., c])))
+    for c in range(occluded.shape[2]):
+        columns.append((f"camera_{c + 1}_occluded", _flat(occluded[..., c])))
+    return columns
+
+
+SERIES: dict[str, SeriesKind] = {
+    "errors": SeriesKind(
+        ("errors_mm",),
+        lambda a, m: {"errors_mm": _column(a["errors_mm"], m)},
+        _errors_csv,
+    ),
+    "occlusions": SeriesKind(
+        ("cameras_not_seeing", "visible", "occluded"),
+        lambda a, m: {"cameras_not_seeing": _column(a["cameras_not_seeing"], m),
+                      "visible": np.ascontiguousarray(a["visible"][:, m, :]),
+                      "occluded": np.ascontiguousarray(a["occluded"][:, m, :])},
+        _occlusions_csv,
+    ),
+    "trajectories": SeriesKind(
+        ("truth_m", "estimates_m"),
+        lambda a, m: {"truth_m": np.ascontiguousarray(a["truth_m"][:, m, :]),
+                      "estimates_m": np.ascontiguousarray(a["estimates_m"][:, m, :])},
+        _trajectories_csv,
+    ),
+    "ess": SeriesKind(
+        ("ess", "resampled", "degenerate"),
+        lambda a, m: {"ess": _column(a["ess"], m), "resampled": _column(a["resampled"], m),
+                      "degenerate": _column(a["degenerate"], m)},
+        _ess_csv,
+    ),
+}
+
+
+def series_json(kind: str, job_id: int, arrays: dict[str, np.ndarray]) -> bytes:
+    """``{job_id, frame_count, marker_count, camera_count?, markers: [{marker, ...}]}``."""
+    spec = SERIES[kind]
+    first = arrays[spec.arrays[0]]
+    frames, markers = int(first.shape[0]), int(first.shape[1])
+    body: dict[str, Any] = {"job_id": job_id, "frame_count": frames, "marker_count": markers}
+    if "visible" in arrays:
+        body["camera_count"] = int(arrays["visible"].shape[2])
+    body["markers"] = [{"marker": m + 1, **spec.per_marker(arrays, m)} for m in range(markers)]
+    return orjson.dumps(body, option=JSON_OPTIONS)
+
+
+def _cells(column: np.ndarray) -> list[str]:
+    if column.dtype == np.bool_:
+        column = column.astype(np.int8)
+    text = orjson.dumps(column, option=JSON_OPTIONS).decode()[1:-1]
+    return text.replace("null", "").split(",") if text else []
+
+
+def series_csv(kind: str, arrays: dict[str, np.ndarray]) -> str:
+    """One row per frame and marker: ``frame,marker,<values>``; empty cell = no value."""
+    spec = SERIES[kind]
+    first = arrays[spec.arrays[0]]
+    frames, markers = int(first.shape[0]), int(first.shape[1])
+    named = [("frame", np.repeat(np.arange(frames, dtype=np.int32), markers)),
+             ("marker", np.tile(np.arange(1, markers + 1, dtype=np.int32), frames)),
+             *spec.csv_columns(arrays)]
+    header = ",".join(name for name, _ in named)
+    rows = map(",".join, zip(*(_cells(column) for _, column in named), strict=True))
+    return header + "\n" + "\n".join(rows) + "\n"
+
+
+def table_csv(rows: list[dict[str, Any]]) -> str:
+    """A batch's aggregated table, one row per sweep point, markers as column groups."""
+    if not rows:
+        return "point\n"
+    params = list(rows[0]["params"])
+    marker_fields: list[str] = []
+    for row in rows:
+        for marker in row["markers"]:
+            for key in marker:
+                if key != "marker" and key not in marker_fields:
+                    marker_fields.append(key)
+    markers = max(len(row["markers"]) for row in rows)
+    header = ["point", *params, "jobs", "succeeded", "runtime_s_mean", "runtime_s_std"]
+    header += [f"marker_{m + 1}_{f}" for m in range(markers) for f in marker_fields]
+
+    def cell(value: Any) -> str:
+        return "" if value is None else str(value)
+
+    lines = [",".join(header)]
+    for row in rows:
+        values = [row["point"], *(row["params"][p] for p in params), row["jobs"],
+                  row["succeeded"], row["runtime_s_mean"], row["runtime_s_std"]]
+        for m in range(markers):
+            entry = row["markers"][m] if m < len(row["markers"]) else {}
+            values += [entry.get(f) for f in marker_fields]
+        lines.append(",".join(cell(v) for v in values))
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,43 @@
+"""/batches: sweeps as jobs, and their aggregated table."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Path, Request, Response
+
+from api import services
+from api.deps import DbDep, Read, SettingsDep, Write
+from api.formats import table_csv
+from api.problems import ProblemError
+from api.responses import CSV_200, problems
+from api.routers.jobs import Format, wants_csv
+from api.schemas import BatchAccepted, BatchBody, BatchOut
+
+router = APIRouter(prefix="/batches", tags=["batches"])
+
+BatchId = Annotated[int, Path(ge=1, le=2**62)]
+
+
+@router.post("", status_code=202, response_model=BatchAccepted, dependencies=[Write],
+             responses=problems(401, 413, 422))
+def submit(body: BatchBody, response: Response, db: DbDep, settings: SettingsDep) -> BatchAccepted:
+    """Queue the cartesian product of the sweep x repeats (seeds base.seed + r) as jobs."""
+    batch_id, count = services.create_batch(db, settings, body)
+    response.headers["Location"] = f"/batches/{batch_id}"
+    return BatchAccepted(id=batch_id, job_count=count, url=f"/batches/{batch_id}")
+
+
+@router.get("/{batch_id}", response_model=BatchOut, dependencies=[Read],
+            responses={**CSV_200, **problems(401, 404, 409, 422)})
+def get_batch(batch_id: BatchId, db: DbDep, request: Request, format: Format = None) -> Response | BatchOut:
+    """Counts by status; once every job has finished, one row per sweep point. The CSV (the
+    table) is 409 until then."""
+    batch, counts, table = services.batch_state(db, batch_id)
+    if wants_csv(request, format):
+        if table is None:
+            raise ProblemError(409, f"batch {batch_id} is not finished",
+                               type_="/problems/not-finished", title="Not finished")
+        return Response(table_csv(table), media_type="text/csv")
+    return BatchOut(id=batch_id, name=batch.name, job_count=batch.job_count, repeats=batch.repeats,
+                    sweep=batch.sweep, counts=counts, done=table is not None, table=table)

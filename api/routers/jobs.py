@@ -1,0 +1,139 @@
+"""/jobs: submit, read, cancel, list, and the result's summary and series."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import orjson
+from fastapi import APIRouter, Header, Path, Query, Request, Response
+
+from api import services
+from api.deps import DbDep, Read, SettingsDep, Write
+from api.formats import SERIES, series_csv, series_json
+from api.problems import ProblemError
+from api.responses import CSV_200, problems
+from api.schemas import JobAccepted, JobBody, JobOut, JobPage, JobStatus, ResultOut, SeriesOut
+from store import queue
+from store.results import load_arrays, load_summary
+
+router = APIRouter(prefix="/jobs", tags=["jobs"])
+
+JobId = Annotated[int, Path(ge=1, le=2**62, description="The job's id.")]
+Format = Annotated[Literal["json", "csv"] | None, Query(description="Or `Accept: text/csv`.")]
+READ_ERRORS = (401, 404, 422)
+
+
+def wants_csv(request: Request, format_: str | None) -> bool:
+    """``?format=csv``, or ``Accept: text/csv`` without ``?format=json``."""
+    if format_ is not None:
+        return format_ == "csv"
+    return "text/csv" in request.headers.get("accept", "")
+
+
+@router.post("", status_code=202, response_model=JobAccepted, dependencies=[Write],
+             responses=problems(401, 409, 413, 422))
+def submit(
+    body: JobBody,
+    response: Response,
+    db: DbDep,
+    settings: SettingsDep,
+    idempotency_key: Annotated[str | None, Header(max_length=200, description=(
+        "The same key and body return the same job, never a second one."))] = None,
+) -> JobAccepted:
+    """Queue a job. 202 means it is committed: it will run."""
+    job_id, created = services.submit_job(db, settings, body, idempotency_key)
+    response.headers["Location"] = f"/jobs/{job_id}"
+    if not created:
+        response.headers["Idempotent-Replayed"] = "true"
+    return JobAccepted(id=job_id, status=services.job_status(db, job_id), url=f"/jobs/{job_id}")
+
+
+@router.get("", response_model=JobPage, dependencies=[Read], responses=problems(401, 422))
+def list_jobs(
+    db: DbDep,
+    status: Annotated[JobStatus | None, Query()] = None,
+    batch: Annotated[int | None, Query(ge=1, le=2**62)] = None,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    cursor: Annotated[str | None, Query(pattern=r"^[0-9]{1,18}$",
+                                        description="next_cursor of the previous page.")] = None,
+) -> JobPage:
+    """Jobs, newest first."""
+    items, next_cursor = services.list_jobs(db, status, batch, limit,
+                                            int(cursor) if cursor else None)
+    return JobPage(items=items, next_cursor=next_cursor)
+
+
+@router.get("/{job_id}", response_model=JobOut, dependencies=[Read],
+            responses=problems(*READ_ERRORS))
+def get_job(job_id: JobId, db: DbDep) -> JobOut:
+    """A job's status, progress, attempts, timestamps and error."""
+    return services.get_job(db, job_id)
+
+
+@router.post("/{job_id}/cancel", response_model=JobOut, dependencies=[Write],
+             responses={202: {"description": "Running: it stops at its next frame.",
+                              "model": JobOut}, **problems(401, 404, 409, 422)})
+def cancel(job_id: JobId, db: DbDep, response: Response) -> JobOut:
+    """Cancel: a queued job at once (200), a running one at its next frame (202)."""
+    status = queue.cancel(db, job_id)
+    if status is None:
+        raise ProblemError(404, f"no job {job_id}", type_="/problems/not-found")
+    if status in ("succeeded", "failed"):
+        raise ProblemError(409, f"job {job_id} already {status}", type_="/problems/finished",
+                           title="Job already finished")
+    if status == "running":
+        response.status_code = 202
+    return services.get_job(db, job_id)
+
+
+@router.get("/{job_id}/result", response_model=ResultOut, dependencies=[Read],
+            responses=problems(401, 404, 409, 422))
+def result(job_id: JobId, db: DbDep) -> Response:
+    """The summary: per-marker metrics, the hypothesis check, runtimes. 409 until succeeded."""
+    services.require_succeeded(db, job_id)
+    summary = load_summary(db, job_id)
+    if summary is None:  # succeeded implies a result (same transaction); be safe anyway
+        raise ProblemError(409, f"job {job_id} has no stored result", type_="/problems/no-result")
+    return Response(orjson.dumps({"job_id": job_id, **summary}), media_type="application/json")
+
+
+def _series(kind: str, job_id: int, db: DbDep, request: Request, format_: str | None) -> Response:
+    services.require_succeeded(db, job_id)
+    arrays = load_arrays(db, job_id, SERIES[kind].arrays)
+    missing = [name for name in SERIES[kind].arrays if name not in arrays]
+    if missing:
+        raise ProblemError(409, f"job {job_id}'s result has no {', '.join(missing)}",
+                           type_="/problems/no-result", title="No result")
+    if wants_csv(request, format_):
+        return Response(series_csv(kind, arrays), media_type="text/csv",
+                        headers={"Content-Disposition": f'inline; filename="job-{job_id}-{kind}.csv"'})
+    return Response(series_json(kind, job_id, arrays), media_type="application/json")
+
+
+SERIES_DOCS = {"response_model": SeriesOut, "dependencies": [Read],
+               "responses": {**CSV_200, **problems(401, 404, 409, 422)}}
+
+
+@router.get("/{job_id}/errors", **SERIES_DOCS)  # type: ignore[arg-type]
+def errors(job_id: JobId, db: DbDep, request: Request, format: Format = None) -> Response:
+    """Per marker, the error in mm per frame (`errors_mm`; null where no truth)."""
+    return _series("errors", job_id, db, request, format)
+
+
+@router.get("/{job_id}/occlusions", **SERIES_DOCS)  # type: ignore[arg-type]
+def occlusions(job_id: JobId, db: DbDep, request: Request, format: Format = None) -> Response:
+    """The occlusion chronogram (`cameras_not_seeing` per marker per frame) and the camera
+    visibility (`visible`, `occluded`: per frame, one boolean per camera)."""
+    return _series("occlusions", job_id, db, request, format)
+
+
+@router.get("/{job_id}/trajectories", **SERIES_DOCS)  # type: ignore[arg-type]
+def trajectories(job_id: JobId, db: DbDep, request: Request, format: Format = None) -> Response:
+    """Truth and estimates per marker per frame (`truth_m`, `estimates_m`: [x, y])."""
+    return _series("trajectories", job_id, db, request, format)
+
+
+@router.get("/{job_id}/ess", **SERIES_DOCS)  # type: ignore[arg-type]
+def ess(job_id: JobId, db: DbDep, request: Request, format: Format = None) -> Response:
+    """Effective sample size per marker per frame, with the resampled and degenerate flags."""
+    return _series("ess", job_id, db, request, format)

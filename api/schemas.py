@@ -1,0 +1,201 @@
+"""Request and response bodies. Units are in the field names; times are ISO 8601 UTC."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+
+
+class JobBody(BaseModel):
+    """A job: what ``engine.RunSpec`` validates, plus an optional name."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"examples": [{
+            "scene": {"preset": "seed-cube", "frames": 20},
+            "filter": {"method": "bootstrap", "particles": 200},
+            "seed": 1,
+        }]},
+    )
+
+    name: str | None = Field(None, max_length=200, description="A label for people.")
+    scene: dict[str, Any] = Field(description=(
+        "A full scene (engine SceneSpec: cameras, obstacles, body, motion, frames, "
+        "noise_std_rad, ... or a recording), or {\"preset\": NAME, ...overrides} with a name "
+        "from GET /presets."))
+    filter: dict[str, Any] = Field(default_factory=dict, description=(
+        "engine FilterSpec: method, particles, resampling, ess_threshold, motion_model, "
+        "process_noise_m, prior_std_m, prior_offset_m, prior_mean_m."))
+    seed: int = Field(0, ge=0, description="Seed of every random draw of the run.")
+    radii_mm: list[float] | None = Field(
+        None, description="Radii of the P(error <= r) metrics; default [100].")
+    cloud_every_frames: int | None = Field(None, description="Particle-cloud sample period.")
+    cloud_particles: int | None = Field(None, description="Particles per cloud sample.")
+
+    def run_spec_input(self) -> dict[str, Any]:
+        """The part ``engine.RunSpec`` validates."""
+        return self.model_dump(exclude={"name"}, exclude_none=True)
+
+
+class BatchBody(BaseModel):
+    """A sweep: the cartesian product of ``sweep`` values, each run ``repeats`` times."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"examples": [{
+            "base": {"scene": {"preset": "seed-cube", "frames": 20},
+                     "filter": {"particles": 100}, "seed": 1},
+            "sweep": {"filter.particles": [100, 200]},
+            "repeats": 2,
+        }]},
+    )
+
+    name: str | None = Field(None, max_length=200)
+    base: JobBody
+    sweep: dict[str, list[Any]] = Field(default_factory=dict, description=(
+        "Dotted paths into the job body (e.g. 'filter.particles', 'scene.noise_std_rad') and "
+        "the values to try."))
+    repeats: int = Field(1, ge=1, le=1000, description="Runs per point, seeds base.seed + r.")
+
+
+def iso(epoch_s: float | None) -> datetime | None:
+    """Epoch seconds as an aware UTC datetime."""
+    return None if epoch_s is None else datetime.fromtimestamp(epoch_s, UTC)
+
+
+class JobAccepted(BaseModel):
+    """The answer to a submission."""
+
+    id: int
+    status: JobStatus
+    url: str
+
+
+class JobSummary(BaseModel):
+    """A job's state."""
+
+    id: int
+    name: str | None
+    status: JobStatus
+    progress: float = Field(ge=0, le=1, description="Fraction of frames done.")
+    attempts: int
+    max_attempts: int
+    cancel_requested: bool
+    error: str | None
+    batch_id: int | None
+    sweep_point: int | None
+    repeat: int | None
+    work_units: int = Field(description="particles x markers x frames.")
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    updated_at: datetime
+
+
+class JobOut(JobSummary):
+    """A job's state and its full, validated run specification."""
+
+    spec: dict[str, Any]
+
+
+class JobPage(BaseModel):
+    """A page of jobs, newest first."""
+
+    items: list[JobSummary]
+    next_cursor: str | None = Field(description="Pass as ?cursor= for the next page.")
+
+
+class MarkerSummary(BaseModel):
+    """One marker's metrics (one ``p_within_{r}mm`` and ``posterior_mass_within_{r}mm`` per
+    radius)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    marker: int
+    mean_error_mm: float | None
+    std_error_mm: float | None
+    max_error_mm: float | None
+    rmse_mm: float | None
+    p_within_100mm: float | None = None
+    posterior_mass_within_100mm: float | None = None
+    max_occluded_cameras: int | None = None
+
+
+class ResultOut(BaseModel):
+    """A finished job's summary."""
+
+    model_config = ConfigDict(extra="allow")
+
+    job_id: int
+    markers: list[MarkerSummary]
+    hypothesis_holds: bool
+    hypothesis_violations: list[int] = Field(description="Frames where the hypothesis fails.")
+    runtime_s: float | None
+
+
+class MarkerSeries(BaseModel):
+    """Per-frame series of one marker (null: no value)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    marker: int
+
+
+class SeriesOut(BaseModel):
+    """Per-marker per-frame series of a finished job. Frames are numbered from 0."""
+
+    job_id: int
+    frame_count: int
+    marker_count: int
+    camera_count: int | None = None
+    markers: list[MarkerSeries]
+
+
+class BatchAccepted(BaseModel):
+    """The answer to a batch submission."""
+
+    id: int
+    job_count: int
+    url: str
+
+
+class BatchOut(BaseModel):
+    """A batch's progress and, once every job is finished, its aggregated table."""
+
+    id: int
+    name: str | None
+    job_count: int
+    repeats: int
+    sweep: dict[str, list[Any]]
+    counts: dict[str, int] = Field(description="Jobs by status.")
+    done: bool
+    table: list[dict[str, Any]] | None = Field(description=(
+        "One row per sweep point: params, jobs, succeeded, runtime_s_mean/std, and per marker "
+        "mean/std across repeats of mean_error_mm and each p_within_{r}mm."))
+
+
+class Preset(BaseModel):
+    """A named reference scene."""
+
+    name: str
+    scene: dict[str, Any]
+
+
+class PresetList(BaseModel):
+    """Every preset."""
+
+    presets: list[Preset]
+
+
+class Health(BaseModel):
+    """Service health."""
+
+    status: Literal["ok", "unavailable"]
+    database: bool
+    queue_depth: int | None = Field(description="Queued jobs.")
+    running: int | None
+    workers_seen_last_minute: int | None

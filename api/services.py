@@ -1,0 +1,215 @@
+"""What the routers do, kept out of them: validation, budget, job reads, batch creation."""
+
+from __future__ import annotations
+
+import hashlib
+from typing import Any
+
+import orjson
+import sqlalchemy as sa
+from pydantic import ValidationError
+
+from api.problems import FieldError, ProblemError, field_errors
+from api.schemas import BatchBody, JobBody, JobOut, JobSummary, iso
+from engine import RunSpec, SpecError
+from engine.run import check_budget, work_units
+from store import batches, queue
+from store.db import Database
+from store.models import TERMINAL_STATUSES, Batch, Job
+from store.results import load_summaries
+from store.settings import Settings
+
+
+def body_sha256(body: Any) -> str:
+    """A stable hash of a request body (for idempotency keys)."""
+    return hashlib.sha256(orjson.dumps(body, option=orjson.OPT_SORT_KEYS)).hexdigest()
+
+
+def validate_job(
+    body: dict[str, Any], settings: Settings, prefix: tuple[Any, ...] = ()
+) -> tuple[dict[str, Any], int]:
+    """The engine's validation of a job body, then the work budget: ``(spec JSON, units)``.
+    422 naming the field for an invalid spec, 413 for one over the budget."""
+    try:
+        spec = RunSpec.model_validate(body)
+    except ValidationError as error:
+        errors = field_errors(error.errors(), prefix, data=body)
+        raise ProblemError(422, "; ".join(f"{e.field}: {e.message}" for e in errors[:5]),
+                           type_="/problems/invalid-request", title="Invalid request",
+                           errors=errors) from None
+    try:
+        check_budget(spec, settings.max_work_units)
+    except SpecError as error:
+        field = ".".join(str(p) for p in prefix) + ("." if prefix else "") + error.field
+        raise ProblemError(
+            413, error.message, type_="/problems/over-work-budget", title="Over the work budget",
+            errors=[FieldError(field=field, pointer="#/" + field.replace(".", "/"),
+                               rule="work_budget", message=error.message)],
+        ) from None
+    return spec.model_dump(mode="json"), work_units(spec)
+
+
+def submit_job(
+    db: Database, settings: Settings, body: JobBody, idempotency_key: str | None
+) -> tuple[int, bool]:
+    """Validate and enqueue a job; ``(id, created)``."""
+    spec, units = validate_job(body.run_spec_input(), settings)
+    new = queue.NewJob(
+        spec=spec, work_units=units, name=body.name, idempotency_key=idempotency_key,
+        body_sha256=body_sha256(body.model_dump(mode="json")) if idempotency_key else None,
+    )
+    try:
+        return queue.submit(db, new, max_attempts=settings.max_attempts)
+    except queue.IdempotencyConflict as conflict:
+        raise ProblemError(409, str(conflict), type_="/problems/idempotency-key-reused",
+                           title="Idempotency-Key reused") from None
+
+
+def _summary_fields(job: Any) -> dict[str, Any]:
+    return {
+        "id": job.id, "name": job.name, "status": job.status, "progress": job.progress,
+        "attempts": job.attempts, "max_attempts": job.max_attempts,
+        "cancel_requested": job.cancel_requested, "error": job.error,
+        "batch_id": job.batch_id, "sweep_point": job.sweep_point, "repeat": job.repeat,
+        "work_units": job.work_units, "created_at": iso(job.created_at),
+        "started_at": iso(job.started_at), "finished_at": iso(job.finished_at),
+        "updated_at": iso(job.updated_at),
+    }
+
+
+SUMMARY_COLUMNS = [c for c in Job.__table__.columns if c.name != "spec"]  # type: ignore[attr-defined]
+
+
+def get_job(db: Database, job_id: int) -> JobOut:
+    """A job, or 404."""
+    with db.reading() as connection:
+        job = connection.execute(sa.select(Job).where(Job.id == job_id)).first()  # type: ignore[arg-type]
+    if job is None:
+        raise ProblemError(404, f"no job {job_id}", type_="/problems/not-found")
+    return JobOut(**_summary_fields(job), spec=job.spec)
+
+
+def job_status(db: Database, job_id: int) -> str:
+    """A job's status, or 404."""
+    with db.reading() as connection:
+        status = connection.execute(
+            sa.select(Job.status).where(Job.id == job_id)  # type: ignore[arg-type]
+        ).scalar_one_or_none()
+    if status is None:
+        raise ProblemError(404, f"no job {job_id}", type_="/problems/not-found")
+    return str(status)
+
+
+def require_succeeded(db: Database, job_id: int) -> None:
+    """404 for no such job, 409 while the job has no result."""
+    status = job_status(db, job_id)
+    if status != "succeeded":
+        raise ProblemError(409, f"job {job_id} is {status}: it has no result "
+                           + ("yet" if status in ("queued", "running") else "(it did not succeed)"),
+                           type_="/problems/no-result", title="No result")
+
+
+def list_jobs(
+    db: Database, status: str | None, batch: int | None, limit: int, cursor: int | None
+) -> tuple[list[JobSummary], str | None]:
+    """Newest first; ``cursor`` is the last id of the previous page."""
+    query = sa.select(*SUMMARY_COLUMNS).order_by(Job.id.desc()).limit(limit + 1)  # type: ignore[union-attr]
+    if status is not None:
+        query = query.where(Job.status == status)
+    if batch is not None:
+        query = query.where(Job.batch_id == batch)
+    if cursor is not None:
+        query = query.where(Job.id < cursor)  # type: ignore[operator]
+    with db.reading() as connection:
+        rows = connection.execute(query).all()
+    items = [JobSummary(**_summary_fields(r)) for r in rows[:limit]]
+    next_cursor = str(items[-1].id) if len(rows) > limit and items else None
+    return items, next_cursor
+
+
+def create_batch(db: Database, settings: Settings, body: BatchBody) -> tuple[int, int]:
+    """Validate every job of the sweep, then insert the batch and its jobs in one
+    transaction: ``(batch id, job count)``."""
+    points = 1
+    for key, values in body.sweep.items():
+        if not values:
+            raise ProblemError(422, f"sweep.{key}: needs at least one value",
+                               type_="/problems/invalid-request", title="Invalid request",
+                               errors=[FieldError(field=f"sweep.{key}", pointer=f"#/sweep/{key}",
+                                                  rule="too_short", message="needs a value")])
+        points *= len(values)
+    count = points * body.repeats
+    if count > settings.max_batch_jobs:
+        raise ProblemError(413, f"the batch would create {count} jobs; the limit is "
+                           f"{settings.max_batch_jobs} (MOCAP_MAX_BATCH_JOBS)",
+                           type_="/problems/batch-too-large", title="Batch too large")
+    base = body.base.model_dump(mode="json", exclude_none=True)
+    name = base.pop("name", None)
+    expanded = batches.expand(base, body.sweep, body.repeats)
+    validated: list[tuple[batches.SweepJob, dict[str, Any], int]] = []
+    spec: dict[str, Any] = {}
+    units = 0
+    for job in expanded:
+        if job.repeat == 0:  # repeats differ only by seed
+            spec, units = _validate_point(job, body, settings)
+        validated.append((job, {**spec, "seed": job.body.get("seed", spec["seed"])}, units))
+    at = queue.now()
+    with db.writing() as connection:
+        batch_id = int(connection.execute(
+            sa.insert(Batch).values(name=body.name, base=base, sweep=body.sweep,
+                                    repeats=body.repeats, job_count=count, created_at=at)
+            .returning(Batch.id)  # type: ignore[arg-type]
+        ).scalar_one())
+        queue.submit_many(connection, [
+            queue.NewJob(spec=spec, work_units=units, name=name, batch_id=batch_id,
+                         sweep_point=job.point, repeat=job.repeat)
+            for job, spec, units in validated
+        ], max_attempts=settings.max_attempts)
+    return batch_id, count
+
+
+def _validate_point(
+    job: batches.SweepJob, body: BatchBody, settings: Settings
+) -> tuple[dict[str, Any], int]:
+    """Validate one sweep point; an error caused by a swept value names ``sweep.KEY[i]``."""
+    try:
+        return validate_job(job.body, settings)
+    except ProblemError as problem:
+        for error in problem.errors or []:
+            for key, value in job.params.items():
+                if error.field == key or error.field.startswith((key + ".", key + "[")):
+                    index = body.sweep[key].index(value)
+                    error.field = f"sweep.{key}[{index}]"
+                    error.pointer = f"#/sweep/{key.replace('/', '~1')}/{index}"
+                    break
+            else:
+                error.field = f"base.{error.field}"
+                error.pointer = "#/base/" + error.pointer.removeprefix("#/")
+        if problem.errors:
+            problem.detail = "; ".join(f"{e.field}: {e.message}" for e in problem.errors[:5])
+        raise
+
+
+def batch_state(db: Database, batch_id: int) -> tuple[Batch, dict[str, int], list[dict[str, Any]] | None]:
+    """A batch, its job counts by status, and (once all its jobs are finished) its table."""
+    with db.reading() as connection:
+        batch = connection.execute(sa.select(Batch).where(Batch.id == batch_id)).first()  # type: ignore[arg-type]
+        if batch is None:
+            raise ProblemError(404, f"no batch {batch_id}", type_="/problems/not-found")
+        counted = connection.execute(
+            sa.select(Job.status, sa.func.count()).where(Job.batch_id == batch_id)
+            .group_by(Job.status)
+        ).all()
+        counts = {str(status): int(n) for status, n in counted}
+        table = None
+        if sum(n for s, n in counts.items() if s in TERMINAL_STATUSES) == batch.job_count:
+            jobs = connection.execute(
+                sa.select(Job.id, Job.sweep_point, Job.status).where(Job.batch_id == batch_id)
+            ).all()
+    if sum(n for s, n in counts.items() if s in TERMINAL_STATUSES) == batch.job_count:
+        summaries = load_summaries(db, [j[0] for j in jobs if j[2] == "succeeded"])
+        table = batches.aggregate(
+            batches.sweep_points(batch.sweep),
+            [(int(j[1]), str(j[2]), summaries.get(int(j[0]))) for j in jobs],
+        )
+    return batch, counts, table

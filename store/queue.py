@@ -1,0 +1,352 @@
+"""The job queue, in the jobs table.
+
+Guarantees (and how):
+
+- A job is claimed by one statement: ``UPDATE jobs ... WHERE id = (SELECT id ... LIMIT 1
+  [FOR UPDATE SKIP LOCKED]) RETURNING``, in ``BEGIN IMMEDIATE`` on SQLite. Never
+  "read a queued job, then set it running", which double-claims under concurrency.
+- A claim is a lease: ``lease_owner`` + ``claims`` (the claim counter) identify it, ``lease_expires_at`` bounds
+  it; the worker renews it by heartbeat. Every later write of the run (progress, completion,
+  failure, release) is guarded by ``id``, ``lease_owner``, ``claims`` and ``status='running'``,
+  so a run whose lease was taken over can write nothing.
+- An expired lease puts the job back in the queue (or fails it after ``max_attempts``).
+- Completion marks the job succeeded and inserts the result in one transaction; the results
+  table's primary key is the job id, so a result is committed at most once.
+
+Execution is at-least-once, not exactly-once: a run whose worker stalls past its lease
+without dying may still be computing when the job's next attempt starts (it cannot commit).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import sqlalchemy as sa
+from sqlalchemy.engine import Connection
+
+from store.db import Database
+from store.models import Job, JobRun, Result, ResultArray, Worker
+
+
+def now() -> float:
+    """UTC epoch seconds (all hosts' clocks must be NTP-synchronised for PostgreSQL leases)."""
+    return time.time()
+
+
+class IdempotencyConflict(Exception):
+    """The Idempotency-Key was already used with a different body."""
+
+    def __init__(self, job_id: int) -> None:
+        super().__init__(f"Idempotency-Key already used for job {job_id} with another body")
+        self.job_id = job_id
+
+
+@dataclass(frozen=True)
+class Lease:
+    """A claimed job: the run's identity for every guarded write."""
+
+    job_id: int
+    claim: int
+    attempt: int
+    worker_id: str
+    spec: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class NewJob:
+    """What a submission inserts."""
+
+    spec: dict[str, Any]
+    work_units: int
+    name: str | None = None
+    idempotency_key: str | None = None
+    body_sha256: str | None = None
+    batch_id: int | None = None
+    sweep_point: int | None = None
+    repeat: int | None = None
+
+
+def _job_values(job: NewJob, max_attempts: int, at: float) -> dict[str, Any]:
+    return {
+        "name": job.name, "status": "queued", "spec": job.spec, "work_units": job.work_units,
+        "batch_id": job.batch_id, "sweep_point": job.sweep_point, "repeat": job.repeat,
+        "idempotency_key": job.idempotency_key, "body_sha256": job.body_sha256,
+        "attempts": 0, "claims": 0, "max_attempts": max_attempts, "progress": 0.0,
+        "cancel_requested": False, "created_at": at, "updated_at": at,
+    }
+
+
+def submit(db: Database, job: NewJob, *, max_attempts: int) -> tuple[int, bool]:
+    """Insert a queued job and commit; ``(id, created)``. With an idempotency key already
+    used for the same body, the existing job's id and ``created=False``."""
+    if job.idempotency_key is not None:
+        existing = _by_idempotency_key(db, job.idempotency_key)
+        if existing is not None:
+            return _replay(existing, job)
+    try:
+        with db.writing() as connection:
+            job_id = connection.execute(
+                sa.insert(Job).values(**_job_values(job, max_attempts, now())).returning(Job.id)
+            ).scalar_one()
+    except sa.exc.IntegrityError:
+        if job.idempotency_key is None:
+            raise
+        existing = _by_idempotency_key(db, job.idempotency_key)
+        if existing is None:
+            raise
+        return _replay(existing, job)
+    return int(job_id), True
+
+
+def _by_idempotency_key(db: Database, key: str) -> tuple[int, str | None] | None:
+    with db.reading() as connection:
+        row = connection.execute(
+            sa.select(Job.id, Job.body_sha256).where(Job.idempotency_key == key)
+        ).first()
+    return None if row is None else (int(row[0]), row[1])
+
+
+def _replay(existing: tuple[int, str | None], job: NewJob) -> tuple[int, bool]:
+    job_id, sha = existing
+    if sha != job.body_sha256:
+        raise IdempotencyConflict(job_id)
+    return job_id, False
+
+
+def submit_many(connection: Connection, jobs: Sequence[NewJob], *, max_attempts: int) -> None:
+    """Insert queued jobs inside the caller's write transaction (a batch)."""
+    at = now()
+    connection.execute(sa.insert(Job), [_job_values(job, max_attempts, at) for job in jobs])
+
+
+def cancel(db: Database, job_id: int) -> str | None:
+    """Cancel a job: a queued one at once, a running one at its next frame (its worker sees
+    ``cancel_requested``). The job's status afterwards, or None if there is no such job."""
+    at = now()
+    with db.writing() as connection:
+        status = connection.execute(
+            sa.update(Job).where(Job.id == job_id, Job.status == "queued")
+            .values(status="cancelled", cancel_requested=True, finished_at=at, updated_at=at)
+            .returning(Job.status)
+        ).scalar_one_or_none()
+        if status is not None:
+            return str(status)
+        connection.execute(
+            sa.update(Job).where(Job.id == job_id, Job.status == "running")
+            .values(cancel_requested=True, updated_at=at)
+        )
+        current = connection.execute(sa.select(Job.status).where(Job.id == job_id)).scalar()
+    return None if current is None else str(current)
+
+
+def requeue_expired(db: Database) -> int:
+    """Put running jobs whose lease expired back in the queue; fail those out of attempts;
+    cancel those whose cancellation was asked. Returns how many jobs were touched."""
+    at = now()
+    expired = sa.and_(Job.status == "running", Job.lease_expires_at < at)
+    cleared = {"lease_owner": None, "lease_expires_at": None, "updated_at": at}
+    touched: list[tuple[int, int]] = []
+    with db.writing() as connection:
+        for where, values in (
+            (Job.cancel_requested, {"status": "cancelled", "finished_at": at}),
+            (Job.attempts >= Job.max_attempts, {
+                "status": "failed", "finished_at": at,
+                "error": "the job's worker was lost (lease expired) on every attempt",
+            }),
+            (sa.true(), {"status": "queued", "progress": 0.0}),
+        ):
+            rows = connection.execute(
+                sa.update(Job).where(expired, where).values(**values, **cleared)
+                .returning(Job.id, Job.claims)
+            ).all()
+            touched.extend((int(r[0]), int(r[1])) for r in rows)
+        for job_id, claim_number in touched:
+            connection.execute(
+                sa.update(JobRun)
+                .where(JobRun.job_id == job_id, JobRun.claim == claim_number,
+                       JobRun.outcome.is_(None))  # type: ignore[union-attr]
+                .values(outcome="lost")
+            )
+    return len(touched)
+
+
+def claim(db: Database, worker_id: str, lease_s: float) -> Lease | None:
+    """Atomically take the oldest queued job, with a lease, and record the run."""
+    at = now()
+    oldest = (
+        sa.select(Job.id).where(Job.status == "queued").order_by(Job.id).limit(1)
+        .with_for_update(skip_locked=True).scalar_subquery()
+    )
+    with db.writing() as connection:
+        row = connection.execute(
+            sa.update(Job).where(Job.id == oldest, Job.status == "queued")
+            .values(status="running", attempts=Job.attempts + 1, claims=Job.claims + 1,
+                    lease_owner=worker_id,
+                    lease_expires_at=at + lease_s, progress=0.0, updated_at=at,
+                    started_at=sa.func.coalesce(Job.started_at, at))
+            .returning(Job.id, Job.claims, Job.attempts, Job.spec)
+        ).first()
+        if row is None:
+            return None
+        lease = Lease(int(row[0]), int(row[1]), int(row[2]), worker_id, dict(row[3]))
+        connection.execute(sa.insert(JobRun).values(
+            job_id=lease.job_id, claim=lease.claim, attempt=lease.attempt, worker_id=worker_id,
+            started_at=at, heartbeat_at=at,
+        ))
+    return lease
+
+
+def _held(lease: Lease) -> sa.ColumnElement[bool]:
+    return sa.and_(Job.id == lease.job_id, Job.lease_owner == lease.worker_id,
+                   Job.claims == lease.claim, Job.status == "running")
+
+
+def _run_of(lease: Lease) -> sa.ColumnElement[bool]:
+    return sa.and_(JobRun.job_id == lease.job_id, JobRun.claim == lease.claim)
+
+
+def touch(db: Database, lease: Lease, *, progress: float | None, lease_s: float | None) -> bool | None:
+    """Write progress and/or renew the lease (``lease_s``). Returns whether cancellation was
+    asked, or None when the lease is lost (the run must stop and write nothing more)."""
+    at = now()
+    values: dict[str, Any] = {"updated_at": at}
+    if progress is not None:
+        values["progress"] = min(max(progress, 0.0), 1.0)
+    if lease_s is not None:
+        values["lease_expires_at"] = at + lease_s
+    with db.writing() as connection:
+        cancel_requested = connection.execute(
+            sa.update(Job).where(_held(lease)).values(**values).returning(Job.cancel_requested)
+        ).scalar_one_or_none()
+        if cancel_requested is None:
+            return None
+        if lease_s is not None:
+            connection.execute(sa.update(JobRun).where(_run_of(lease)).values(heartbeat_at=at))
+    return bool(cancel_requested)
+
+
+class _LeaseLost(Exception):
+    pass
+
+
+def _finish(lease: Lease, connection: Connection, values: dict[str, Any]) -> None:
+    at = now()
+    done = connection.execute(
+        sa.update(Job).where(_held(lease)).values(
+            **values, lease_owner=None, lease_expires_at=None, updated_at=at
+        )
+    ).rowcount
+    if done != 1:
+        raise _LeaseLost
+
+
+def end_run(db: Database, lease: Lease, outcome: str) -> None:
+    """Record how the run ended (also when its writes were rejected), once."""
+    with db.writing() as connection:
+        connection.execute(
+            sa.update(JobRun).where(_run_of(lease), JobRun.ended_at.is_(None))  # type: ignore[union-attr]
+            .values(ended_at=now(), outcome=outcome)
+        )
+
+
+def complete(
+    db: Database,
+    lease: Lease,
+    summary: dict[str, Any],
+    arrays: dict[str, tuple[str, list[int], bytes]],
+) -> bool:
+    """Mark the job succeeded and store its result, in one transaction. False (nothing
+    written) when the lease is no longer this run's."""
+    at = now()
+    try:
+        with db.writing() as connection:
+            _finish(lease, connection, {"status": "succeeded", "progress": 1.0,
+                                        "finished_at": at, "error": None})
+            connection.execute(sa.insert(Result).values(
+                job_id=lease.job_id, attempt=lease.attempt, worker_id=lease.worker_id,
+                summary=summary, created_at=at,
+            ))
+            if arrays:
+                connection.execute(sa.insert(ResultArray), [
+                    {"job_id": lease.job_id, "name": name, "encoding": encoding,
+                     "shape": shape, "data": data}
+                    for name, (encoding, shape, data) in arrays.items()
+                ])
+            connection.execute(sa.update(JobRun).where(_run_of(lease))
+                               .values(ended_at=at, outcome="succeeded"))
+    except _LeaseLost:
+        end_run(db, lease, "rejected")
+        return False
+    return True
+
+
+def _end(db: Database, lease: Lease, values: dict[str, Any], outcome: str) -> bool:
+    try:
+        with db.writing() as connection:
+            _finish(lease, connection, values)
+            connection.execute(sa.update(JobRun).where(_run_of(lease))
+                               .values(ended_at=now(), outcome=outcome))
+    except _LeaseLost:
+        end_run(db, lease, "rejected")
+        return False
+    return True
+
+
+def fail(db: Database, lease: Lease, message: str) -> bool:
+    """Fail the job at once (a deterministic failure: retrying would fail the same way)."""
+    return _end(db, lease, {"status": "failed", "finished_at": now(), "error": message},
+                "failed")
+
+
+def mark_cancelled(db: Database, lease: Lease) -> bool:
+    """The run stopped because cancellation was asked."""
+    return _end(db, lease, {"status": "cancelled", "finished_at": now()}, "cancelled")
+
+
+def release(db: Database, lease: Lease) -> bool:
+    """Give the job back to the queue (worker draining); the attempt is not counted. A job
+    whose cancellation was asked meanwhile is cancelled instead."""
+    at = now()
+    values = {
+        "status": sa.case((Job.cancel_requested, "cancelled"), else_="queued"),
+        "attempts": Job.attempts - 1, "progress": 0.0,
+        "finished_at": sa.case((Job.cancel_requested, at), else_=None),
+    }
+    return _end(db, lease, values, "released")
+
+
+def retry_or_fail(db: Database, lease: Lease, message: str) -> bool:
+    """A non-deterministic failure (the run's process died): queue the job again, or fail it
+    when it has used its attempts."""
+    at = now()
+    out_of_attempts = Job.attempts >= Job.max_attempts
+    values = {
+        "status": sa.case((Job.cancel_requested, "cancelled"), (out_of_attempts, "failed"),
+                          else_="queued"),
+        "error": sa.case((out_of_attempts, message), else_=None),
+        "finished_at": sa.case((Job.cancel_requested, at), (out_of_attempts, at), else_=None),
+        "progress": sa.case((out_of_attempts, Job.progress), else_=0.0),
+    }
+    return _end(db, lease, values, "crashed")
+
+
+def worker_seen(db: Database, worker_id: str, hostname: str, pid: int, started_at: float) -> None:
+    """Record that a worker is alive (upsert)."""
+    at = now()
+    with db.writing() as connection:
+        updated = connection.execute(
+            sa.update(Worker).where(Worker.id == worker_id).values(seen_at=at)  # type: ignore[arg-type]
+        ).rowcount
+        if not updated:
+            connection.execute(sa.insert(Worker).values(
+                id=worker_id, hostname=hostname, pid=pid, started_at=started_at, seen_at=at
+            ))
+
+
+def worker_gone(db: Database, worker_id: str) -> None:
+    """A worker exited cleanly."""
+    with db.writing() as connection:
+        connection.execute(sa.delete(Worker).where(Worker.id == worker_id))  # type: ignore[arg-type]

@@ -1,0 +1,293 @@
+"""One worker process: claim, run in the runner child, heartbeat, store, repeat."""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import random
+import signal
+import socket
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
+from types import FrameType
+from typing import Any
+
+import sqlalchemy as sa
+
+from store import queue
+from store.db import Database
+from store.migrate import upgrade
+from store.models import Job
+from store.settings import Settings
+from worker.runner import runner_main
+
+log = logging.getLogger("worker")
+
+STOP_GRACE_S = 30.0
+"""How long a runner asked to stop may take to reach its next frame before it is killed."""
+SEEN_EVERY_S = 10.0
+
+
+@dataclass
+class RunState:
+    """What the heartbeat thread and the main loop share about the current run."""
+
+    progress: float = 0.0
+    cancel_requested: bool = False
+    lease_lost: bool = False
+    done: threading.Event = field(default_factory=threading.Event)
+
+
+class Runner:
+    """The engine's child process (spawned, kept between jobs, replaced when killed)."""
+
+    def __init__(self) -> None:
+        self.context = multiprocessing.get_context("spawn")
+        self.stop = self.context.Event()
+        self.process: BaseProcess | None = None
+        self.connection: Connection | None = None
+
+    def ensure(self) -> Connection:
+        """A live runner's connection."""
+        if self.process is None or not self.process.is_alive() or self.connection is None:
+            self.kill()
+            ours, theirs = self.context.Pipe()
+            self.process = self.context.Process(
+                target=runner_main, args=(theirs, self.stop, os.getpid()), daemon=True,
+                name="mocap-runner",
+            )
+            self.process.start()
+            theirs.close()
+            self.connection = ours
+        return self.connection
+
+    def alive(self) -> bool:
+        """Whether the child still runs."""
+        return self.process is not None and self.process.is_alive()
+
+    def exitcode(self) -> int | None:
+        """The child's exit code, once it has exited."""
+        return None if self.process is None else self.process.exitcode
+
+    def kill(self) -> None:
+        """Kill the child (SIGKILL) and forget it."""
+        if self.process is not None:
+            if self.process.is_alive():
+                self.process.kill()
+            self.process.join(5)
+        if self.connection is not None:
+            self.connection.close()
+        self.process = None
+        self.connection = None
+
+    def close(self) -> None:
+        """Ask the child to exit, then make sure it did."""
+        if self.connection is not None and self.alive():
+            try:
+                self.connection.send(("exit",))
+            except OSError:
+                pass
+            if self.process is not None:
+                self.process.join(5)
+        self.kill()
+
+
+class Worker:
+    """Claims and runs jobs until drained (SIGTERM/SIGINT) or ``max_jobs`` are done."""
+
+    def __init__(self, settings: Settings, *, max_jobs: int | None = None) -> None:
+        self.settings = settings
+        self.db = Database(settings.database_url, busy_timeout_s=settings.sqlite_busy_timeout_s)
+        # The heartbeat thread has its own engine (own connections), never waiting on ours.
+        self.heartbeat_db = Database(settings.database_url,
+                                     busy_timeout_s=settings.sqlite_busy_timeout_s)
+        self.hostname = socket.gethostname()
+        self.id = f"{self.hostname}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+        self.started_at = queue.now()
+        self.max_jobs = max_jobs
+        self.draining = threading.Event()
+        self.runner = Runner()
+        self.state: RunState | None = None
+        self._last_requeue = 0.0
+        self._last_seen = 0.0
+
+    # -- signals --------------------------------------------------------------------------
+    def install_signal_handlers(self) -> None:
+        """SIGTERM and SIGINT drain: finish or release the current job, then exit."""
+        signal.signal(signal.SIGTERM, self._on_signal)
+        signal.signal(signal.SIGINT, self._on_signal)
+
+    def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
+        log.info("worker %s: signal %d, draining", self.id, signum)
+        self.draining.set()
+
+    # -- main loop ------------------------------------------------------------------------
+    def serve(self) -> int:
+        """Run until drained; returns the number of jobs run."""
+        done = 0
+        if self.settings.auto_migrate and self.db.is_sqlite:
+            upgrade(self.db)
+        self.runner.ensure()
+        failures = 0
+        try:
+            while not self.draining.is_set():
+                try:
+                    self._housekeeping()
+                    lease = self._claim()
+                    failures = 0
+                except sa.exc.SQLAlchemyError:
+                    failures += 1
+                    log.exception("database error; retrying")
+                    self.draining.wait(min(30.0, self.settings.poll_s * 2**failures))
+                    continue
+                if lease is None:
+                    self.draining.wait(self.settings.poll_s * random.uniform(0.5, 1.5))
+                    continue
+                self.execute(lease)
+                done += 1
+                if self.max_jobs is not None and done >= self.max_jobs:
+                    break
+        finally:
+            self.runner.close()
+            try:
+                queue.worker_gone(self.db, self.id)
+            except sa.exc.SQLAlchemyError:
+                log.exception("could not deregister worker %s", self.id)
+            self.db.dispose()
+            self.heartbeat_db.dispose()
+        return done
+
+    def _housekeeping(self) -> None:
+        at = time.monotonic()
+        if at - self._last_seen >= SEEN_EVERY_S:
+            self._last_seen = at
+            queue.worker_seen(self.db, self.id, self.hostname, os.getpid(), self.started_at)
+        if at - self._last_requeue >= min(5.0, self.settings.lease_s / 2):
+            self._last_requeue = at
+            touched = queue.requeue_expired(self.db)
+            if touched:
+                log.info("requeued or failed %d job(s) with expired leases", touched)
+
+    def _claim(self) -> queue.Lease | None:
+        # A cheap read first, so idle workers do not take SQLite's write lock for nothing.
+        with self.db.reading() as connection:
+            waiting = connection.execute(
+                sa.select(Job.id).where(Job.status == "queued").limit(1)  # type: ignore[arg-type]
+            ).first()
+        if waiting is None:
+            return None
+        return queue.claim(self.db, self.id, self.settings.lease_s)
+
+    # -- one job --------------------------------------------------------------------------
+    def execute(self, lease: queue.Lease) -> None:
+        """Run one claimed job to its end: stored, failed, cancelled, released or lost."""
+        state = RunState()
+        self.state = state
+        beat = threading.Thread(target=self._heartbeat, args=(lease, state), daemon=True,
+                                name="heartbeat")
+        beat.start()
+        try:
+            outcome, payload = self._run(lease, state)
+        finally:
+            state.done.set()
+            beat.join()
+            self.state = None
+        self._finish(lease, state, outcome, payload)
+
+    def _run(self, lease: queue.Lease, state: RunState) -> tuple[str, Any]:
+        """Drive the runner; returns ``(outcome, payload)``."""
+        self.runner.stop.clear()
+        connection = self.runner.ensure()
+        connection.send(("run", lease.spec, self.settings.max_work_units))
+        started = time.monotonic()
+        stop_asked_at: float | None = None
+        why_stop = ""
+        while True:
+            try:
+                ready = connection.poll(0.05)
+                message = connection.recv() if ready else None
+            except (EOFError, OSError):
+                message = None
+                if self.runner.process is not None:
+                    self.runner.process.join(1)
+            if message is not None:
+                kind = message[0]
+                if kind == "progress":
+                    state.progress = message[1] / max(message[2], 1)
+                    continue
+                if kind == "done":
+                    return "done", (message[1], message[2])
+                if kind == "failed":
+                    return "failed", message[1]
+                if kind == "cancelled":
+                    return (why_stop or "cancelled"), None
+            if not self.runner.alive():
+                code = self.runner.exitcode()
+                self.runner.kill()
+                if why_stop:
+                    return why_stop, None
+                return "crashed", f"the run's process died (exit code {code})"
+            # Why to stop, in order of precedence.
+            if stop_asked_at is None:
+                if state.lease_lost:
+                    why_stop = "lost"
+                elif state.cancel_requested:
+                    why_stop = "cancelled"
+                elif (self.draining.is_set()
+                      and state.progress < self.settings.drain_finish_fraction):
+                    why_stop = "released"
+                if why_stop:
+                    self.runner.stop.set()
+                    stop_asked_at = time.monotonic()
+            elif time.monotonic() - stop_asked_at > STOP_GRACE_S:
+                self.runner.kill()
+                return why_stop, None
+            if time.monotonic() - started > self.settings.job_timeout_s:
+                self.runner.kill()
+                return "timeout", (f"the run exceeded the time limit of "
+                                   f"{self.settings.job_timeout_s:g} s (MOCAP_JOB_TIMEOUT_S)")
+
+    def _finish(self, lease: queue.Lease, state: RunState, outcome: str, payload: Any) -> None:
+        if state.lease_lost and outcome != "done":
+            outcome = "lost"
+        if outcome == "done":
+            summary, arrays = payload
+            if not queue.complete(self.db, lease, summary, arrays):
+                log.warning("job %d: lease lost; result discarded", lease.job_id)
+        elif outcome == "failed" or outcome == "timeout":
+            queue.fail(self.db, lease, str(payload))
+        elif outcome == "cancelled":
+            queue.mark_cancelled(self.db, lease)
+        elif outcome == "released":
+            queue.release(self.db, lease)
+        elif outcome == "crashed":
+            queue.retry_or_fail(self.db, lease, str(payload))
+        else:  # lost: another worker owns the job now; write nothing but the run's end
+            queue.end_run(self.db, lease, "lost")
+        log.info("job %d attempt %d: %s", lease.job_id, lease.attempt, outcome)
+
+    def _heartbeat(self, lease: queue.Lease, state: RunState) -> None:
+        """Write progress every ``progress_s``; renew the lease every ``heartbeat_s`` (unless
+        heartbeats are switched off); notice cancellation and a lost lease."""
+        settings = self.settings
+        next_renewal = time.monotonic() + settings.heartbeat_s
+        while not state.done.wait(settings.progress_s):
+            renew = settings.heartbeats_enabled and time.monotonic() >= next_renewal
+            try:
+                answer = queue.touch(self.heartbeat_db, lease, progress=state.progress,
+                                     lease_s=settings.lease_s if renew else None)
+            except sa.exc.SQLAlchemyError:
+                log.exception("job %d: heartbeat failed; retrying", lease.job_id)
+                continue
+            if renew:
+                next_renewal = time.monotonic() + settings.heartbeat_s
+            if answer is None:
+                state.lease_lost = True
+                return
+            if answer:
+                state.cancel_requested = True
