@@ -93,7 +93,8 @@ def run_particle_filter(
     ess = np.empty((frames, markers))
     resampled = np.zeros((frames, markers), dtype=bool)
     degenerate = np.zeros((frames, markers), dtype=bool)
-    columns = np.arange(markers)
+    flat_offset = np.arange(markers)
+    identity = np.arange(n)[:, None]
 
     states = model.sample_prior(problem.prior_mean_m, spec.prior_std_m, n, rng)
     log_weights = np.full((n, markers), -np.log(n))
@@ -102,21 +103,27 @@ def run_particle_filter(
             states = model.propagate(states, rng)
         positions = states[..., :2]
         log_lik = log_likelihood(k, positions)
-        finite = np.isfinite(log_lik).all(axis=0)
-        best = log_lik.max(axis=0, initial=-np.inf)
-        degenerate[k] = (best < LOG_UNDERFLOW) | ~finite
-        log_weights = np.where(finite, log_weights + log_lik, log_weights)
+        best = log_lik.max(axis=0)  # NaN or +-inf anywhere in a column shows here
+        finite = np.isfinite(best)
+        degenerate[k] = ~finite | (best < LOG_UNDERFLOW)
+        if finite.all():
+            log_weights += log_lik
+        else:
+            log_weights = np.where(finite, log_weights + log_lik, log_weights)
         log_weights, weights = normalise_log_weights(log_weights)
-        ess[k] = 1.0 / np.sum(weights * weights, axis=0)
+        ess[k] = 1.0 / np.einsum("nm,nm->m", weights, weights)
         estimates[k], covariances[k] = weighted_moments(positions, weights)
         hooks.observe(k, positions, weights)
 
         due = ess[k] < ess_fraction * n
         if due.any():
             ancestors = resample(weights, rng)
-            ancestors = np.where(due, ancestors, np.arange(n)[:, None])
-            states = states[ancestors, columns]
-            log_weights = np.where(due, -np.log(n), log_weights)
+            if not due.all():
+                ancestors = np.where(due, ancestors, identity)
+            # Row-major flat index of (ancestor, marker): one take instead of 2-D fancy indexing.
+            flat = (ancestors * markers + flat_offset).ravel()
+            states = states.reshape(n * markers, -1).take(flat, axis=0).reshape(states.shape)
+            log_weights[:, due] = -np.log(n)
             resampled[k] = due
         hooks.frame_done(k, frames)
     return FilterOutput(estimates, covariances, ess, resampled, degenerate)
