@@ -112,13 +112,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             problem = Problem.model_json_schema(ref_template="#/components/schemas/{model}")
             components.update(problem.pop("$defs", {}))
             components["Problem"] = problem
+            problem_content = {PROBLEM_MEDIA_TYPE: {
+                "schema": {"$ref": "#/components/schemas/Problem"}}}
             for path in schema.get("paths", {}).values():
                 for operation in path.values():
-                    operation.setdefault("responses", {}).setdefault("413", {
-                        "description": "Content Too Large",
-                        "content": {PROBLEM_MEDIA_TYPE: {
-                            "schema": {"$ref": "#/components/schemas/Problem"}}},
-                    })
+                    responses = operation.setdefault("responses", {})
+                    responses.setdefault("413", {"description": "Content Too Large",
+                                                 "content": problem_content})
+                    if "requestBody" in operation:
+                        responses.setdefault("400", {
+                            "description": "The body could not be read (not UTF-8 JSON).",
+                            "content": problem_content})
             app.openapi_schema = schema
         return app.openapi_schema
 
