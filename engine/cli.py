@@ -156,6 +156,29 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_compact_study(rows: list[dict[str, Any]], parameter: str) -> None:
+    flat = [
+        {
+            **r,
+            "min_p_percent": None
+            if r["min_p_within_100mm"] is None
+            else 100 * r["min_p_within_100mm"],
+        }
+        for r in rows
+    ]
+    print_table(
+        flat,
+        [
+            (parameter, parameter, 0),
+            ("average_mean_error_mm", "mean ERM mm", 1),
+            ("worst_mean_error_mm", "worst ERM mm", 1),
+            ("max_error_mm", "max error mm", 1),
+            ("min_p_percent", "min P(<=100mm) %", 1),
+            ("filter_runtime_s", "filter s", 3),
+        ],
+    )
+
+
 def _print_study(rows: list[dict[str, Any]], parameter: str) -> None:
     markers = len(rows[0]["markers"])
     flat = []
@@ -177,19 +200,21 @@ def _print_study(rows: list[dict[str, Any]], parameter: str) -> None:
 
 def _cmd_study(args: argparse.Namespace) -> int:
     study = STUDIES[args.name]
+    repeats = study.default_repeats if args.repeats is None else args.repeats
     print(
-        f"study {study.name}: {study.description}; {args.repeats} repeat(s), "
-        f"{args.particles} particles"
+        f"study {study.name}: {study.description}; {repeats} repeat(s), {args.particles} particles"
     )
     with progress_bar("runs", not args.quiet, unit="run") as update:
         rows = run_study(
             study,
-            repeats=args.repeats,
+            repeats=repeats,
             particles=args.particles,
             seed=args.seed or 0,
             progress=update,
         )
     _print_study(rows, study.parameter)
+    print()
+    _print_compact_study(rows, study.parameter)
     if args.json:
         Path(args.json).write_text(json.dumps({"study": study.name, "rows": rows}, indent=1))
     return 0
@@ -218,7 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     study_p = sub.add_parser("study", help="run one of the thesis' studies")
     study_p.add_argument("name", choices=sorted(STUDIES))
-    study_p.add_argument("--repeats", type=int, default=1)
+    study_p.add_argument("--repeats", type=int, help="default: 1 (beyond: 5)")
     study_p.add_argument("--particles", type=int, default=5000)
     study_p.add_argument("--seed", type=int, default=0)
     study_p.add_argument("--json", metavar="PATH")

@@ -29,6 +29,7 @@ class Study:
     parameter: str
     points: list[tuple[Any, Overrides]]
     description: str
+    default_repeats: int = 1
 
 
 def apply_overrides(base: dict[str, Any], overrides: Overrides) -> dict[str, Any]:
@@ -47,13 +48,14 @@ def apply_overrides(base: dict[str, Any], overrides: Overrides) -> dict[str, Any
 def run_study(
     study: Study,
     *,
-    repeats: int = 1,
+    repeats: int | None = None,
     particles: int = 5000,
     seed: int = 0,
     base: dict[str, Any] | None = None,
     progress: Progress | None = None,
 ) -> list[dict[str, Any]]:
     """Run every point ``repeats`` times; one row per point with means and stds across repeats."""
+    repeats = study.default_repeats if repeats is None else repeats
     if repeats < 1:
         raise ValueError("repeats: expected an integer >= 1")
     base = base or {"scene": {"preset": "seed-cube"}, "filter": {"particles": particles}}
@@ -87,10 +89,20 @@ def _aggregate(study: Study, value: Any, summaries: list[dict[str, Any]]) -> dic
             entry[key], entry[f"{key}_std"] = mean, std
         markers.append(entry)
     runtime, runtime_std = _mean_std([s["filter_runtime_s"] for s in summaries])
+    columns = value if isinstance(value, dict) else {study.parameter: value}
+    label = " ".join(str(v) for v in columns.values())
+    erms = [m["mean_error_mm"] for m in markers if m["mean_error_mm"] is not None]
+    probabilities = [m["p_within_100mm"] for m in markers if m["p_within_100mm"] is not None]
+    maxima = [m["max_error_mm"] for m in markers if m["max_error_mm"] is not None]
     return {
         "study": study.name,
-        study.parameter: value,
+        study.parameter: label,
+        **columns,
         "repeats": len(summaries),
+        "worst_mean_error_mm": max(erms, default=None),
+        "average_mean_error_mm": float(np.mean(erms)) if erms else None,
+        "min_p_within_100mm": min(probabilities, default=None),
+        "max_error_mm": max(maxima, default=None),
         "markers": markers,
         "hypothesis_holds": all(s["hypothesis_holds"] for s in summaries),
         "filter_runtime_s": runtime,
@@ -105,6 +117,30 @@ NOISE_LEVELS_RAD = {
     "pi/900": math.pi / 900,
 }
 PARTICLE_COUNTS = [100, 500, 1000, 5000, 10000, 50000]
+
+BEYOND_METHODS: dict[str, Overrides] = {
+    "bootstrap": {"filter.method": "bootstrap"},
+    "regularized": {"filter.method": "regularized"},
+    "bootstrap-cv": {"filter.method": "bootstrap", "filter.motion_model": "constant_velocity"},
+    "rigid": {"filter.method": "rigid"},
+}
+BEYOND_PRESETS = ["seed-cube", "corridor-5-cams", "corridor-6-cams", "corridor-7-cams"]
+
+
+def _beyond_points() -> list[tuple[Any, Overrides]]:
+    points: list[tuple[Any, Overrides]] = []
+    for preset in BEYOND_PRESETS:
+        for noise_label in ("pi/180", "pi/540"):
+            for method, overrides in BEYOND_METHODS.items():
+                scene = {"preset": preset, "noise_std_rad": NOISE_LEVELS_RAD[noise_label]}
+                points.append(
+                    (
+                        {"preset": preset, "noise_std_rad": noise_label, "method": method},
+                        {"scene": scene, **overrides},
+                    )
+                )
+    return points
+
 
 STUDIES: dict[str, Study] = {
     "noise": Study(
@@ -147,5 +183,13 @@ STUDIES: dict[str, Study] = {
             ]
         ],
         "5, 6, 7 cameras around the obstacles and the corridor (thesis table 5)",
+    ),
+    "beyond": Study(
+        "beyond",
+        "case",
+        _beyond_points(),
+        "the thesis' bootstrap against the regularised, constant-velocity and rigid-body "
+        "filters, on seed-cube and the corridors, at noise pi/180 and pi/540",
+        default_repeats=5,
     ),
 }

@@ -1,24 +1,33 @@
-"""Sequential importance sampling with resampling (the thesis' algorithms 8 and 9).
+"""Sequential importance sampling with resampling (the thesis' algorithms 8 and 9), and the
+regularised particle filter (Musso, Oudjane & Le Gland 2001).
 
 One independent filter per marker, all advanced together: states ``(N, M, D)``, log-weights
-``(N, M)``. Only the current frame's particles are kept.
+``(N, M)``. Only the current frame's particles are kept. ``MarkerClouds`` advances the filters
+of a set of markers one frame at a time, so that other filters (the rigid-body filter) can
+track some markers with it and the rest otherwise.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.likelihood import bearing_log_likelihood
-from engine.geometry import FloatArray
+from engine.geometry import BoolArray, FloatArray
 from engine.motion_models import MOTION_MODELS
 from engine.resampling import RESAMPLERS
 from engine.spec import FilterSpec
 
 LOG_UNDERFLOW = float(np.log(np.finfo(float).tiny))
 """Below this log-likelihood a weight underflows to zero in the linear domain."""
+
+LogLikelihood = Callable[[int, FloatArray], FloatArray]
+"""``log_likelihood(k, positions (N, M', 2)) -> (N, M')`` for the markers a cloud tracks."""
 
 
 def weighted_moments(positions_m: FloatArray, weights: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -48,18 +57,183 @@ def normalise_log_weights(log_weights: FloatArray) -> tuple[FloatArray, FloatArr
     return shifted - np.log(total), weights
 
 
-LogLikelihood = Callable[[int, FloatArray], FloatArray]
-
-
-def bearing_likelihood_of(problem: TrackingProblem) -> LogLikelihood:
-    """The bearing log-likelihood of frame k's measurements in ``problem``."""
+def bearing_likelihood_of(problem: TrackingProblem, markers: NDArray[np.intp]) -> LogLikelihood:
+    """The bearing log-likelihood of frame k's measurements of ``markers`` in ``problem``."""
 
     def log_likelihood(frame: int, positions_m: FloatArray) -> FloatArray:
         return bearing_log_likelihood(
-            positions_m, problem.bearings_rad[frame], problem.cameras_m, problem.noise_std_rad
+            positions_m,
+            problem.bearings_rad[frame, markers],
+            problem.cameras_m,
+            problem.noise_std_rad,
         )
 
     return log_likelihood
+
+
+def gather_rows(states: FloatArray, ancestors: NDArray[np.intp]) -> FloatArray:
+    """``states[ancestors[i, m], m]`` for ``(N, M, D)`` states: one flat take, no 2-D indexing."""
+    n, markers = ancestors.shape
+    flat = (ancestors * markers + np.arange(markers)).ravel()
+    return states.reshape(n * markers, -1).take(flat, axis=0).reshape(states.shape)
+
+
+def kernel_bandwidth(particles: int, dim: int) -> float:
+    """Optimal bandwidth of the Gaussian kernel, h = (4 / (N (d + 2)))^(1 / (d + 4))."""
+    return float((4.0 / (particles * (dim + 2))) ** (1.0 / (dim + 4)))
+
+
+def regularise(
+    resampled: FloatArray,
+    states: FloatArray,
+    weights: FloatArray,
+    columns: BoolArray,
+    scale: float,
+    rng: np.random.Generator,
+) -> FloatArray:
+    """Jitter the resampled columns by h A eps, eps ~ N(0, I), A A^T the weighted covariance of
+    the cloud (``states``, ``weights``) they were drawn from: a draw from its Gaussian-kernel
+    density estimate."""
+    n, _, d = states.shape
+    mean = np.einsum("nm,nmd->md", weights, states)
+    centred = states - mean
+    cov = np.einsum("nm,nmd,nme->mde", weights, centred, centred)
+    cov += 1e-12 * np.eye(d)  # a collapsed cloud has a singular covariance
+    factor = np.linalg.cholesky(cov)  # (M, D, D)
+    h = scale * kernel_bandwidth(n, d)
+    noise = rng.standard_normal(states.shape)
+    jitter = h * np.einsum("mde,nme->nmd", factor, noise)
+    return np.where(columns[None, :, None], resampled + jitter, resampled)
+
+
+@dataclass
+class OutputBuffers:
+    """Per-frame outputs for all M markers, filled column by column by the clouds."""
+
+    estimates_m: FloatArray
+    covariances_m2: FloatArray
+    ess: FloatArray
+    resampled: BoolArray
+    degenerate: BoolArray
+
+    @classmethod
+    def allocate(cls, frames: int, markers: int) -> OutputBuffers:
+        return cls(
+            estimates_m=np.empty((frames, markers, 2)),
+            covariances_m2=np.empty((frames, markers, 2, 2)),
+            ess=np.empty((frames, markers)),
+            resampled=np.zeros((frames, markers), dtype=bool),
+            degenerate=np.zeros((frames, markers), dtype=bool),
+        )
+
+    def output(self) -> FilterOutput:
+        return FilterOutput(
+            self.estimates_m, self.covariances_m2, self.ess, self.resampled, self.degenerate
+        )
+
+
+class Cloud(Protocol):
+    """A set of particle filters over ``markers``, advanced one frame at a time."""
+
+    markers: NDArray[np.intp]
+
+    def step(self, frame: int, out: OutputBuffers) -> tuple[FloatArray, FloatArray]:
+        """Advance to ``frame``, fill its outputs; return positions ``(N, M', 2)``, weights
+        ``(N, M')`` of its markers."""
+        ...
+
+
+class MarkerClouds:
+    """Independent SIS filters, one per marker of ``markers``.
+
+    At frame k: propagate x_k ~ p(x_k | x_{k-1}) (the prior at k = 0), then
+    log w_k = log w_{k-1} + log p(z_k | x_k), normalised by log-sum-exp; ESS = 1 / sum w^2;
+    resample a marker's filter when its ESS < ess_fraction * N (``inf``: every frame). A marker
+    whose every particle likelihood underflows is flagged degenerate; the log domain still
+    ranks its particles, so no weight becomes NaN. A non-finite likelihood skips the update.
+    With ``regularised``, resampled particles are jittered by the optimal Gaussian kernel.
+    """
+
+    def __init__(
+        self,
+        problem: TrackingProblem,
+        spec: FilterSpec,
+        rng: np.random.Generator,
+        ess_fraction: float,
+        markers: NDArray[np.intp] | None = None,
+        log_likelihood: LogLikelihood | None = None,
+        regularised: bool = False,
+    ) -> None:
+        self.markers = np.arange(problem.shape[1]) if markers is None else markers
+        self.n = spec.particles
+        self.spec, self.rng = spec, rng
+        self.ess_fraction, self.regularised = ess_fraction, regularised
+        self.model = MOTION_MODELS[spec.motion_model](spec, problem.frame_period_s)
+        self.resample = RESAMPLERS[spec.resampling]
+        self.log_likelihood = log_likelihood or bearing_likelihood_of(problem, self.markers)
+        self.states = self.model.sample_prior(
+            problem.prior_mean_m[self.markers], spec.prior_std_m, self.n, rng
+        )
+        self.log_weights = np.full((self.n, self.markers.size), -np.log(self.n))
+        self.identity = np.arange(self.n)[:, None]
+
+    def step(self, frame: int, out: OutputBuffers) -> tuple[FloatArray, FloatArray]:
+        cols = self.markers
+        if frame > 0:
+            self.states = self.model.propagate(self.states, self.rng)
+        positions = self.states[..., :2]
+        log_lik = self.log_likelihood(frame, positions)
+        best = log_lik.max(axis=0)  # NaN or +-inf anywhere in a column shows here
+        finite = np.isfinite(best)
+        out.degenerate[frame, cols] = ~finite | (best < LOG_UNDERFLOW)
+        if finite.all():
+            self.log_weights += log_lik
+        else:
+            self.log_weights = np.where(finite, self.log_weights + log_lik, self.log_weights)
+        self.log_weights, weights = normalise_log_weights(self.log_weights)
+        ess = 1.0 / np.einsum("nm,nm->m", weights, weights)
+        out.ess[frame, cols] = ess
+        out.estimates_m[frame, cols], out.covariances_m2[frame, cols] = weighted_moments(
+            positions, weights
+        )
+        # The posterior handed on is the weighted cloud before resampling.
+        snapshot = positions.copy(), weights
+
+        due = ess < self.ess_fraction * self.n
+        if due.any():
+            ancestors = self.resample(weights, self.rng)
+            if not due.all():
+                ancestors = np.where(due, ancestors, self.identity)
+            resampled = gather_rows(self.states, ancestors)
+            if self.regularised:
+                resampled = regularise(
+                    resampled, self.states, weights, due, self.spec.bandwidth_scale, self.rng
+                )
+            self.states = resampled
+            self.log_weights[:, due] = -np.log(self.n)
+            out.resampled[frame, cols] = due
+        return snapshot
+
+
+def run_clouds(
+    clouds: Sequence[Cloud], problem: TrackingProblem, hooks: FilterHooks
+) -> FilterOutput:
+    """Advance every cloud frame by frame; observers see all M markers' posteriors at once."""
+    frames, markers, _ = problem.shape
+    out = OutputBuffers.allocate(frames, markers)
+    single = len(clouds) == 1 and np.array_equal(clouds[0].markers, np.arange(markers))
+    for k in range(frames):
+        parts = [cloud.step(k, out) for cloud in clouds]
+        if single:
+            positions, weights = parts[0]
+        else:
+            n = parts[0][0].shape[0]
+            positions, weights = np.empty((n, markers, 2)), np.empty((n, markers))
+            for cloud, (p, w) in zip(clouds, parts, strict=True):
+                positions[:, cloud.markers], weights[:, cloud.markers] = p, w
+        hooks.observe(k, positions, weights)
+        hooks.frame_done(k, frames)
+    return out.output()
 
 
 def run_particle_filter(
@@ -69,64 +243,18 @@ def run_particle_filter(
     hooks: FilterHooks,
     ess_fraction: float,
     log_likelihood: LogLikelihood | None = None,
+    regularised: bool = False,
 ) -> FilterOutput:
-    """SIS that resamples a marker's filter when its ESS < ess_fraction * N.
+    """Per-marker SIS resampling when ESS < ess_fraction * N (see ``MarkerClouds``).
 
     ``log_likelihood(k, positions (N, M, 2)) -> (N, M)`` defaults to the bearing likelihood of
     ``problem``; passing another measurement model reuses the same filter (the tests do, with a
     linear-Gaussian one, against an exact Kalman filter).
-
-    At frame k: propagate x_k ~ p(x_k | x_{k-1}) (the prior at k = 0), then
-    log w_k = log w_{k-1} + log p(z_k | x_k), normalised by log-sum-exp; ESS = 1 / sum w^2.
-    ``ess_fraction`` > 1 resamples every frame (bootstrap SIR). A marker whose every particle
-    likelihood underflows is flagged degenerate; the log domain still ranks its particles, so
-    no weight becomes NaN. A non-finite likelihood skips the update (prediction only).
     """
-    frames, markers, _ = problem.shape
-    n = spec.particles
-    if log_likelihood is None:
-        log_likelihood = bearing_likelihood_of(problem)
-    model = MOTION_MODELS[spec.motion_model](spec, problem.frame_period_s)
-    resample = RESAMPLERS[spec.resampling]
-    estimates = np.empty((frames, markers, 2))
-    covariances = np.empty((frames, markers, 2, 2))
-    ess = np.empty((frames, markers))
-    resampled = np.zeros((frames, markers), dtype=bool)
-    degenerate = np.zeros((frames, markers), dtype=bool)
-    flat_offset = np.arange(markers)
-    identity = np.arange(n)[:, None]
-
-    states = model.sample_prior(problem.prior_mean_m, spec.prior_std_m, n, rng)
-    log_weights = np.full((n, markers), -np.log(n))
-    for k in range(frames):
-        if k > 0:
-            states = model.propagate(states, rng)
-        positions = states[..., :2]
-        log_lik = log_likelihood(k, positions)
-        best = log_lik.max(axis=0)  # NaN or +-inf anywhere in a column shows here
-        finite = np.isfinite(best)
-        degenerate[k] = ~finite | (best < LOG_UNDERFLOW)
-        if finite.all():
-            log_weights += log_lik
-        else:
-            log_weights = np.where(finite, log_weights + log_lik, log_weights)
-        log_weights, weights = normalise_log_weights(log_weights)
-        ess[k] = 1.0 / np.einsum("nm,nm->m", weights, weights)
-        estimates[k], covariances[k] = weighted_moments(positions, weights)
-        hooks.observe(k, positions, weights)
-
-        due = ess[k] < ess_fraction * n
-        if due.any():
-            ancestors = resample(weights, rng)
-            if not due.all():
-                ancestors = np.where(due, ancestors, identity)
-            # Row-major flat index of (ancestor, marker): one take instead of 2-D fancy indexing.
-            flat = (ancestors * markers + flat_offset).ravel()
-            states = states.reshape(n * markers, -1).take(flat, axis=0).reshape(states.shape)
-            log_weights[:, due] = -np.log(n)
-            resampled[k] = due
-        hooks.frame_done(k, frames)
-    return FilterOutput(estimates, covariances, ess, resampled, degenerate)
+    cloud = MarkerClouds(
+        problem, spec, rng, ess_fraction, log_likelihood=log_likelihood, regularised=regularised
+    )
+    return run_clouds([cloud], problem, hooks)
 
 
 def bootstrap(
@@ -141,3 +269,13 @@ def sis(
 ) -> FilterOutput:
     """SIS with adaptive resampling (algorithm 8): resample when ESS < ess_threshold * N."""
     return run_particle_filter(problem, spec, rng, hooks, ess_fraction=spec.ess_threshold)
+
+
+def regularized(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
+) -> FilterOutput:
+    """Regularised particle filter: bootstrap SIR whose resampled particles are drawn from
+    the Gaussian-kernel density estimate of the posterior instead of its atoms, with the
+    optimal bandwidth h (``kernel_bandwidth``) times ``bandwidth_scale``, shaped by the
+    weighted empirical covariance (Musso, Oudjane & Le Gland 2001)."""
+    return run_particle_filter(problem, spec, rng, hooks, ess_fraction=np.inf, regularised=True)

@@ -1,0 +1,164 @@
+"""Rigid-body particle filter: one particle cloud on the body's pose carries all its markers.
+
+Real tools fill an occluded marker from the other markers of its rigid segment; here every
+particle is a pose, pose = (c_x, c_y, theta, v_x, v_y, omega), under nearly-constant linear and
+angular velocity (piecewise-constant white accelerations a ~ N(0, sigma_a^2 I), alpha ~
+N(0, sigma_alpha^2), frame period dt):
+
+    c_k = c_{k-1} + dt v_{k-1} + dt^2/2 a,      v_k = v_{k-1} + dt a,
+    theta_k = theta_{k-1} + dt omega_{k-1} + dt^2/2 alpha,  omega_k = omega_{k-1} + dt alpha.
+
+Marker m sits at c + R(theta) (o_m + delta_m): the layout o_m is the prior's configuration
+(the frame-0 positions about their centroid, which defines theta = 0), delta_m an optional slow
+random walk of std ``layout_jitter_m`` per frame (markers slipping on skin). The likelihood
+multiplies over all rigid markers and the cameras that see them, so a marker no camera sees is
+still placed by the pose. Markers outside ``rigid_markers`` are tracked one by one by the
+per-marker filter (``MarkerClouds``) in the same frame loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from engine.errors import SpecError
+from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
+from engine.filters.likelihood import bearing_log_likelihood
+from engine.filters.particle import (
+    LOG_UNDERFLOW,
+    Cloud,
+    MarkerClouds,
+    OutputBuffers,
+    gather_rows,
+    normalise_log_weights,
+    run_clouds,
+    weighted_moments,
+)
+from engine.geometry import FloatArray
+from engine.resampling import RESAMPLERS
+from engine.spec import FilterSpec
+
+POSE_DIM = 6
+
+
+class PoseCloud:
+    """Pose particles ``(N, 6)`` and their layout jitter ``(N, M_r, 2)`` for the rigid markers."""
+
+    def __init__(
+        self,
+        problem: TrackingProblem,
+        spec: FilterSpec,
+        rng: np.random.Generator,
+        markers: NDArray[np.intp],
+    ) -> None:
+        self.markers, self.spec, self.rng = markers, spec, rng
+        self.n = spec.particles
+        self.dt = problem.frame_period_s
+        self.problem = problem
+        self.resample = RESAMPLERS[spec.resampling]
+        layout = problem.prior_mean_m[markers]
+        centre = layout.mean(axis=0)
+        self.offsets_m = layout - centre  # body frame = the frame-0 configuration
+        radius_m = float(np.sqrt(np.mean(np.sum(self.offsets_m**2, axis=1)))) or 1.0
+        std = np.array(
+            [
+                spec.prior_std_m,
+                spec.prior_std_m,
+                spec.prior_std_m / radius_m,
+                spec.prior_velocity_std_m_s,
+                spec.prior_velocity_std_m_s,
+                spec.prior_angular_velocity_std_rad_s,
+            ]
+        )
+        self.poses = np.concatenate([centre, [0.0, 0.0, 0.0, 0.0]]) + std * rng.standard_normal(
+            (self.n, POSE_DIM)
+        )
+        self.jitter = np.zeros((self.n, markers.size, 2)) if spec.layout_jitter_m > 0 else None
+        self.log_weights = np.full(self.n, -np.log(self.n))
+
+    def marker_positions(self) -> FloatArray:
+        """c + R(theta)(o + delta) for every particle: ``(N, M_r, 2)``."""
+        offsets = self.offsets_m if self.jitter is None else self.offsets_m + self.jitter
+        cos, sin = np.cos(self.poses[:, 2:3]), np.sin(self.poses[:, 2:3])
+        x = self.poses[:, 0:1] + cos * offsets[..., 0] - sin * offsets[..., 1]
+        y = self.poses[:, 1:2] + sin * offsets[..., 0] + cos * offsets[..., 1]
+        return np.stack([x, y], axis=-1)
+
+    def propagate(self) -> None:
+        dt, spec = self.dt, self.spec
+        accel = self.rng.standard_normal((self.n, 3))
+        accel[:, :2] *= spec.accel_noise_m_s2
+        accel[:, 2] *= spec.angular_accel_noise_rad_s2
+        self.poses[:, 0:3] += dt * self.poses[:, 3:6] + (dt * dt / 2) * accel
+        self.poses[:, 3:6] += dt * accel
+        if self.jitter is not None:
+            self.jitter += spec.layout_jitter_m * self.rng.standard_normal(self.jitter.shape)
+
+    def step(self, frame: int, out: OutputBuffers) -> tuple[FloatArray, FloatArray]:
+        cols = self.markers
+        if frame > 0:
+            self.propagate()
+        positions = self.marker_positions()
+        log_lik = bearing_log_likelihood(
+            positions,
+            self.problem.bearings_rad[frame, cols],
+            self.problem.cameras_m,
+            self.problem.noise_std_rad,
+        ).sum(axis=1)
+        best = log_lik.max()
+        finite = bool(np.isfinite(best))
+        out.degenerate[frame, cols] = (not finite) or best < LOG_UNDERFLOW
+        if finite:
+            self.log_weights = self.log_weights + log_lik
+        log_weights, weights = normalise_log_weights(self.log_weights[:, None])
+        self.log_weights = log_weights[:, 0]
+        ess = 1.0 / float(weights[:, 0] @ weights[:, 0])
+        out.ess[frame, cols] = ess
+        marker_weights = np.broadcast_to(weights, (self.n, cols.size))
+        out.estimates_m[frame, cols], out.covariances_m2[frame, cols] = weighted_moments(
+            positions, marker_weights
+        )
+        snapshot = positions, np.ascontiguousarray(marker_weights)
+
+        if ess < self.spec.ess_threshold * self.n:
+            ancestors = self.resample(weights, self.rng)[:, 0]
+            self.poses = self.poses[ancestors]
+            if self.jitter is not None:
+                self.jitter = gather_rows(
+                    self.jitter, np.broadcast_to(ancestors[:, None], self.jitter.shape[:2])
+                )
+            self.log_weights = np.full(self.n, -np.log(self.n))
+            out.resampled[frame, cols] = True
+        return snapshot
+
+
+def rigid_marker_indices(spec: FilterSpec, markers: int) -> NDArray[np.intp]:
+    """0-based indices of the rigid markers; validates ``rigid_markers``."""
+    if spec.rigid_markers is None:
+        return np.arange(markers)
+    chosen = sorted(set(spec.rigid_markers))
+    if chosen[-1] > markers:
+        raise SpecError(
+            "filter.rigid_markers",
+            f"marker {chosen[-1]} does not exist: the scene has {markers} markers",
+        )
+    if len(chosen) < 2:
+        raise SpecError("filter.rigid_markers", "a rigid body needs at least 2 markers")
+    return np.asarray(chosen, dtype=np.intp) - 1
+
+
+def rigid(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
+) -> FilterOutput:
+    """Rigid-body particle filter (pose under constant velocity) + per-marker filters for the
+    markers outside the body. The pose cloud resamples when ESS < ess_threshold * N."""
+    markers = problem.shape[1]
+    if markers < 2:
+        raise SpecError("filter.method", "the rigid filter needs a body of at least 2 markers")
+    body = rigid_marker_indices(spec, markers)
+    pose_rng, free_rng = rng.spawn(2)
+    clouds: list[Cloud] = [PoseCloud(problem, spec, pose_rng, body)]
+    free = np.setdiff1d(np.arange(markers), body)
+    if free.size:
+        clouds.append(MarkerClouds(problem, spec, free_rng, np.inf, markers=free))
+    return run_clouds(clouds, problem, hooks)
