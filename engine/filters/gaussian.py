@@ -1,0 +1,297 @@
+"""Shared machinery of the Gaussian (Kalman-family) filters on the MOCAP tracking problem.
+
+One filter per marker, all M markers advanced together as stacked arrays: means ``(M, D)``,
+covariances ``(M, D, D)``; the first two state components are the position in metres.
+
+Motion, linear-Gaussian::
+
+    x_k = F x_{k-1} + q_k,  q_k ~ N(0, Q)      =>   x̄ = F x,  P̄ = F P Fᵀ + Q.
+
+``linear_motion`` takes F, Q and the prior covariance P0 from the spec's motion model
+(``engine.motion_models``: ``transition()``, ``process_covariance()``,
+``prior_covariance(prior_std_m)``); a model that does not expose them falls back on
+``LINEAR_MOTIONS`` (the thesis' random walk: F = I_2, Q = sigma_w² I_2, P0 = prior_std_m² I_2).
+Frame 0 is not predicted: the prior N((prior_mean_m, 0...), P0) is updated with frame 0's
+measurements, exactly as the particle filters do.
+
+Measurement of the bearing-only scene: camera c at (x_c, y_c) measures
+h_c(x) = atan2(y - y_c, x - x_c) + v_c, v_c ~ N(0, sigma_c²); residuals are wrapped to (-pi, pi].
+The cameras that see a marker are updated *together* (one stacked update with the observed
+rows only). To keep markers vectorised when they are seen by different cameras, an unobserved
+camera's row is masked: its innovation and Jacobian / sigma-point residuals are 0 and its
+innovation variance is 1, which makes S block-diagonal and its gain column exactly 0, so the
+result equals the update with the observed rows alone.
+
+Posterior samples for observers: ``gaussian_samples`` fixed standard-normal draws eps
+``(S, M, 2)`` (drawn once from the filter's Generator) are mapped to x + L eps with L the
+Cholesky factor of the position covariance, all with weight 1/S; the reported ESS is S.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from engine.errors import SpecError
+from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
+from engine.geometry import BoolArray, FloatArray, wrap_angle
+from engine.motion_models import MOTION_MODELS
+from engine.spec import FilterSpec
+
+CAMERA_CLEARANCE_M = 1e-9
+"""A camera closer than this to the point a bearing is linearised at has no usable bearing."""
+
+SINGULAR_RCOND = 1e-12
+"""An innovation covariance whose correlation matrix has an eigenvalue below this is singular."""
+
+
+@dataclass(frozen=True)
+class LinearMotion:
+    """x_k = F x_{k-1} + N(0, Q); prior covariance P0 (all ``(D, D)``)."""
+
+    F: FloatArray
+    Q: FloatArray
+    P0: FloatArray
+
+    @property
+    def state_dim(self) -> int:
+        """D."""
+        return int(self.F.shape[0])
+
+    def prior(self, mean_m: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Stacked prior: means ``(M, D)`` (position from ``mean_m`` ``(M, 2)``, other components
+        0) and covariances ``(M, D, D)`` = P0."""
+        markers, d = mean_m.shape[0], self.state_dim
+        x = np.zeros((markers, d))
+        x[:, :2] = mean_m
+        P = np.broadcast_to(self.P0, (markers, d, d)).copy()
+        return x, P
+
+    def predict(self, x: FloatArray, P: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """x̄ = F x, P̄ = F P Fᵀ + Q for stacked ``(M, D)``, ``(M, D, D)``."""
+        x_pred = x @ self.F.T
+        P_pred = self.F @ P @ self.F.T + self.Q
+        return x_pred, P_pred
+
+
+def _random_walk(spec: FilterSpec, frame_period_s: float) -> LinearMotion:
+    return LinearMotion(F=np.eye(2), Q=spec.process_noise_m**2 * np.eye(2),
+                        P0=spec.prior_std_m**2 * np.eye(2))
+
+
+LINEAR_MOTIONS: dict[str, Callable[[FilterSpec, float], LinearMotion]] = {
+    "random_walk": _random_walk,
+}
+"""Fallback (F, Q, P0) by ``FilterSpec.motion_model`` name, for motion models that do not
+expose their matrices."""
+
+
+def linear_motion(spec: FilterSpec, frame_period_s: float) -> LinearMotion:
+    """The spec's motion model as matrices, or a SpecError if it has no linear-Gaussian form."""
+    factory = MOTION_MODELS.get(spec.motion_model)
+    model: Any = None if factory is None else factory(spec, frame_period_s)
+    if model is not None and all(
+        callable(getattr(model, name, None))
+        for name in ("transition", "process_covariance", "prior_covariance")
+    ):
+        return LinearMotion(
+            F=np.asarray(model.transition(), dtype=float),
+            Q=np.asarray(model.process_covariance(), dtype=float),
+            P0=np.asarray(model.prior_covariance(spec.prior_std_m), dtype=float),
+        )
+    fallback = LINEAR_MOTIONS.get(spec.motion_model)
+    if fallback is None:
+        raise SpecError(
+            "filter.motion_model",
+            f"motion model '{spec.motion_model}' has no linear-Gaussian form (F, Q) for method "
+            f"'{spec.method}'",
+        )
+    return fallback(spec, frame_period_s)
+
+
+def symmetrise(P: FloatArray) -> FloatArray:
+    """(P + Pᵀ) / 2 over the last two axes."""
+    return 0.5 * (P + np.swapaxes(P, -1, -2))
+
+
+def is_positive_definite(P: FloatArray) -> BoolArray:
+    """Whether each stacked symmetric matrix ``(..., D, D)`` is finite and positive definite."""
+    finite = np.asarray(np.isfinite(P).all(axis=(-2, -1)))
+    safe = np.where(finite[..., None, None], symmetrise(P), np.eye(P.shape[-1]))
+    return np.asarray(finite & (np.linalg.eigvalsh(safe)[..., 0] > 0.0))
+
+
+def safe_cholesky(P: FloatArray) -> tuple[FloatArray, BoolArray]:
+    """Lower Cholesky factors L (L Lᵀ = P) of stacked finite symmetric matrices, and which had
+    to be repaired: a matrix that is not positive definite is replaced by its eigen-decomposition
+    with eigenvalues raised to a floor (eps x the largest, at least the smallest normal float)."""
+    P = symmetrise(P)
+    try:
+        L = np.asarray(np.linalg.cholesky(P), dtype=float)
+        if np.isfinite(L).all():
+            return L, np.zeros(P.shape[:-2], dtype=bool)
+    except np.linalg.LinAlgError:
+        pass
+    values, vectors = np.linalg.eigh(P)
+    floor = np.maximum(np.finfo(float).eps * np.abs(values).max(axis=-1), np.finfo(float).tiny)
+    repaired = np.asarray(values[..., 0] <= floor)
+    values = np.maximum(values, floor[..., None])
+    fixed = np.einsum("...ij,...j,...kj->...ik", vectors, values, vectors)
+    L = np.asarray(np.linalg.cholesky(symmetrise(np.where(repaired[..., None, None], fixed, P))),
+                   dtype=float)
+    return L, repaired
+
+
+def kalman_gain(cross: FloatArray, S: FloatArray) -> tuple[FloatArray, BoolArray]:
+    """K = Pxz S⁻¹ for stacked cross-covariances ``(M, D, C)`` and innovation covariances
+    ``(M, C, C)``, and which S are singular (non-finite, or an eigenvalue of the correlation
+    matrix diag(S)^-1/2 S diag(S)^-1/2 below ``SINGULAR_RCOND``): their gain is 0."""
+    c = S.shape[-1]
+    diag = np.diagonal(S, axis1=-2, axis2=-1)
+    finite = np.isfinite(S).all(axis=(-2, -1)) & np.isfinite(cross).all(axis=(-2, -1))
+    ok = np.asarray(finite & (diag > 0.0).all(axis=-1))
+    scale = 1.0 / np.sqrt(np.where(ok[..., None], diag, 1.0))
+    corr = np.where(ok[..., None, None], S * scale[..., :, None] * scale[..., None, :], np.eye(c))
+    ok &= np.linalg.eigvalsh(symmetrise(corr))[..., 0] > SINGULAR_RCOND
+    S_safe = np.where(ok[..., None, None], S, np.eye(c))
+    cross_safe = np.where(ok[..., None, None], cross, 0.0)
+    K = np.swapaxes(np.linalg.solve(S_safe, np.swapaxes(cross_safe, -1, -2)), -1, -2)
+    return K, ~ok
+
+
+def accept_update(
+    x_pred: FloatArray, P_pred: FloatArray, x_new: FloatArray, P_new: FloatArray
+) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """Keep each marker's updated (x, P) when finite and positive definite; otherwise fall back
+    on its prediction. Returns (x, P, fell_back ``(M,)``)."""
+    P_new = symmetrise(P_new)
+    good = np.isfinite(x_new).all(axis=-1) & is_positive_definite(P_new)
+    x = np.where(good[:, None], x_new, x_pred)
+    P = np.where(good[:, None, None], P_new, P_pred)
+    return x, P, ~good
+
+
+def bearing_offsets(
+    positions_m: FloatArray, cameras_m: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """(dx, dy) = position - camera, each ``(..., M, C)``, for positions ``(..., M, 2)``."""
+    dx = positions_m[..., 0, None] - cameras_m[:, 0]
+    dy = positions_m[..., 1, None] - cameras_m[:, 1]
+    return dx, dy
+
+
+def camera_too_close(dx: FloatArray, dy: FloatArray) -> BoolArray:
+    """Whether the linearisation point sits on the camera (bearing undefined there)."""
+    return np.hypot(dx, dy) <= CAMERA_CLEARANCE_M
+
+
+def wrapped_residual(measured_rad: FloatArray, predicted_rad: FloatArray) -> FloatArray:
+    """wrap(z - h) in (-pi, pi]."""
+    return wrap_angle(measured_rad - predicted_rad)
+
+
+def masked_noise(noise_std_rad: FloatArray, used: BoolArray) -> FloatArray:
+    """Diagonal measurement covariance ``(M, C, C)``: sigma_c² where camera c is used, 1 where
+    masked (its row of H / of the residuals is 0, so the 1 only keeps S invertible)."""
+    variance = np.where(used, noise_std_rad**2, 1.0)
+    return variance[..., :, None] * np.eye(used.shape[-1])
+
+
+class GaussianTrack:
+    """Records a Gaussian filter's per-frame posteriors and hands samples of them to observers."""
+
+    def __init__(
+        self, problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator,
+        hooks: FilterHooks,
+    ) -> None:
+        frames, markers, _ = problem.shape
+        self.hooks = hooks
+        self.samples = spec.gaussian_samples
+        self.estimates = np.empty((frames, markers, 2))
+        self.covariances = np.empty((frames, markers, 2, 2))
+        self.degenerate = np.zeros((frames, markers), dtype=bool)
+        self._eps = rng.standard_normal((self.samples, markers, 2)) if hooks.observers else None
+        self._weights = np.full((self.samples, markers), 1.0 / self.samples)
+
+    def record(self, k: int, x: FloatArray, P: FloatArray, degenerate: BoolArray) -> None:
+        """Store frame k's posterior (position part of x ``(M, D)``, P ``(M, D, D)``), observe it,
+        and report the frame done."""
+        self.estimates[k] = x[:, :2]
+        self.covariances[k] = P[:, :2, :2]
+        self.degenerate[k] |= degenerate
+        if self._eps is not None:
+            L, repaired = safe_cholesky(P[:, :2, :2])
+            self.degenerate[k] |= repaired
+            positions = x[:, :2] + np.einsum("mij,smj->smi", L, self._eps)
+            self.hooks.observe(k, positions, self._weights)
+        self.hooks.frame_done(k, self.estimates.shape[0])
+
+    def output(self) -> FilterOutput:
+        """The FilterOutput: ESS = gaussian_samples, never resampled."""
+        shape = self.degenerate.shape
+        return FilterOutput(
+            estimates_m=self.estimates,
+            covariances_m2=self.covariances,
+            ess=np.full(shape, float(self.samples)),
+            resampled=np.zeros(shape, dtype=bool),
+            degenerate=self.degenerate,
+        )
+
+
+GaussianUpdate = Callable[[int, FloatArray, FloatArray], tuple[FloatArray, FloatArray, BoolArray]]
+"""``update(k, x̄ (M, D), P̄ (M, D, D)) -> (x, P, degenerate (M,))`` with frame k's data."""
+
+
+def run_gaussian_filter(
+    problem: TrackingProblem,
+    spec: FilterSpec,
+    rng: np.random.Generator,
+    hooks: FilterHooks,
+    update: GaussianUpdate,
+) -> FilterOutput:
+    """The frame loop shared by the Kalman family: predict (not at frame 0), update, record."""
+    motion = linear_motion(spec, problem.frame_period_s)
+    track = GaussianTrack(problem, spec, rng, hooks)
+    x, P = motion.prior(problem.prior_mean_m)
+    for k in range(problem.shape[0]):
+        if k > 0:
+            x, P = motion.predict(x, P)
+        x, P, degenerate = update(k, x, P)
+        track.record(k, x, P, degenerate)
+    return track.output()
+
+
+def bearing_update_inputs(
+    z_rad: FloatArray, positions_m: FloatArray, cameras_m: FloatArray
+) -> tuple[BoolArray, BoolArray, FloatArray, FloatArray]:
+    """For one frame's bearings ``(M, C)`` linearised at positions ``(M, 2)``: which cameras are
+    used (observed and not on top of the point), which were observed but too close,
+    and the offsets (dx, dy) ``(M, C)``."""
+    observed = ~np.isnan(z_rad)
+    dx, dy = bearing_offsets(positions_m, cameras_m)
+    close = camera_too_close(dx, dy) & observed
+    return observed & ~close, close, dx, dy
+
+
+def bearing_jacobian(dx: FloatArray, dy: FloatArray, used: BoolArray, state_dim: int) -> FloatArray:
+    """H ``(M, C, D)``: dh_c/dx = -dy / r², dh_c/dy = dx / r² (0 beyond the position and in
+    unused rows)."""
+    r2 = np.where(used, dx * dx + dy * dy, 1.0)
+    H = np.zeros((*dx.shape, state_dim))
+    H[..., 0] = np.where(used, -dy / r2, 0.0)
+    H[..., 1] = np.where(used, dx / r2, 0.0)
+    return H
+
+
+def masked_residual(z_rad: FloatArray, predicted_rad: FloatArray, used: BoolArray) -> FloatArray:
+    """wrap(z - h) where used, 0 elsewhere (``(M, C)``)."""
+    return np.where(used, wrapped_residual(np.where(used, z_rad, 0.0), predicted_rad), 0.0)
+
+
+def joseph(P_pred: FloatArray, K: FloatArray, H: FloatArray, R: FloatArray) -> FloatArray:
+    """Joseph-form posterior covariance (I - K H) P̄ (I - K H)ᵀ + K R Kᵀ, stacked."""
+    I_KH = np.eye(P_pred.shape[-1]) - K @ H
+    return I_KH @ P_pred @ np.swapaxes(I_KH, -1, -2) + K @ R @ np.swapaxes(K, -1, -2)

@@ -1,0 +1,121 @@
+"""Unscented Kalman filter (the thesis' algorithm 3) for bearing-only marker tracking.
+
+Scaled sigma points of van der Merwe (2004) for a state of dimension n, with
+lambda = alpha² (n + kappa) - n::
+
+    X_0 = x,  X_i = x + L_i,  X_{n+i} = x - L_i  (i = 1..n),  L_i the i-th column of
+    the lower Cholesky factor of (n + lambda) P
+    Wm_0 = lambda / (n + lambda),  Wc_0 = Wm_0 + 1 - alpha² + beta,
+    Wm_i = Wc_i = 1 / (2 (n + lambda))
+
+Defaults alpha = 1e-3, beta = 2, kappa = 0 (Wan & van der Merwe 2000). The motion is linear,
+so the prediction is the exact x̄ = F x, P̄ = F P Fᵀ + Q (which the unscented transform
+reproduces); the update draws sigma points from (x̄, P̄) and, per marker, stacks the cameras that
+see it::
+
+    Z_i = h(X_i),  z̄ = wrap(Z_0 + sum_i Wm_i wrap(Z_i - Z_0))      (angle mean, no ±pi jump)
+    S = sum_i Wc_i wrap(Z_i - z̄) wrap(Z_i - z̄)ᵀ + R,  Pxz = sum_i Wc_i (X_i - x̄) wrap(Z_i - z̄)ᵀ
+    K = Pxz S⁻¹,  x = x̄ + K wrap(z - z̄),  P = P̄ - K S Kᵀ
+
+Degenerate (flagged, never NaN): a camera on top of a sigma point is left out of the update; a
+covariance that needs repairing before its Cholesky factorisation; a singular S (zero gain);
+an update that is not finite or positive definite (the prediction is kept).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from engine.errors import SpecError
+from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
+from engine.filters.gaussian import (
+    accept_update,
+    bearing_offsets,
+    camera_too_close,
+    kalman_gain,
+    linear_motion,
+    masked_noise,
+    masked_residual,
+    run_gaussian_filter,
+    safe_cholesky,
+)
+from engine.geometry import BoolArray, FloatArray, wrap_angle
+from engine.spec import FilterSpec
+
+
+def merwe_weights(
+    n: int, alpha: float, beta: float, kappa: float
+) -> tuple[FloatArray, FloatArray, float]:
+    """Mean and covariance weights ``(2n + 1,)`` and lambda of the scaled sigma points."""
+    lam = alpha**2 * (n + kappa) - n
+    if not n + lam > 0:
+        raise SpecError(
+            "filter.ukf_kappa",
+            f"alpha^2 (D + kappa) = {n + lam:g} must be > 0 (D = {n} state dimensions)",
+        )
+    Wm = np.full(2 * n + 1, 0.5 / (n + lam))
+    Wc = Wm.copy()
+    Wm[0] = lam / (n + lam)
+    Wc[0] = lam / (n + lam) + (1.0 - alpha**2 + beta)
+    return Wm, Wc, lam
+
+
+def sigma_points(x: FloatArray, P: FloatArray, lam: float) -> tuple[FloatArray, BoolArray]:
+    """Sigma points ``(M, 2n + 1, n)`` of stacked means ``(M, n)`` and covariances
+    ``(M, n, n)``, and which covariances had to be repaired to be factorised."""
+    n = x.shape[-1]
+    L, repaired = safe_cholesky((n + lam) * P)
+    columns = np.swapaxes(L, -1, -2)  # (M, n, n): row i is the i-th column of L
+    centre = x[:, None, :]
+    return np.concatenate([centre, centre + columns, centre - columns], axis=1), repaired
+
+
+def angle_mean(Z_rad: FloatArray, Wm: FloatArray) -> FloatArray:
+    """Weighted mean of angles ``(M, 2n + 1, C)`` over the sigma-point axis, taken relative to
+    the central point so that values straddling ±pi average correctly: ``(M, C)``."""
+    ref = Z_rad[:, 0]
+    return wrap_angle(ref + np.einsum("i,mic->mc", Wm, wrap_angle(Z_rad - ref[:, None])))
+
+
+def unscented_bearing_update(
+    x_pred: FloatArray,
+    P_pred: FloatArray,
+    z_rad: FloatArray,
+    cameras_m: FloatArray,
+    noise_std_rad: FloatArray,
+    weights: tuple[FloatArray, FloatArray, float],
+) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """One frame's UKF update of every marker (x̄ ``(M, D)``, P̄ ``(M, D, D)``, bearings
+    ``(M, C)``). Returns (x, P, degenerate ``(M,)``)."""
+    Wm, Wc, lam = weights
+    X, repaired = sigma_points(x_pred, P_pred, lam)
+    dx, dy = bearing_offsets(X[..., :2], cameras_m)  # (M, 2n + 1, C)
+    observed = ~np.isnan(z_rad)
+    close = camera_too_close(dx, dy).any(axis=1) & observed
+    used = observed & ~close
+    Z = np.arctan2(dy, dx)
+    z_mean = angle_mean(Z, Wm)
+    dZ = np.where(used[:, None, :], wrap_angle(Z - z_mean[:, None, :]), 0.0)
+    S = np.einsum("i,mic,mie->mce", Wc, dZ, dZ) + masked_noise(noise_std_rad, used)
+    Pxz = np.einsum("i,mid,mic->mdc", Wc, X - x_pred[:, None, :], dZ)
+    K, singular = kalman_gain(Pxz, S)
+    x_new = x_pred + np.einsum("mdc,mc->md", K, masked_residual(z_rad, z_mean, used))
+    P_new = P_pred - K @ S @ np.swapaxes(K, -1, -2)
+    x, P, fell_back = accept_update(x_pred, P_pred, x_new, P_new)
+    return x, P, close.any(axis=-1) | repaired | singular | fell_back
+
+
+def ukf(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
+) -> FilterOutput:
+    """Unscented Kalman filter with scaled sigma points (``ukf_alpha``, ``ukf_beta``,
+    ``ukf_kappa``)."""
+    d = linear_motion(spec, problem.frame_period_s).state_dim
+    weights = merwe_weights(d, spec.ukf_alpha, spec.ukf_beta, spec.ukf_kappa)
+
+    def update(k: int, x: FloatArray, P: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
+        return unscented_bearing_update(
+            x, P, problem.bearings_rad[k], problem.cameras_m, problem.noise_std_rad, weights
+        )
+
+    return run_gaussian_filter(problem, spec, rng, hooks, update)

@@ -1,0 +1,65 @@
+"""The EKF / UKF / bootstrap comparison study on the MOCAP presets."""
+
+from __future__ import annotations
+
+import pytest
+
+from engine.comparison import COMPARE_METHODS, COMPARE_POINTS, COMPARE_PRESETS, compare_study
+
+
+def _small(**kwargs: object) -> list[dict[str, object]]:
+    return compare_study(repeats=2, particles=200, frames=25,
+                         presets=("seed-cube", "corridor-5-cams"), **kwargs)  # type: ignore[arg-type]
+
+
+def test_rows_per_preset_method_and_marker() -> None:
+    calls: list[tuple[int, int]] = []
+    table = _small(progress=lambda done, total: calls.append((done, total)))
+    assert len(table) == 2 * len(COMPARE_METHODS) * (8 + 1)
+    assert calls[-1] == (2 * len(COMPARE_METHODS) * 2, 2 * len(COMPARE_METHODS) * 2)
+    for row in table:
+        assert row["repeats"] == 2
+        assert 0 < row["mean_error_mm"] <= row["max_error_mm"]
+        assert 0 <= row["p_within_100mm"] <= 1 and row["mean_error_mm_std"] >= 0
+        assert row["filter_runtime_s"] > 0 and row["lost_frames"] >= 0
+        assert (row["particles"] == 200) == (row["method"] == "bootstrap")
+    overall = [r for r in table if r["marker"] == "all"]
+    assert {(r["preset"], r["method"]) for r in overall} == {
+        (p, m) for p in ("seed-cube", "corridor-5-cams") for m in COMPARE_METHODS
+    }
+    for r in overall:
+        markers = [x for x in table if x["preset"] == r["preset"] and x["method"] == r["method"]
+                   and x["marker"] != "all"]
+        assert r["mean_error_mm"] == pytest.approx(
+            sum(x["mean_error_mm"] for x in markers) / len(markers))
+
+
+def test_the_same_seeds_give_the_same_numbers() -> None:
+    first, second = _small(), _small()
+    for a, b in zip(first, second, strict=True):
+        for key in ("mean_error_mm", "p_within_100mm", "max_error_mm", "lost_frames"):
+            assert a[key] == b[key]
+
+
+def test_divergence_shows_in_the_numbers_not_as_an_exception() -> None:
+    """Started 3 m off with a confident prior, the EKF locks onto a wrong track: the study
+    reports large errors and lost frames instead of raising."""
+    table = compare_study(repeats=1, particles=200, frames=40, presets=("seed-cube",),
+                          methods=("ekf",),
+                          filter_overrides={"prior_offset_m": (3.0, -3.0), "prior_std_m": 0.01,
+                                            "process_noise_m": 0.01})
+    overall = next(r for r in table if r["marker"] == "all")
+    assert overall["mean_error_mm"] > 1000 and overall["lost_frames"] > 10
+    assert overall["p_within_100mm"] < 0.1
+
+
+def test_study_points_cover_presets_and_methods() -> None:
+    assert [v for v, _ in COMPARE_POINTS] == [
+        f"{p} {m}" for p in COMPARE_PRESETS for m in COMPARE_METHODS
+    ]
+    assert COMPARE_POINTS[0][1] == {"scene": {"preset": "seed-cube"}, "filter.method": "ekf"}
+
+
+def test_repeats_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="repeats"):
+        compare_study(repeats=0)
