@@ -221,6 +221,29 @@ class FilterSpec(_Spec):
     prior_mean_m: list[Point] | None = Field(
         None, description="Per-marker prior mean when no truth is known at frame 0."
     )
+    accel_noise_m_s2: PositiveFloat = Field(
+        150.0, description="Constant-velocity models: white-noise acceleration std."
+    )
+    prior_velocity_std_m_s: PositiveFloat = Field(
+        10.0, description="Constant-velocity models: prior std of each velocity component."
+    )
+    angular_accel_noise_rad_s2: PositiveFloat = Field(
+        20.0, description="Rigid filter: white-noise angular acceleration std of the body."
+    )
+    prior_angular_velocity_std_rad_s: PositiveFloat = Field(
+        2.0, description="Rigid filter: prior std of the body's angular velocity."
+    )
+    rigid_markers: list[Annotated[int, Field(ge=1)]] | None = Field(
+        None, description="Rigid filter: 1-based markers on the rigid body (default all); the "
+        "others are tracked one by one."
+    )
+    layout_jitter_m: float = Field(
+        0.0, ge=0, description="Rigid filter: per-frame random-walk std of each marker's "
+        "offset in the body frame (markers slipping on skin); 0 = exactly rigid."
+    )
+    bandwidth_scale: PositiveFloat = Field(
+        1.0, description="Regularised filter: multiplier of the optimal Gaussian-kernel bandwidth."
+    )
     ukf_alpha: PositiveFloat = Field(
         1e-3, le=1, description="UKF sigma-point spread alpha (dimensionless; Wan & van der "
         "Merwe's default 1e-3)."
