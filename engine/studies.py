@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from engine.comparison import COMPARE_POINTS
 from engine.run import run
 from engine.spec import RunSpec
 
@@ -191,5 +192,12 @@ STUDIES: dict[str, Study] = {
         "the thesis' bootstrap against the regularised, constant-velocity and rigid-body "
         "filters, on seed-cube and the corridors, at noise pi/180 and pi/540",
         default_repeats=5,
+    ),
+    "compare": Study(
+        "compare",
+        "run",
+        COMPARE_POINTS,
+        "EKF, UKF and bootstrap on seed-cube, corridor-5-cams and corridor-7-cams "
+        "(thesis 2.4.2; engine.comparison.compare_study adds lost and degenerate frames)",
     ),
 }

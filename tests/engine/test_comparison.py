@@ -63,3 +63,10 @@ def test_study_points_cover_presets_and_methods() -> None:
 def test_repeats_must_be_positive() -> None:
     with pytest.raises(ValueError, match="repeats"):
         compare_study(repeats=0)
+
+
+def test_registered_as_the_compare_study() -> None:
+    from engine.studies import STUDIES
+
+    assert STUDIES["compare"].points == COMPARE_POINTS
+    assert STUDIES["compare"].parameter == "run"
