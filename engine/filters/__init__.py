@@ -2,7 +2,7 @@
 
 from engine.filters.base import Filter, FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.extended import ekf, iekf
-from engine.filters.grid import grid
+from engine.filters.grid import grid_on_mocap
 from engine.filters.kalman import kf
 from engine.filters.particle import bootstrap, regularized, sis
 from engine.filters.rigid import rigid
@@ -17,7 +17,7 @@ FILTERS: dict[str, Filter] = {
     "ekf": ekf,
     "iekf": iekf,
     "ukf": ukf,
-    "grid": grid,
+    "grid": grid_on_mocap,
 }
 
 __all__ = ["FILTERS", "Filter", "FilterHooks", "FilterOutput", "TrackingProblem"]

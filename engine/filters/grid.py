@@ -42,6 +42,8 @@ from engine.spec import FilterSpec
 
 PRUNE = 1e-20
 BAND_SIGMAS = 8.0
+SCATTER_PROBLEMS = 8
+"""Up to this many problems, the prediction scatter-adds the banded kernel (no dense P)."""
 
 
 @dataclass(frozen=True)
@@ -83,19 +85,41 @@ def cell_probabilities(
     return first, np.maximum(mass, 0.0)
 
 
+def _padded_cells(
+    grid: Grid, means: FloatArray, std: float
+) -> tuple[NDArray[np.int64], FloatArray, int]:
+    """Cell indices ``(A, B)`` into the grid padded by B = 2L + 1 cells on both sides (so that
+    every index is valid; a mean far off the grid is clipped into the padding, where its mass is
+    dropped), the masses ``(A, B)``, and B."""
+    first, mass = cell_probabilities(grid, means, std)
+    band = mass.shape[1]
+    start = np.clip(first, -band, grid.centres.size) + band
+    return start[:, None] + np.arange(band), mass, band
+
+
 def transition_kernel(grid: Grid, means: FloatArray, std: float) -> FloatArray:
     """P ``(G, A)``: column j holds the cell probabilities of N(mean_j, std²) on the grid."""
     points = grid.centres.size
-    first, mass = cell_probabilities(grid, means, std)
-    band = mass.shape[1]
-    # Rows padded by a band on both sides so that every write lands inside; a mean far
-    # off the grid is clipped to the padding, where its mass is dropped.
-    start = np.clip(first, -band, points) + band
+    cells, mass, band = _padded_cells(grid, means, std)
     height = points + 2 * band
     flat = np.zeros(means.size * height)
-    index = (np.arange(means.size) * height + start)[:, None] + np.arange(band)
-    flat[index] = mass
+    flat[(np.arange(means.size) * height)[:, None] + cells] = mass
     return flat.reshape(means.size, height)[:, band : band + points].T
+
+
+def predict(grid: Grid, means: FloatArray, std: float, weights: FloatArray) -> FloatArray:
+    """sum_j P_ij w_jr ``(G, R)`` for sources with transition means ``(A,)`` and weights
+    ``(A, R)``: a scatter-add per problem for few problems, a matrix product for many."""
+    if weights.shape[1] > SCATTER_PROBLEMS:
+        return transition_kernel(grid, means, std) @ weights
+    points = grid.centres.size
+    cells, mass, band = _padded_cells(grid, means, std)
+    index = cells.ravel()
+    columns = [
+        np.bincount(index, (mass * w[:, None]).ravel(), minlength=points + 2 * band)
+        for w in weights.T
+    ]
+    return np.asarray(np.stack(columns, axis=1)[band : band + points], dtype=float)
 
 
 def _prior_weights(grid: Grid, model: ScalarModel, repeats: int) -> FloatArray:
@@ -117,8 +141,8 @@ def grid_filter(
     h = model.measurement(x)
     for k in range(1, steps + 1):
         active = np.flatnonzero((weights > PRUNE * weights.max(axis=0)).any(axis=1))
-        kernel = transition_kernel(grid, model.transition(x[active], k), model.process_std)
-        predicted = kernel @ weights[active]  # (G, R)
+        predicted = predict(grid, model.transition(x[active], k), model.process_std,
+                            weights[active])  # (G, R)
         innovation = (observations[:, k - 1] - h[:, None]) / model.noise_std
         with np.errstate(divide="ignore"):
             log_post = np.log(predicted) - 0.5 * innovation * innovation
@@ -135,7 +159,7 @@ def grid_filter(
     return ScalarEstimates(means, variances, degenerate)
 
 
-def grid(
+def grid_on_mocap(
     problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
 ) -> FilterOutput:
     """``method: grid`` on a MOCAP scene: rejected (the grid filter is one-dimensional)."""

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.special import ndtr
 
-from engine.filters.grid import Grid, grid_filter, transition_kernel
+from engine.filters.grid import SCATTER_PROBLEMS, Grid, grid_filter, transition_kernel
 from engine.filters.scalar import ScalarModel, scalar_bootstrap, scalar_ekf
 from engine.run import random_streams
 from engine.ungm import UNGM_PARAMS, UngmParams, simulate_ungm, ungm_model
@@ -124,3 +124,15 @@ def test_mass_leaving_the_grid_is_flagged_not_nan() -> None:
     assert np.isfinite(out.means).all() and np.isfinite(out.variances).all()
     assert out.degenerate[0].tolist() == [False, True, False, False]
     assert abs(out.means[0, 3] - 2.0) < 1.0
+
+
+def test_many_problems_at_once_equal_one_at_a_time() -> None:
+    """Beyond SCATTER_PROBLEMS problems the prediction is a dense matrix product instead."""
+    model = ungm_model(UNGM_PARAMS["classic"])
+    observations = _observations(model, range(SCATTER_PROBLEMS + 1), steps=20)
+    together = grid_filter(model, observations, points=500)
+    for r in (0, SCATTER_PROBLEMS):
+        alone = grid_filter(model, observations[r : r + 1], points=500)
+        # the pruned sets differ (a union over problems) by cells of relative weight < 1e-20
+        np.testing.assert_allclose(together.means[r], alone.means[0], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(together.variances[r], alone.variances[0], rtol=1e-10)
