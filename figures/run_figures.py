@@ -1,0 +1,196 @@
+"""Figures of one run: the scene, trajectories, error series, occlusion chronogram, ESS.
+
+Arrays follow ``engine.result.ARRAY_AXES`` (T frames, M markers, C cameras). Long runs are
+thinned for drawing only (at most ``MAX_POINTS`` frames per line).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from engine.scene import build_scene
+from engine.spec import RunSpec
+
+Arrays = dict[str, np.ndarray]
+MAX_POINTS = 2000
+REPORT_SIZE_IN = (8.0, 4.5)
+
+
+def _thin(frames: int) -> np.ndarray:
+    step = max(1, int(np.ceil(frames / MAX_POINTS)))
+    return np.arange(0, frames, step)
+
+
+def _colours(markers: int) -> list[Any]:
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab10" if markers <= 10 else "turbo"]
+    return [cmap(i % 10 if markers <= 10 else i / max(1, markers - 1)) for i in range(markers)]
+
+
+def scene_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Figure:
+    """Cameras, obstacles, true and estimated marker paths (the thesis' fig. 4.5 / 4.10)."""
+    scene = build_scene(spec.scene)
+    truth, estimates = arrays["truth_m"], arrays["estimates_m"]
+    keep = _thin(truth.shape[0])
+    figure = Figure(figsize=(7.5, 6.5))
+    ax = figure.subplots()
+    for start, end in scene.obstacles_m:
+        ax.plot(*np.stack([start, end]).T, color="black", linewidth=3, solid_capstyle="round")
+    ax.scatter(*scene.cameras_m.T, marker="s", s=60, color="tab:red", label="cameras", zorder=3)
+    for c, (x, y) in enumerate(scene.cameras_m, start=1):
+        ax.annotate(f"C{c}", (x, y), textcoords="offset points", xytext=(5, 5))
+    colours = _colours(truth.shape[1])
+    for m in range(truth.shape[1]):
+        ax.plot(
+            truth[keep, m, 0],
+            truth[keep, m, 1],
+            color=colours[m],
+            linewidth=1.2,
+            label="truth" if m == 0 else None,
+        )
+        ax.plot(
+            estimates[keep, m, 0],
+            estimates[keep, m, 1],
+            color=colours[m],
+            linewidth=0.8,
+            linestyle="--",
+            label="estimate" if m == 0 else None,
+        )
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(
+        f"Scene: {scene.cameras} cameras, {len(scene.obstacles_m)} obstacles, "
+        f"{summary.get('method', '')}"
+    )
+    ax.legend(loc="upper right", fontsize="small")
+    ax.grid(alpha=0.3)
+    return figure
+
+
+def trajectories_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Figure:
+    """x and y of every marker over frames, truth (solid) against estimate (dashed)."""
+    truth, estimates = arrays["truth_m"], arrays["estimates_m"]
+    keep = _thin(truth.shape[0])
+    figure = Figure(figsize=(REPORT_SIZE_IN[0], 6.0))
+    axes = figure.subplots(2, 1, sharex=True)
+    colours = _colours(truth.shape[1])
+    for i, (ax, name) in enumerate(zip(axes, ("x", "y"), strict=True)):
+        for m in range(truth.shape[1]):
+            ax.plot(
+                keep,
+                truth[keep, m, i],
+                color=colours[m],
+                linewidth=1.0,
+                label=f"M{m + 1}" if i == 0 and truth.shape[1] <= 12 else None,
+            )
+            ax.plot(keep, estimates[keep, m, i], color=colours[m], linewidth=0.8, linestyle="--")
+        ax.set_ylabel(f"{name} (m)")
+        ax.grid(alpha=0.3)
+    axes[1].set_xlabel("frame")
+    axes[0].set_title("Trajectories: truth (solid) and estimate (dashed)")
+    if truth.shape[1] <= 12:
+        axes[0].legend(ncol=min(8, truth.shape[1]), fontsize="small", loc="upper left")
+    return figure
+
+
+def errors_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Figure:
+    """Per-marker Euclidean error over frames with the first radius (the thesis' 4.21-4.30)."""
+    errors = arrays["errors_mm"]
+    keep = _thin(errors.shape[0])
+    radius = float(summary.get("radii_mm", [100.0])[0])
+    figure = Figure(figsize=REPORT_SIZE_IN)
+    ax = figure.subplots()
+    colours = _colours(errors.shape[1])
+    for m in range(errors.shape[1]):
+        ax.plot(
+            keep,
+            errors[keep, m],
+            color=colours[m],
+            linewidth=0.9,
+            label=f"M{m + 1}" if errors.shape[1] <= 12 else None,
+        )
+    ax.axhline(radius, color="black", linestyle=":", label=f"{radius:g} mm")
+    ax.set_xlabel("frame")
+    ax.set_ylabel("error (mm)")
+    ax.set_title("Estimation error per marker")
+    ax.legend(ncol=5, fontsize="small")
+    ax.grid(alpha=0.3)
+    return figure
+
+
+def chronogram_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Figure:
+    """Markers x frames, colour = cameras not seeing the marker; frames breaking the
+    2-camera hypothesis marked on top (the thesis' 4.7, 4.29)."""
+    not_seeing = arrays["cameras_not_seeing"].astype(float)
+    cameras = arrays["visible"].shape[2]
+    figure = Figure(figsize=REPORT_SIZE_IN)
+    ax = figure.subplots()
+    image = ax.imshow(
+        not_seeing.T,
+        aspect="auto",
+        interpolation="nearest",
+        cmap="magma_r",
+        vmin=0,
+        vmax=cameras,
+        origin="lower",
+        extent=(-0.5, not_seeing.shape[0] - 0.5, 0.5, not_seeing.shape[1] + 0.5),
+    )
+    broken = summary.get("hypothesis_violations", [])
+    if broken:
+        ax.scatter(
+            broken,
+            np.full(len(broken), not_seeing.shape[1] + 0.5),
+            marker="v",
+            color="tab:red",
+            s=12,
+            clip_on=False,
+            label="< 2 cameras see a marker",
+        )
+        ax.legend(loc="upper right", fontsize="small")
+    colorbar = figure.colorbar(image, ax=ax)
+    colorbar.set_label("cameras not seeing the marker")
+    ax.set_xlabel("frame")
+    ax.set_ylabel("marker")
+    ax.set_title("Occlusion chronogram", pad=14)
+    return figure
+
+
+def ess_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Figure:
+    """Effective sample size per marker over frames."""
+    ess = arrays["ess"]
+    keep = _thin(ess.shape[0])
+    figure = Figure(figsize=REPORT_SIZE_IN)
+    ax = figure.subplots()
+    colours = _colours(ess.shape[1])
+    for m in range(ess.shape[1]):
+        ax.plot(
+            keep,
+            ess[keep, m],
+            color=colours[m],
+            linewidth=0.9,
+            label=f"M{m + 1}" if ess.shape[1] <= 12 else None,
+        )
+    ax.set_yscale("log")
+    ax.set_xlabel("frame")
+    ax.set_ylabel("effective sample size")
+    ax.set_title(f"ESS ({summary.get('particles', '?')} particles)")
+    ax.legend(ncol=5, fontsize="small")
+    ax.grid(alpha=0.3, which="both")
+    return figure
+
+
+RunFigure = Callable[[RunSpec, Arrays, dict[str, Any]], Figure]
+
+RUN_FIGURES: dict[str, RunFigure] = {
+    "scene": scene_figure,
+    "trajectories": trajectories_figure,
+    "errors": errors_figure,
+    "chronogram": chronogram_figure,
+    "ess": ess_figure,
+}
