@@ -15,7 +15,7 @@ from engine import RunSpec, SpecError
 from engine.run import check_budget, work_units
 from store import batches, queue
 from store.db import Database
-from store.models import TERMINAL_STATUSES, Batch, Job
+from store.models import BATCHES, JOBS, TERMINAL_STATUSES
 from store.results import load_summaries
 from store.settings import Settings
 
@@ -60,7 +60,7 @@ def submit_job(
     )
     try:
         return queue.submit(db, new, max_attempts=settings.max_attempts)
-    except queue.IdempotencyConflict as conflict:
+    except queue.IdempotencyConflictError as conflict:
         raise ProblemError(409, str(conflict), type_="/problems/idempotency-key-reused",
                            title="Idempotency-Key reused") from None
 
@@ -77,13 +77,13 @@ def _summary_fields(job: Any) -> dict[str, Any]:
     }
 
 
-SUMMARY_COLUMNS = [c for c in Job.__table__.columns if c.name != "spec"]  # type: ignore[attr-defined]
+SUMMARY_COLUMNS = [c for c in JOBS.c if c.name != "spec"]
 
 
 def get_job(db: Database, job_id: int) -> JobOut:
     """A job, or 404."""
     with db.reading() as connection:
-        job = connection.execute(sa.select(Job).where(Job.id == job_id)).first()  # type: ignore[arg-type]
+        job = connection.execute(sa.select(JOBS).where(JOBS.c.id == job_id)).first()
     if job is None:
         raise ProblemError(404, f"no job {job_id}", type_="/problems/not-found")
     return JobOut(**_summary_fields(job), spec=job.spec)
@@ -93,7 +93,7 @@ def job_status(db: Database, job_id: int) -> str:
     """A job's status, or 404."""
     with db.reading() as connection:
         status = connection.execute(
-            sa.select(Job.status).where(Job.id == job_id)  # type: ignore[arg-type]
+            sa.select(JOBS.c.status).where(JOBS.c.id == job_id)
         ).scalar_one_or_none()
     if status is None:
         raise ProblemError(404, f"no job {job_id}", type_="/problems/not-found")
@@ -113,13 +113,13 @@ def list_jobs(
     db: Database, status: str | None, batch: int | None, limit: int, cursor: int | None
 ) -> tuple[list[JobSummary], str | None]:
     """Newest first; ``cursor`` is the last id of the previous page."""
-    query = sa.select(*SUMMARY_COLUMNS).order_by(Job.id.desc()).limit(limit + 1)  # type: ignore[union-attr]
+    query = sa.select(*SUMMARY_COLUMNS).order_by(JOBS.c.id.desc()).limit(limit + 1)
     if status is not None:
-        query = query.where(Job.status == status)
+        query = query.where(JOBS.c.status == status)
     if batch is not None:
-        query = query.where(Job.batch_id == batch)
+        query = query.where(JOBS.c.batch_id == batch)
     if cursor is not None:
-        query = query.where(Job.id < cursor)  # type: ignore[operator]
+        query = query.where(JOBS.c.id < cursor)
     with db.reading() as connection:
         rows = connection.execute(query).all()
     items = [JobSummary(**_summary_fields(r)) for r in rows[:limit]]
@@ -156,9 +156,9 @@ def create_batch(db: Database, settings: Settings, body: BatchBody) -> tuple[int
     at = queue.now()
     with db.writing() as connection:
         batch_id = int(connection.execute(
-            sa.insert(Batch).values(name=body.name, base=base, sweep=body.sweep,
+            sa.insert(BATCHES).values(name=body.name, base=base, sweep=body.sweep,
                                     repeats=body.repeats, job_count=count, created_at=at)
-            .returning(Batch.id)  # type: ignore[arg-type]
+            .returning(BATCHES.c.id)
         ).scalar_one())
         queue.submit_many(connection, [
             queue.NewJob(spec=spec, work_units=units, name=name, batch_id=batch_id,
@@ -190,23 +190,26 @@ def _validate_point(
         raise
 
 
-def batch_state(db: Database, batch_id: int) -> tuple[Batch, dict[str, int], list[dict[str, Any]] | None]:
+def batch_state(
+    db: Database, batch_id: int
+) -> tuple[Any, dict[str, int], list[dict[str, Any]] | None]:
     """A batch, its job counts by status, and (once all its jobs are finished) its table."""
     with db.reading() as connection:
-        batch = connection.execute(sa.select(Batch).where(Batch.id == batch_id)).first()  # type: ignore[arg-type]
+        batch = connection.execute(sa.select(BATCHES).where(BATCHES.c.id == batch_id)).first()
         if batch is None:
             raise ProblemError(404, f"no batch {batch_id}", type_="/problems/not-found")
         counted = connection.execute(
-            sa.select(Job.status, sa.func.count()).where(Job.batch_id == batch_id)
-            .group_by(Job.status)
+            sa.select(JOBS.c.status, sa.func.count()).where(JOBS.c.batch_id == batch_id)
+            .group_by(JOBS.c.status)
         ).all()
         counts = {str(status): int(n) for status, n in counted}
-        table = None
-        if sum(n for s, n in counts.items() if s in TERMINAL_STATUSES) == batch.job_count:
-            jobs = connection.execute(
-                sa.select(Job.id, Job.sweep_point, Job.status).where(Job.batch_id == batch_id)
-            ).all()
-    if sum(n for s, n in counts.items() if s in TERMINAL_STATUSES) == batch.job_count:
+        finished = sum(n for s, n in counts.items() if s in TERMINAL_STATUSES) == batch.job_count
+        jobs = connection.execute(
+            sa.select(JOBS.c.id, JOBS.c.sweep_point, JOBS.c.status)
+            .where(JOBS.c.batch_id == batch_id)
+        ).all() if finished else []
+    table = None
+    if finished:  # finished jobs never change: their results can be read apart
         summaries = load_summaries(db, [j[0] for j in jobs if j[2] == "succeeded"])
         table = batches.aggregate(
             batches.sweep_points(batch.sweep),

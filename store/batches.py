@@ -5,7 +5,7 @@ from __future__ import annotations
 import copy
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,14 +33,16 @@ def set_path(body: dict[str, Any], path: str, value: Any) -> None:
     target[keys[-1]] = value
 
 
-def sweep_points(sweep: dict[str, Sequence[Any]]) -> list[dict[str, Any]]:
+def sweep_points(sweep: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
     """The cartesian product of the sweep's values, in key order (one dict per point)."""
     keys = list(sweep)
     return [dict(zip(keys, values, strict=True))
             for values in itertools.product(*(sweep[k] for k in keys))]
 
 
-def expand(base: dict[str, Any], sweep: dict[str, Sequence[Any]], repeats: int) -> list[SweepJob]:
+def expand(
+    base: dict[str, Any], sweep: Mapping[str, Sequence[Any]], repeats: int
+) -> list[SweepJob]:
     """Every job of the batch. Repeat ``r`` uses seed ``base.seed + r``: distinct seeds across
     repeats, the same seeds at every sweep point (common random numbers across the sweep)."""
     base_seed = base.get("seed", 0)
@@ -85,8 +87,8 @@ def aggregate(
             [s.get("runtime_s") for s in summaries])
         markers: list[dict[str, Any]] = []
         if summaries:
-            fields = ["mean_error_mm"] + sorted(
-                k for k in summaries[0]["markers"][0] if k.startswith("p_within_"))
+            fields = ["mean_error_mm", *sorted(
+                k for k in summaries[0]["markers"][0] if k.startswith("p_within_"))]
             for m, first in enumerate(summaries[0]["markers"]):
                 entry: dict[str, Any] = {"marker": first["marker"]}
                 for name in fields:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sqlalchemy as sa
 
 from store.db import Database
-from store.models import Job, Worker
+from store.models import JOBS, WORKERS
 from store.queue import now
 
 
@@ -14,14 +14,14 @@ def check(db: Database) -> tuple[int, int, int] | None:
     unreachable."""
     try:
         with db.reading() as connection:
-            counts = dict(connection.execute(
-                sa.select(Job.status, sa.func.count())
-                .where(Job.status.in_(("queued", "running")))  # type: ignore[attr-defined]
-                .group_by(Job.status)
-            ).all())
+            counts: dict[str, int] = dict(connection.execute(
+                sa.select(JOBS.c.status, sa.func.count())
+                .where(JOBS.c.status.in_(("queued", "running")))
+                .group_by(JOBS.c.status)
+            ).tuples().all())
             workers = connection.execute(
-                sa.select(sa.func.count()).select_from(Worker)
-                .where(Worker.seen_at > now() - 60)  # type: ignore[arg-type]
+                sa.select(sa.func.count()).select_from(WORKERS)
+                .where(WORKERS.c.seen_at > now() - 60)
             ).scalar_one()
     except sa.exc.SQLAlchemyError:
         return None

@@ -115,3 +115,12 @@ class Worker(SQLModel, table=True):
     pid: int
     started_at: float
     seen_at: float = Field(index=True)
+
+
+# Typed handles on the tables, for SQLAlchemy Core statements (``JOBS.c.status == ...``).
+JOBS: sa.Table = Job.__table__  # type: ignore[attr-defined]
+RUNS: sa.Table = JobRun.__table__  # type: ignore[attr-defined]
+RESULTS: sa.Table = Result.__table__  # type: ignore[attr-defined]
+ARRAYS: sa.Table = ResultArray.__table__  # type: ignore[attr-defined]
+BATCHES: sa.Table = Batch.__table__  # type: ignore[attr-defined]
+WORKERS: sa.Table = Worker.__table__  # type: ignore[attr-defined]

@@ -5,7 +5,8 @@ Guarantees (and how):
 - A job is claimed by one statement: ``UPDATE jobs ... WHERE id = (SELECT id ... LIMIT 1
   [FOR UPDATE SKIP LOCKED]) RETURNING``, in ``BEGIN IMMEDIATE`` on SQLite. Never
   "read a queued job, then set it running", which double-claims under concurrency.
-- A claim is a lease: ``lease_owner`` + ``claims`` (the claim counter) identify it, ``lease_expires_at`` bounds
+- A claim is a lease: ``lease_owner`` + ``claims`` (the claim counter) identify it,
+  ``lease_expires_at`` bounds
   it; the worker renews it by heartbeat. Every later write of the run (progress, completion,
   failure, release) is guarded by ``id``, ``lease_owner``, ``claims`` and ``status='running'``,
   so a run whose lease was taken over can write nothing.
@@ -28,7 +29,7 @@ import sqlalchemy as sa
 from sqlalchemy.engine import Connection
 
 from store.db import Database
-from store.models import Job, JobRun, Result, ResultArray, Worker
+from store.models import ARRAYS, JOBS, RESULTS, RUNS, WORKERS
 
 
 def now() -> float:
@@ -36,7 +37,7 @@ def now() -> float:
     return time.time()
 
 
-class IdempotencyConflict(Exception):
+class IdempotencyConflictError(Exception):
     """The Idempotency-Key was already used with a different body."""
 
     def __init__(self, job_id: int) -> None:
@@ -89,7 +90,7 @@ def submit(db: Database, job: NewJob, *, max_attempts: int) -> tuple[int, bool]:
     try:
         with db.writing() as connection:
             job_id = connection.execute(
-                sa.insert(Job).values(**_job_values(job, max_attempts, now())).returning(Job.id)
+                sa.insert(JOBS).values(**_job_values(job, max_attempts, now())).returning(JOBS.c.id)
             ).scalar_one()
     except sa.exc.IntegrityError:
         if job.idempotency_key is None:
@@ -104,7 +105,7 @@ def submit(db: Database, job: NewJob, *, max_attempts: int) -> tuple[int, bool]:
 def _by_idempotency_key(db: Database, key: str) -> tuple[int, str | None] | None:
     with db.reading() as connection:
         row = connection.execute(
-            sa.select(Job.id, Job.body_sha256).where(Job.idempotency_key == key)
+            sa.select(JOBS.c.id, JOBS.c.body_sha256).where(JOBS.c.idempotency_key == key)
         ).first()
     return None if row is None else (int(row[0]), row[1])
 
@@ -112,14 +113,14 @@ def _by_idempotency_key(db: Database, key: str) -> tuple[int, str | None] | None
 def _replay(existing: tuple[int, str | None], job: NewJob) -> tuple[int, bool]:
     job_id, sha = existing
     if sha != job.body_sha256:
-        raise IdempotencyConflict(job_id)
+        raise IdempotencyConflictError(job_id)
     return job_id, False
 
 
 def submit_many(connection: Connection, jobs: Sequence[NewJob], *, max_attempts: int) -> None:
     """Insert queued jobs inside the caller's write transaction (a batch)."""
     at = now()
-    connection.execute(sa.insert(Job), [_job_values(job, max_attempts, at) for job in jobs])
+    connection.execute(sa.insert(JOBS), [_job_values(job, max_attempts, at) for job in jobs])
 
 
 def cancel(db: Database, job_id: int) -> str | None:
@@ -128,17 +129,17 @@ def cancel(db: Database, job_id: int) -> str | None:
     at = now()
     with db.writing() as connection:
         status = connection.execute(
-            sa.update(Job).where(Job.id == job_id, Job.status == "queued")
+            sa.update(JOBS).where(JOBS.c.id == job_id, JOBS.c.status == "queued")
             .values(status="cancelled", cancel_requested=True, finished_at=at, updated_at=at)
-            .returning(Job.status)
+            .returning(JOBS.c.status)
         ).scalar_one_or_none()
         if status is not None:
             return str(status)
         connection.execute(
-            sa.update(Job).where(Job.id == job_id, Job.status == "running")
+            sa.update(JOBS).where(JOBS.c.id == job_id, JOBS.c.status == "running")
             .values(cancel_requested=True, updated_at=at)
         )
-        current = connection.execute(sa.select(Job.status).where(Job.id == job_id)).scalar()
+        current = connection.execute(sa.select(JOBS.c.status).where(JOBS.c.id == job_id)).scalar()
     return None if current is None else str(current)
 
 
@@ -146,28 +147,28 @@ def requeue_expired(db: Database) -> int:
     """Put running jobs whose lease expired back in the queue; fail those out of attempts;
     cancel those whose cancellation was asked. Returns how many jobs were touched."""
     at = now()
-    expired = sa.and_(Job.status == "running", Job.lease_expires_at < at)
+    expired = sa.and_(JOBS.c.status == "running", JOBS.c.lease_expires_at < at)
     cleared = {"lease_owner": None, "lease_expires_at": None, "updated_at": at}
     touched: list[tuple[int, int]] = []
     with db.writing() as connection:
         for where, values in (
-            (Job.cancel_requested, {"status": "cancelled", "finished_at": at}),
-            (Job.attempts >= Job.max_attempts, {
+            (JOBS.c.cancel_requested, {"status": "cancelled", "finished_at": at}),
+            (JOBS.c.attempts >= JOBS.c.max_attempts, {
                 "status": "failed", "finished_at": at,
                 "error": "the job's worker was lost (lease expired) on every attempt",
             }),
             (sa.true(), {"status": "queued", "progress": 0.0}),
         ):
             rows = connection.execute(
-                sa.update(Job).where(expired, where).values(**values, **cleared)
-                .returning(Job.id, Job.claims)
+                sa.update(JOBS).where(expired, where).values(**values, **cleared)
+                .returning(JOBS.c.id, JOBS.c.claims)
             ).all()
             touched.extend((int(r[0]), int(r[1])) for r in rows)
         for job_id, claim_number in touched:
             connection.execute(
-                sa.update(JobRun)
-                .where(JobRun.job_id == job_id, JobRun.claim == claim_number,
-                       JobRun.outcome.is_(None))  # type: ignore[union-attr]
+                sa.update(RUNS)
+                .where(RUNS.c.job_id == job_id, RUNS.c.claim == claim_number,
+                       RUNS.c.outcome.is_(None))
                 .values(outcome="lost")
             )
     return len(touched)
@@ -177,22 +178,22 @@ def claim(db: Database, worker_id: str, lease_s: float) -> Lease | None:
     """Atomically take the oldest queued job, with a lease, and record the run."""
     at = now()
     oldest = (
-        sa.select(Job.id).where(Job.status == "queued").order_by(Job.id).limit(1)
+        sa.select(JOBS.c.id).where(JOBS.c.status == "queued").order_by(JOBS.c.id).limit(1)
         .with_for_update(skip_locked=True).scalar_subquery()
     )
     with db.writing() as connection:
         row = connection.execute(
-            sa.update(Job).where(Job.id == oldest, Job.status == "queued")
-            .values(status="running", attempts=Job.attempts + 1, claims=Job.claims + 1,
+            sa.update(JOBS).where(JOBS.c.id == oldest, JOBS.c.status == "queued")
+            .values(status="running", attempts=JOBS.c.attempts + 1, claims=JOBS.c.claims + 1,
                     lease_owner=worker_id,
                     lease_expires_at=at + lease_s, progress=0.0, updated_at=at,
-                    started_at=sa.func.coalesce(Job.started_at, at))
-            .returning(Job.id, Job.claims, Job.attempts, Job.spec)
+                    started_at=sa.func.coalesce(JOBS.c.started_at, at))
+            .returning(JOBS.c.id, JOBS.c.claims, JOBS.c.attempts, JOBS.c.spec)
         ).first()
         if row is None:
             return None
         lease = Lease(int(row[0]), int(row[1]), int(row[2]), worker_id, dict(row[3]))
-        connection.execute(sa.insert(JobRun).values(
+        connection.execute(sa.insert(RUNS).values(
             job_id=lease.job_id, claim=lease.claim, attempt=lease.attempt, worker_id=worker_id,
             started_at=at, heartbeat_at=at,
         ))
@@ -200,15 +201,17 @@ def claim(db: Database, worker_id: str, lease_s: float) -> Lease | None:
 
 
 def _held(lease: Lease) -> sa.ColumnElement[bool]:
-    return sa.and_(Job.id == lease.job_id, Job.lease_owner == lease.worker_id,
-                   Job.claims == lease.claim, Job.status == "running")
+    return sa.and_(JOBS.c.id == lease.job_id, JOBS.c.lease_owner == lease.worker_id,
+                   JOBS.c.claims == lease.claim, JOBS.c.status == "running")
 
 
 def _run_of(lease: Lease) -> sa.ColumnElement[bool]:
-    return sa.and_(JobRun.job_id == lease.job_id, JobRun.claim == lease.claim)
+    return sa.and_(RUNS.c.job_id == lease.job_id, RUNS.c.claim == lease.claim)
 
 
-def touch(db: Database, lease: Lease, *, progress: float | None, lease_s: float | None) -> bool | None:
+def touch(
+    db: Database, lease: Lease, *, progress: float | None, lease_s: float | None
+) -> bool | None:
     """Write progress and/or renew the lease (``lease_s``). Returns whether cancellation was
     asked, or None when the lease is lost (the run must stop and write nothing more)."""
     at = now()
@@ -219,35 +222,35 @@ def touch(db: Database, lease: Lease, *, progress: float | None, lease_s: float 
         values["lease_expires_at"] = at + lease_s
     with db.writing() as connection:
         cancel_requested = connection.execute(
-            sa.update(Job).where(_held(lease)).values(**values).returning(Job.cancel_requested)
+            sa.update(JOBS).where(_held(lease)).values(**values).returning(JOBS.c.cancel_requested)
         ).scalar_one_or_none()
         if cancel_requested is None:
             return None
         if lease_s is not None:
-            connection.execute(sa.update(JobRun).where(_run_of(lease)).values(heartbeat_at=at))
+            connection.execute(sa.update(RUNS).where(_run_of(lease)).values(heartbeat_at=at))
     return bool(cancel_requested)
 
 
-class _LeaseLost(Exception):
+class _LeaseLostError(Exception):
     pass
 
 
 def _finish(lease: Lease, connection: Connection, values: dict[str, Any]) -> None:
     at = now()
     done = connection.execute(
-        sa.update(Job).where(_held(lease)).values(
+        sa.update(JOBS).where(_held(lease)).values(
             **values, lease_owner=None, lease_expires_at=None, updated_at=at
         )
     ).rowcount
     if done != 1:
-        raise _LeaseLost
+        raise _LeaseLostError
 
 
 def end_run(db: Database, lease: Lease, outcome: str) -> None:
     """Record how the run ended (also when its writes were rejected), once."""
     with db.writing() as connection:
         connection.execute(
-            sa.update(JobRun).where(_run_of(lease), JobRun.ended_at.is_(None))  # type: ignore[union-attr]
+            sa.update(RUNS).where(_run_of(lease), RUNS.c.ended_at.is_(None))
             .values(ended_at=now(), outcome=outcome)
         )
 
@@ -265,19 +268,19 @@ def complete(
         with db.writing() as connection:
             _finish(lease, connection, {"status": "succeeded", "progress": 1.0,
                                         "finished_at": at, "error": None})
-            connection.execute(sa.insert(Result).values(
+            connection.execute(sa.insert(RESULTS).values(
                 job_id=lease.job_id, attempt=lease.attempt, worker_id=lease.worker_id,
                 summary=summary, created_at=at,
             ))
             if arrays:
-                connection.execute(sa.insert(ResultArray), [
+                connection.execute(sa.insert(ARRAYS), [
                     {"job_id": lease.job_id, "name": name, "encoding": encoding,
                      "shape": shape, "data": data}
                     for name, (encoding, shape, data) in arrays.items()
                 ])
-            connection.execute(sa.update(JobRun).where(_run_of(lease))
+            connection.execute(sa.update(RUNS).where(_run_of(lease))
                                .values(ended_at=at, outcome="succeeded"))
-    except _LeaseLost:
+    except _LeaseLostError:
         end_run(db, lease, "rejected")
         return False
     return True
@@ -287,9 +290,9 @@ def _end(db: Database, lease: Lease, values: dict[str, Any], outcome: str) -> bo
     try:
         with db.writing() as connection:
             _finish(lease, connection, values)
-            connection.execute(sa.update(JobRun).where(_run_of(lease))
+            connection.execute(sa.update(RUNS).where(_run_of(lease))
                                .values(ended_at=now(), outcome=outcome))
-    except _LeaseLost:
+    except _LeaseLostError:
         end_run(db, lease, "rejected")
         return False
     return True
@@ -311,9 +314,9 @@ def release(db: Database, lease: Lease) -> bool:
     whose cancellation was asked meanwhile is cancelled instead."""
     at = now()
     values = {
-        "status": sa.case((Job.cancel_requested, "cancelled"), else_="queued"),
-        "attempts": Job.attempts - 1, "progress": 0.0,
-        "finished_at": sa.case((Job.cancel_requested, at), else_=None),
+        "status": sa.case((JOBS.c.cancel_requested, "cancelled"), else_="queued"),
+        "attempts": JOBS.c.attempts - 1, "progress": 0.0,
+        "finished_at": sa.case((JOBS.c.cancel_requested, at), else_=None),
     }
     return _end(db, lease, values, "released")
 
@@ -322,13 +325,13 @@ def retry_or_fail(db: Database, lease: Lease, message: str) -> bool:
     """A non-deterministic failure (the run's process died): queue the job again, or fail it
     when it has used its attempts."""
     at = now()
-    out_of_attempts = Job.attempts >= Job.max_attempts
+    out_of_attempts = JOBS.c.attempts >= JOBS.c.max_attempts
     values = {
-        "status": sa.case((Job.cancel_requested, "cancelled"), (out_of_attempts, "failed"),
+        "status": sa.case((JOBS.c.cancel_requested, "cancelled"), (out_of_attempts, "failed"),
                           else_="queued"),
         "error": sa.case((out_of_attempts, message), else_=None),
-        "finished_at": sa.case((Job.cancel_requested, at), (out_of_attempts, at), else_=None),
-        "progress": sa.case((out_of_attempts, Job.progress), else_=0.0),
+        "finished_at": sa.case((JOBS.c.cancel_requested, at), (out_of_attempts, at), else_=None),
+        "progress": sa.case((out_of_attempts, JOBS.c.progress), else_=0.0),
     }
     return _end(db, lease, values, "crashed")
 
@@ -338,10 +341,10 @@ def worker_seen(db: Database, worker_id: str, hostname: str, pid: int, started_a
     at = now()
     with db.writing() as connection:
         updated = connection.execute(
-            sa.update(Worker).where(Worker.id == worker_id).values(seen_at=at)  # type: ignore[arg-type]
+            sa.update(WORKERS).where(WORKERS.c.id == worker_id).values(seen_at=at)
         ).rowcount
         if not updated:
-            connection.execute(sa.insert(Worker).values(
+            connection.execute(sa.insert(WORKERS).values(
                 id=worker_id, hostname=hostname, pid=pid, started_at=started_at, seen_at=at
             ))
 
@@ -349,4 +352,4 @@ def worker_seen(db: Database, worker_id: str, hostname: str, pid: int, started_a
 def worker_gone(db: Database, worker_id: str) -> None:
     """A worker exited cleanly."""
     with db.writing() as connection:
-        connection.execute(sa.delete(Worker).where(Worker.id == worker_id))  # type: ignore[arg-type]
+        connection.execute(sa.delete(WORKERS).where(WORKERS.c.id == worker_id))

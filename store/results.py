@@ -10,14 +10,14 @@ import sqlalchemy as sa
 
 from store.arrays import decode
 from store.db import Database
-from store.models import Result, ResultArray
+from store.models import ARRAYS, RESULTS
 
 
 def load_summary(db: Database, job_id: int) -> dict[str, Any] | None:
     """The stored summary of a succeeded job, or None."""
     with db.reading() as connection:
         summary = connection.execute(
-            sa.select(Result.summary).where(Result.job_id == job_id)  # type: ignore[arg-type]
+            sa.select(RESULTS.c.summary).where(RESULTS.c.job_id == job_id)
         ).scalar_one_or_none()
     return None if summary is None else dict(summary)
 
@@ -29,8 +29,8 @@ def load_summaries(db: Database, job_ids: Iterable[int]) -> dict[int, dict[str, 
         return {}
     with db.reading() as connection:
         rows = connection.execute(
-            sa.select(Result.job_id, Result.summary)  # type: ignore[call-overload]
-            .where(Result.job_id.in_(ids))  # type: ignore[attr-defined]
+            sa.select(RESULTS.c.job_id, RESULTS.c.summary)
+            .where(RESULTS.c.job_id.in_(ids))
         ).all()
     return {int(job_id): dict(summary) for job_id, summary in rows}
 
@@ -40,8 +40,9 @@ def load_arrays(db: Database, job_id: int, names: Iterable[str]) -> dict[str, np
     wanted = list(names)
     with db.reading() as connection:
         rows = connection.execute(
-            sa.select(ResultArray.name, ResultArray.encoding, ResultArray.shape,  # type: ignore[call-overload]
-                      ResultArray.data)
-            .where(ResultArray.job_id == job_id, ResultArray.name.in_(wanted))  # type: ignore[attr-defined]
+            sa.select(ARRAYS.c.name, ARRAYS.c.encoding, ARRAYS.c.shape,
+                      ARRAYS.c.data)
+            .where(ARRAYS.c.job_id == job_id, ARRAYS.c.name.in_(wanted))
         ).all()
-    return {name: decode(encoding, list(shape), bytes(data)) for name, encoding, shape, data in rows}
+    return {name: decode(encoding, list(shape), bytes(data))
+            for name, encoding, shape, data in rows}

@@ -8,6 +8,7 @@ frame and gives it back to the queue, then exits.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import logging
 import signal
 import subprocess
@@ -18,12 +19,25 @@ from types import FrameType
 from store.settings import get_settings
 from worker.loop import Worker
 
+PR_SET_PDEATHSIG = 1
+
+
+def _drain_when_parent_dies() -> None:
+    """Linux: the child gets SIGTERM (drain) if the supervisor dies, even by SIGKILL."""
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
 
 def supervise(concurrency: int) -> int:
     """Run ``concurrency`` single workers as child processes; restart one that crashes;
     forward SIGTERM/SIGINT (drain) and wait for them."""
     command = [sys.executable, "-m", "worker", "--concurrency", "1"]
-    children = [subprocess.Popen(command) for _ in range(concurrency)]
+
+    def start() -> subprocess.Popen[bytes]:
+        return subprocess.Popen(command, preexec_fn=_drain_when_parent_dies)
+
+    children = [start() for _ in range(concurrency)]
     draining = False
 
     def forward(signum: int, _frame: FrameType | None) -> None:
@@ -40,7 +54,7 @@ def supervise(concurrency: int) -> int:
             code = child.poll()
             if code is not None and code != 0 and not draining:
                 logging.warning("worker %d exited with %d; restarting it", child.pid, code)
-                children[i] = subprocess.Popen(command)
+                children[i] = start()
         if all(child.poll() is not None for child in children):
             break
         time.sleep(0.5)

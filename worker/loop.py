@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing
 import os
@@ -22,7 +23,7 @@ import sqlalchemy as sa
 from store import queue
 from store.db import Database
 from store.migrate import upgrade
-from store.models import Job
+from store.models import JOBS
 from store.settings import Settings
 from worker.runner import runner_main
 
@@ -88,10 +89,8 @@ class Runner:
     def close(self) -> None:
         """Ask the child to exit, then make sure it did."""
         if self.connection is not None and self.alive():
-            try:
+            with contextlib.suppress(OSError):
                 self.connection.send(("exit",))
-            except OSError:
-                pass
             if self.process is not None:
                 self.process.join(5)
         self.kill()
@@ -177,7 +176,7 @@ class Worker:
         # A cheap read first, so idle workers do not take SQLite's write lock for nothing.
         with self.db.reading() as connection:
             waiting = connection.execute(
-                sa.select(Job.id).where(Job.status == "queued").limit(1)  # type: ignore[arg-type]
+                sa.select(JOBS.c.id).where(JOBS.c.status == "queued").limit(1)
             ).first()
         if waiting is None:
             return None

@@ -30,7 +30,9 @@ def submit(body: BatchBody, response: Response, db: DbDep, settings: SettingsDep
 
 @router.get("/{batch_id}", response_model=BatchOut, dependencies=[Read],
             responses={**CSV_200, **problems(401, 404, 409, 422)})
-def get_batch(batch_id: BatchId, db: DbDep, request: Request, format: Format = None) -> Response | BatchOut:
+def get_batch(
+    batch_id: BatchId, db: DbDep, request: Request, format: Format = None
+) -> Response | BatchOut:
     """Counts by status; once every job has finished, one row per sweep point. The CSV (the
     table) is 409 until then."""
     batch, counts, table = services.batch_state(db, batch_id)

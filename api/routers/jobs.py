@@ -105,8 +105,9 @@ def _series(kind: str, job_id: int, db: DbDep, request: Request, format_: str | 
         raise ProblemError(409, f"job {job_id}'s result has no {', '.join(missing)}",
                            type_="/problems/no-result", title="No result")
     if wants_csv(request, format_):
+        disposition = f'inline; filename="job-{job_id}-{kind}.csv"'
         return Response(series_csv(kind, arrays), media_type="text/csv",
-                        headers={"Content-Disposition": f'inline; filename="job-{job_id}-{kind}.csv"'})
+                        headers={"Content-Disposition": disposition})
     return Response(series_json(kind, job_id, arrays), media_type="application/json")
 
 

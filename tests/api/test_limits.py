@@ -12,11 +12,26 @@ from tests.service.fixtures import TINY_JOB, Backend, Processes
 PROBLEM = "application/problem+json"
 
 
+@pytest.fixture(scope="module")
+def limited_servers(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> Iterator[tuple[Processes, dict[str, str]]]:
+    """Servers with small limits and a write token, one per backend, for this module."""
+    processes = Processes(logs=tmp_path_factory.mktemp("limited"))
+    yield processes, {}
+    processes.stop_all()
+
+
 @pytest.fixture
-def limited(clean: Backend, procs: Processes) -> Iterator[httpx.Client]:
-    url = procs.server(clean, MOCAP_API_TOKEN="write-secret", MOCAP_MAX_BODY_BYTES="20000",
-                       MOCAP_MAX_WORK_UNITS="100000", MOCAP_MAX_BATCH_JOBS="10")
-    with httpx.Client(base_url=url, timeout=30) as client:
+def limited(
+    clean: Backend, limited_servers: tuple[Processes, dict[str, str]]
+) -> Iterator[httpx.Client]:
+    processes, urls = limited_servers
+    if clean.name not in urls:
+        urls[clean.name] = processes.server(
+            clean, MOCAP_API_TOKEN="write-secret", MOCAP_MAX_BODY_BYTES="20000",
+            MOCAP_MAX_WORK_UNITS="100000", MOCAP_MAX_BATCH_JOBS="10")
+    with httpx.Client(base_url=urls[clean.name], timeout=30) as client:
         yield client
 
 

@@ -8,6 +8,7 @@ where they fail.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
@@ -36,7 +37,7 @@ TABLES = ["result_arrays", "results", "job_runs", "jobs", "batches", "workers"]
 
 # Fast leases so that crash recovery takes seconds, not a minute.
 FAST_QUEUE_ENV = {
-    "MOCAP_LEASE_S": "2", "MOCAP_HEARTBEAT_S": "0.4", "MOCAP_PROGRESS_S": "0.2",
+    "MOCAP_LEASE_S": "3", "MOCAP_HEARTBEAT_S": "0.3", "MOCAP_PROGRESS_S": "0.2",
     "MOCAP_POLL_S": "0.05",
 }
 
@@ -97,7 +98,9 @@ def _sqlite_backend(tmp: Path) -> Backend:
 
 
 @pytest.fixture(scope="session", params=["sqlite", "postgresql"])
-def backend(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Backend]:
+def backend(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Backend]:
     """Each test using it runs on SQLite and on PostgreSQL."""
     if request.param == "sqlite":
         backend = _sqlite_backend(tmp_path_factory.mktemp("sqlite"))
@@ -133,8 +136,8 @@ def _postgres_backend() -> Iterator[Backend]:
         pytest.skip(message)
     name = f"mocap_test_{uuid.uuid4().hex[:12]}"
     admin.execute(f'CREATE DATABASE "{name}"')
-    url = sa.engine.make_url(connected).set(drivername="postgresql+psycopg", database=name).render_as_string(
-        hide_password=False)
+    parsed = sa.engine.make_url(connected).set(drivername="postgresql+psycopg", database=name)
+    url = parsed.render_as_string(hide_password=False)
     db = Database(url)
     try:
         upgrade(db)
@@ -162,9 +165,11 @@ class Processes:
     def spawn(self, args: list[str], env: dict[str, str]) -> subprocess.Popen[bytes]:
         full_env = {**os.environ, "PYTHONPATH": str(REPO), **env}
         log_dir = self.logs or Path("/tmp")
-        log = open(log_dir / f"proc-{len(self.started)}-{uuid.uuid4().hex[:6]}.log", "wb")  # noqa: SIM115
+        log_path = log_dir / f"proc-{len(self.started)}-{uuid.uuid4().hex[:6]}.log"
+        log = log_path.open("wb")
         process = subprocess.Popen([sys.executable, *args], cwd=REPO, env=full_env,
-                                   stdout=log, stderr=subprocess.STDOUT)
+                                   stdout=log, stderr=subprocess.STDOUT,
+                                   start_new_session=True)
         log.close()
         self.started.append(process)
         return process
@@ -193,14 +198,12 @@ class Processes:
         raise RuntimeError("the API did not start")
 
     def stop_all(self) -> None:
+        for process in self.started:  # with its children (a supervisor's workers, runners)
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(process.pid, signal.SIGKILL)
         for process in self.started:
-            if process.poll() is None:
-                process.send_signal(signal.SIGKILL)
-        for process in self.started:
-            try:
+            with contextlib.suppress(subprocess.TimeoutExpired):
                 process.wait(10)
-            except subprocess.TimeoutExpired:
-                pass
 
 
 @pytest.fixture
@@ -226,7 +229,9 @@ def api_urls(session_procs: Processes) -> dict[str, str]:
 
 
 @pytest.fixture
-def api(clean: Backend, session_procs: Processes, api_urls: dict[str, str]) -> Iterator[httpx.Client]:
+def api(
+    clean: Backend, session_procs: Processes, api_urls: dict[str, str]
+) -> Iterator[httpx.Client]:
     """An httpx client on a real uvicorn server over a clean backend."""
     if clean.name not in api_urls:
         api_urls[clean.name] = session_procs.server(clean)

@@ -131,7 +131,7 @@ def test_cancel_queued_at_once_and_running_at_next_check(clean: Backend) -> None
 
 
 def test_release_gives_the_job_back_without_counting_an_attempt(clean: Backend) -> None:
-    (job_id,) = _submit(clean)
+    _submit(clean)
     lease = queue.claim(clean.db, "w1", lease_s=30)
     assert lease is not None
     assert queue.release(clean.db, lease)
@@ -143,8 +143,7 @@ def test_release_gives_the_job_back_without_counting_an_attempt(clean: Backend) 
 
 
 def test_crashed_runs_retry_until_max_attempts(clean: Backend) -> None:
-    (job_id,) = [queue.submit(clean.db, queue.NewJob(spec=SPEC, work_units=1),
-                              max_attempts=2)[0]]
+    queue.submit(clean.db, queue.NewJob(spec=SPEC, work_units=1), max_attempts=2)
     for _ in range(2):
         lease = queue.claim(clean.db, "w", lease_s=30)
         assert lease is not None
@@ -170,7 +169,7 @@ def test_idempotent_submission(clean: Backend) -> None:
     assert len(set(ids)) == 1
     assert clean.rows("SELECT count(*) FROM jobs") == [(1,)]
     other = queue.NewJob(spec=SPEC, work_units=1, idempotency_key="k1", body_sha256="b" * 64)
-    with pytest.raises(queue.IdempotencyConflict):
+    with pytest.raises(queue.IdempotencyConflictError):
         queue.submit(clean.db, other, max_attempts=3)
 
 

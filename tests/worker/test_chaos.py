@@ -4,6 +4,7 @@ break the no-overlap promise, which shows the check can catch the bug."""
 
 from __future__ import annotations
 
+import itertools
 import random
 import signal
 import subprocess
@@ -27,7 +28,7 @@ def violations(backend: Backend, kill_times: dict[int, float]) -> list[str]:
                             "ended_at, outcome FROM job_runs ORDER BY job_id, started_at"):
         runs.setdefault(int(row[0]), []).append(row)
     for job_id, job_runs in runs.items():
-        for before, after in zip(job_runs, job_runs[1:], strict=False):
+        for before, after in itertools.pairwise(job_runs):
             pid = int(str(before[2]).split(":")[1])
             end = before[5] if before[5] is not None else kill_times.get(pid, before[4])
             if after[3] < end:
@@ -44,13 +45,15 @@ def violations(backend: Backend, kill_times: dict[int, float]) -> list[str]:
 
 
 def chaos(backend: Backend, procs: Processes, *, jobs: int, heartbeats: bool, kills: int,
-          seed: int = 0, stop_at_first_violation: bool = False) -> tuple[list[str], int]:
-    """Run the scenario; ``(violations, unfinished jobs)``."""
+          long_frames: int = 1500, seed: int = 0,
+          stop_at_first_violation: bool = False) -> tuple[list[str], int]:
+    """Run the scenario; ``(violations, unfinished jobs)``. Leases are 3 s, renewed every
+    0.3 s (a wide margin on a loaded machine); every 20th job runs for seconds."""
     rng = random.Random(seed)
-    env = {"MOCAP_LEASE_S": "1.5", "MOCAP_HEARTBEAT_S": "0.3", "MOCAP_PROGRESS_S": "0.2",
+    env = {"MOCAP_LEASE_S": "3", "MOCAP_HEARTBEAT_S": "0.3", "MOCAP_PROGRESS_S": "0.2",
            "MOCAP_HEARTBEATS_ENABLED": "true" if heartbeats else "false"}
-    for i in range(jobs):  # every 20th job runs for seconds, longer than a lease
-        body = long_job(frames=1500, particles=800, seed=i) if i % 20 == 0 else {
+    for i in range(jobs):
+        body = long_job(frames=long_frames, particles=800, seed=i) if i % 20 == 0 else {
             **TINY_JOB, "seed": i}
         submit(backend, body, max_attempts=25)
     workers: list[subprocess.Popen[bytes]] = [procs.worker(backend, **env) for _ in range(3)]
@@ -88,6 +91,7 @@ def test_chaos_every_job_finishes_once_without_overlap(clean: Backend, procs: Pr
 
 def test_chaos_without_heartbeats_is_caught(sqlite_backend: Backend, procs: Processes) -> None:
     sqlite_backend.reset()
+    # Jobs longer than a lease: without renewal they are taken over while still running.
     found, _ = chaos(sqlite_backend, procs, jobs=40, heartbeats=False, kills=3,
-                     stop_at_first_violation=True)
+                     long_frames=4000, stop_at_first_violation=True)
     assert any("before run" in v for v in found), found

@@ -31,7 +31,7 @@ def test_a_killed_workers_job_is_rerun_and_equals_a_clean_run(
     wait_for(lambda: job(clean, job_id)["status"] == "succeeded", 120)
     state = job(clean, job_id)
     assert state["attempts"] == 2 and state["error"] is None
-    (c1, a1, w1, o1), (c2, a2, w2, o2) = runs(clean, job_id)
+    (_, a1, w1, o1), (_, a2, w2, o2) = runs(clean, job_id)
     assert (a1, o1, a2, o2) == (1, "lost", 2, "succeeded") and w1 != w2
 
     summary = load_summary(clean.db, job_id)
