@@ -19,6 +19,7 @@ from engine.spec import (
     ExplicitMotion,
     LineMotion,
     MarkersBody,
+    RandomWalkMotion,
     ReferenceMotion,
     WaypointsMotion,
 )
@@ -94,9 +95,29 @@ POSE_GENERATORS: dict[str, Callable[..., Pose]] = {
 }
 
 
+def random_walk_truth(
+    offsets_m: FloatArray, motion: RandomWalkMotion, frames: int
+) -> FloatArray:
+    """x_0 = start + offset_m, x_k = x_{k-1} + step_std_m w_k for every marker: ``(T, M, 2)``.
+
+    Drawn from ``numpy.random.default_rng(motion.seed)``: the same motion spec gives the same
+    walk.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence(motion.seed))
+    steps = motion.step_std_m * rng.standard_normal((frames - 1, *offsets_m.shape))
+    start = np.asarray(motion.start_m) + offsets_m
+    walk = np.concatenate([np.zeros((1, *offsets_m.shape)), np.cumsum(steps, axis=0)])
+    return np.asarray(start + walk)
+
+
 def marker_truth(
     body: CubeBody | MarkersBody | None,
-    motion: ReferenceMotion | LineMotion | CircleMotion | WaypointsMotion | ExplicitMotion,
+    motion: ReferenceMotion
+    | LineMotion
+    | CircleMotion
+    | WaypointsMotion
+    | ExplicitMotion
+    | RandomWalkMotion,
     frames: int,
     frame_period_s: float,
 ) -> FloatArray:
@@ -108,6 +129,8 @@ def marker_truth(
         return np.array(motion.positions_m, dtype=float)
     if body is None:
         raise ValueError("a generated motion needs a body")
+    if isinstance(motion, RandomWalkMotion):
+        return random_walk_truth(body_offsets(body), motion, frames)
     t_s = np.arange(frames) * frame_period_s
     centre, theta = POSE_GENERATORS[motion.kind](motion, t_s)
     offsets = body_offsets(body)

@@ -22,6 +22,10 @@ ARRAY_AXES: dict[str, str] = {
     "ess": "(T, M) effective sample size",
     "resampled": "(T, M) the marker's filter resampled",
     "degenerate": "(T, M) degenerate update (likelihood underflow or singular innovation)",
+    "pcrb_rmse_mm": "(T, M) posterior Cramer-Rao bound on the RMS position error (filtering), "
+    "under the filter's per-marker motion model; a strict bound only when the truth follows "
+    "that model (summary.pcrb.strict_bound), otherwise a reference curve; NaN without truth",
+    "pcrb_smoothed_rmse_mm": "(T, M) the same bound for smoothing (all frames' bearings)",
     "posterior_mass": "(R, T, M) posterior probability within radii_mm[r] of the truth",
     "cloud_frames": "(F,) frames of the particle-cloud samples",
     "cloud_m": "(F, S, M, 2) particle-cloud samples",

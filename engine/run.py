@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -21,6 +22,8 @@ from engine.metrics import (
     marker_statistics,
     radius_key,
 )
+from engine.motion_models import MOTION_MODELS
+from engine.pcrb import pcrb_series_mm, rmse_bound_mm
 from engine.result import RunResult, finite_or_none
 from engine.scene import Scene, build_scene
 from engine.spec import DEFAULT_MAX_WORK_UNITS, FilterSpec, RunSpec
@@ -196,6 +199,15 @@ def assemble_result(
         row["max_occluded_cameras"] = int(not_seeing[evaluated[:, m], m].max(initial=0))
         row["degenerate_frames"] = int(output.degenerate[:, m].sum())
         row["mean_ess"] = float(output.ess[:, m].mean())
+    pcrb, pcrb_smoothed, pcrb_info = None, None, None
+    if scene.truth_m is not None:
+        pcrb, pcrb_smoothed, pcrb_info = bound_of_run(spec, scene, capture)
+        filtered_bound, smoothed_bound = rmse_bound_mm(pcrb), rmse_bound_mm(pcrb_smoothed)
+    for m, row in enumerate(rows):
+        row["pcrb_rmse_mm"] = None if pcrb is None else finite_or_none(filtered_bound[m])
+        row["smoothed_pcrb_rmse_mm"] = (
+            None if pcrb is None else finite_or_none(smoothed_bound[m])
+        )
     violations = hypothesis_violations(capture.visible, evaluated)
     undefined = np.argwhere(capture.undefined)
     summary: dict[str, Any] = {
@@ -218,6 +230,7 @@ def assemble_result(
         "simulation_runtime_s": simulation_runtime_s,
         "filter_runtime_s": filter_runtime_s,
         "runtime_s": simulation_runtime_s + filter_runtime_s,
+        "pcrb": pcrb_info,
     }
     arrays: dict[str, np.ndarray] = {
         "truth_m": truth,
@@ -232,9 +245,53 @@ def assemble_result(
         "resampled": output.resampled,
         "degenerate": output.degenerate,
     }
+    if pcrb is not None and pcrb_smoothed is not None:
+        arrays["pcrb_rmse_mm"] = pcrb
+        arrays["pcrb_smoothed_rmse_mm"] = pcrb_smoothed
     if mass is not None:
         arrays["posterior_mass"] = mass.mass
     if cloud.cloud_m is not None:
         arrays["cloud_frames"] = cloud.frames
         arrays["cloud_m"] = cloud.cloud_m
     return RunResult(summary=summary, arrays=arrays)
+
+
+def bound_of_run(
+    spec: RunSpec, scene: Scene, capture: Capture
+) -> tuple[FloatArray, FloatArray, dict[str, Any]]:
+    """The PCRB (filtering and smoothing, ``(T, M)`` mm) of the run's truth under the filter's
+    per-marker motion model, and what it was computed under (``engine.pcrb``)."""
+    assert scene.truth_m is not None
+    filt = spec.filter
+    model = MOTION_MODELS[filt.motion_model](filt, scene.frame_period_s)
+    filtered, smoothed = pcrb_series_mm(
+        scene.truth_m,
+        scene.cameras_m,
+        scene.noise_std_rad,
+        capture.visible,
+        np.asarray(model.transition(), dtype=float),
+        np.asarray(model.process_covariance(), dtype=float),
+        np.asarray(model.prior_covariance(filt.prior_std_m), dtype=float),
+    )
+    motion = spec.scene.motion
+    strict = (
+        motion is not None
+        and motion.kind == "random_walk"
+        and filt.motion_model == "random_walk"
+        and math.isclose(getattr(motion, "step_std_m", math.nan), filt.process_noise_m)
+    )
+    info: dict[str, Any] = {
+        "motion_model": filt.motion_model,
+        "strict_bound": strict,
+        "note": (
+            "posterior Cramer-Rao bound of the filter's per-marker motion model along the true "
+            "trajectory, bearings from the cameras that saw each marker"
+            + (
+                "; the truth follows that model, so it bounds any estimator's RMSE"
+                if strict
+                else "; the truth does not follow that model, so it is a reference curve, "
+                "not a strict lower bound"
+            )
+        ),
+    }
+    return filtered, smoothed, info

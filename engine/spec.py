@@ -103,6 +103,22 @@ class WaypointsMotion(_Rotating):
     points_m: list[Point] = Field(min_length=2)
 
 
+class RandomWalkMotion(_Spec):
+    """Every marker moves as its own random walk, the per-marker filters' model exactly:
+    x_0 = start_m + offset_m (the body's layout), x_k = x_{k-1} + step_std_m w_k, w_k ~ N(0, I_2).
+
+    The walk is drawn from a Generator seeded by ``seed`` (part of the scene, so the truth is a
+    function of the scene spec alone and the same truth can be filtered with many run seeds).
+    With ``step_std_m`` equal to the filter's ``process_noise_m`` the posterior Cramér-Rao bound
+    of the run is a strict lower bound.
+    """
+
+    kind: Literal["random_walk"] = "random_walk"
+    start_m: Point = (0.0, 0.0)
+    step_std_m: PositiveFloat = Field(0.1, description="Step std per frame of every marker.")
+    seed: int = Field(0, ge=0, description="Seed of the walk's Generator.")
+
+
 class ExplicitMotion(_Spec):
     """Uploaded truth: per-frame marker positions ``(T, M, 2)``; null where not recorded."""
 
@@ -127,7 +143,12 @@ class ExplicitMotion(_Spec):
 
 
 MotionSpec = Annotated[
-    ReferenceMotion | LineMotion | CircleMotion | WaypointsMotion | ExplicitMotion,
+    ReferenceMotion
+    | LineMotion
+    | CircleMotion
+    | WaypointsMotion
+    | ExplicitMotion
+    | RandomWalkMotion,
     Field(discriminator="kind"),
 ]
 
