@@ -1,0 +1,154 @@
+"""Command-line client of the HTTP API.
+
+    python -m api.client submit spec.json [--wait]
+    python -m api.client batch sweep.json [--wait] [--format csv]
+    python -m api.client result ID [--series errors|occlusions|trajectories|ess] [--format csv]
+    python -m api.client status ID
+
+``--url`` (or ``MOCAP_API_URL``, default http://127.0.0.1:8000) and ``--token`` (or
+``MOCAP_API_TOKEN``) pick the server. Waiting shows a progress bar; a failed job or a problem
+answer exits non-zero with the problem's detail on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+from tqdm import tqdm
+
+TERMINAL = ("succeeded", "failed", "cancelled")
+
+
+class ClientError(Exception):
+    """A problem answer or an unreachable server."""
+
+
+def _check(response: httpx.Response) -> httpx.Response:
+    if response.status_code >= 400:
+        try:
+            problem = response.json()
+            detail = problem.get("detail") or problem.get("title")
+        except ValueError:
+            detail = response.text[:500]
+        raise ClientError(f"{response.status_code} {response.reason_phrase}: {detail}")
+    return response
+
+
+def _load(path: str) -> Any:
+    text = sys.stdin.read() if path == "-" else Path(path).read_text()
+    return json.loads(text)
+
+
+def wait_job(client: httpx.Client, job_id: int, poll_s: float = 0.2) -> dict[str, Any]:
+    """Poll a job with a progress bar (fraction of frames done) until it finishes."""
+    with tqdm(total=100, desc=f"job {job_id}", unit="%", file=sys.stderr,
+              bar_format="{l_bar}{bar}| {n:.0f}% [{elapsed}]") as bar:
+        while True:
+            job: dict[str, Any] = _check(client.get(f"/jobs/{job_id}")).json()
+            bar.set_postfix_str(job["status"])
+            bar.update(round(job["progress"] * 100) - bar.n)
+            if job["status"] in TERMINAL:
+                return job
+            time.sleep(poll_s)
+
+
+def wait_batch(client: httpx.Client, batch_id: int, poll_s: float = 0.5) -> dict[str, Any]:
+    """Poll a batch with a progress bar (jobs finished) until every job has finished."""
+    batch: dict[str, Any] = _check(client.get(f"/batches/{batch_id}")).json()
+    with tqdm(total=batch["job_count"], desc=f"batch {batch_id}", unit="job",
+              file=sys.stderr) as bar:
+        while True:
+            finished = sum(n for s, n in batch["counts"].items() if s in TERMINAL)
+            bar.update(finished - bar.n)
+            if batch["done"]:
+                return batch
+            time.sleep(poll_s)
+            batch = _check(client.get(f"/batches/{batch_id}")).json()
+
+
+def _print(data: Any) -> None:
+    if isinstance(data, str):
+        sys.stdout.write(data)
+    else:
+        json.dump(data, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Carry out one command."""
+    headers = {"Authorization": f"Bearer {args.token}"} if args.token else {}
+    with httpx.Client(base_url=args.url, headers=headers, timeout=60) as client:
+        if args.command == "submit":
+            extra = {"Idempotency-Key": args.idempotency_key} if args.idempotency_key else {}
+            accepted = _check(client.post("/jobs", json=_load(args.spec), headers=extra)).json()
+            if not args.wait:
+                _print(accepted)
+                return 0
+            job = wait_job(client, accepted["id"])
+            _print(job if job["status"] != "succeeded" else
+                   _check(client.get(f"/jobs/{job['id']}/result")).json())
+            return 0 if job["status"] == "succeeded" else 1
+        if args.command == "batch":
+            accepted = _check(client.post("/batches", json=_load(args.sweep))).json()
+            if not args.wait:
+                _print(accepted)
+                return 0
+            batch = wait_batch(client, accepted["id"])
+            if args.format == "csv":
+                _print(_check(client.get(f"/batches/{batch['id']}?format=csv")).text)
+            else:
+                _print(batch)
+            return 0 if batch["counts"].get("succeeded", 0) == batch["job_count"] else 1
+        if args.command == "status":
+            _print(_check(client.get(f"/jobs/{args.id}")).json())
+            return 0
+        # result
+        path = f"/jobs/{args.id}/" + ("result" if args.series == "summary" else args.series)
+        if args.format == "csv":
+            if args.series == "summary":
+                raise ClientError("the summary is JSON only; use --series for CSV")
+            _print(_check(client.get(path, params={"format": "csv"})).text)
+        else:
+            _print(_check(client.get(path)).json())
+        return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point."""
+    parser = argparse.ArgumentParser(prog="python -m api.client", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--url", default=os.environ.get("MOCAP_API_URL", "http://127.0.0.1:8000"))
+    parser.add_argument("--token", default=os.environ.get("MOCAP_API_TOKEN"))
+    commands = parser.add_subparsers(dest="command", required=True)
+    submit = commands.add_parser("submit", help="submit a job body (JSON file, - for stdin)")
+    submit.add_argument("spec")
+    submit.add_argument("--wait", action="store_true", help="wait and print the result")
+    submit.add_argument("--idempotency-key")
+    batch = commands.add_parser("batch", help="submit a batch {base, sweep, repeats}")
+    batch.add_argument("sweep")
+    batch.add_argument("--wait", action="store_true", help="wait and print the table")
+    batch.add_argument("--format", choices=["json", "csv"], default="json")
+    result = commands.add_parser("result", help="a finished job's summary or series")
+    result.add_argument("id", type=int)
+    result.add_argument("--series", default="summary",
+                        choices=["summary", "errors", "occlusions", "trajectories", "ess"])
+    result.add_argument("--format", choices=["json", "csv"], default="json")
+    status = commands.add_parser("status", help="a job's status")
+    status.add_argument("id", type=int)
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except (ClientError, httpx.HTTPError, OSError, ValueError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
