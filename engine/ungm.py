@@ -246,14 +246,18 @@ def format_table(result: UngmResult) -> str:
         f"x0 ~ N({p.prior_mean:g}, {p.prior_std**2:g}), {p.steps} steps), "
         f"{len(result.seeds)} repeats, {result.particles} particles, "
         f"{result.grid_points} grid points",
-        f"{'method':<10} {'mean error':>18} {'RMSE':>18} {'RMS from grid':>18} {'time s':>8}",
+        f"{'method':<10} {'mean error':>20} {'RMSE':>20} {'RMS from grid':>20} {'time s':>8}",
     ]
+
+    def cell(row: dict[str, Any], name: str) -> str:
+        if name not in row:
+            return f"{'-':>20}"
+        return f"{row[name]:9.4g} ± {row[f'{name}_std']:<8.3g}"
+
     for row in result.table:
-        gap = (f"{row['rms_from_grid']:8.3f} ± {row['rms_from_grid_std']:<7.3f}"
-               if "rms_from_grid" in row else f"{'-':>18}")
         lines.append(
-            f"{row['method']:<10} {row['mean_error']:8.3f} ± {row['mean_error_std']:<7.3f} "
-            f"{row['rmse']:8.3f} ± {row['rmse_std']:<7.3f} {gap} {row['runtime_s']:8.3f}"
+            f"{row['method']:<10} {cell(row, 'mean_error')} {cell(row, 'rmse')} "
+            f"{cell(row, 'rms_from_grid')} {row['runtime_s']:8.3f}"
         )
     return "\n".join(lines)
 

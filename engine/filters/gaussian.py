@@ -222,9 +222,8 @@ class GaussianTrack:
         self.estimates[k] = x[:, :2]
         self.covariances[k] = P[:, :2, :2]
         self.degenerate[k] |= degenerate
-        if self._eps is not None:
-            L, repaired = safe_cholesky(P[:, :2, :2])
-            self.degenerate[k] |= repaired
+        if self._eps is not None:  # P is positive definite here (accept_update checked it)
+            L, _ = safe_cholesky(P[:, :2, :2])
             positions = x[:, :2] + np.einsum("mij,smj->smi", L, self._eps)
             self.hooks.observe(k, positions, self._weights)
         self.hooks.frame_done(k, self.estimates.shape[0])

@@ -16,6 +16,10 @@ Monte Carlo repeat) and returns the posterior mean and variance after each y_k, 
 - Bootstrap SIR (algorithm 9): propagate through the prior, weight by the likelihood in the log
   domain, estimate the weighted mean, resample (multinomial) every step. Repeat r draws only
   from ``rngs[r]``, so its numbers do not depend on how many repeats run beside it.
+
+Degenerate steps are flagged, never NaN: a Kalman update that is not finite or leaves P <= 0
+keeps the prediction; a particle step whose every likelihood underflows is flagged (the log
+domain still ranks the particles).
 """
 
 from __future__ import annotations
