@@ -93,17 +93,26 @@ def regularise(
 ) -> FloatArray:
     """Jitter the resampled columns by h A eps, eps ~ N(0, I), A A^T the weighted covariance of
     the cloud (``states``, ``weights``) they were drawn from: a draw from its Gaussian-kernel
-    density estimate."""
-    n, _, d = states.shape
-    mean = np.einsum("nm,nmd->md", weights, states)
-    centred = states - mean
-    cov = np.einsum("nm,nmd,nme->mde", weights, centred, centred)
+    density estimate. D is small, so the D x D algebra is written out on ``(N, M)`` planes."""
+    n, markers, d = states.shape
+    weighted = weights[..., None] * states
+    centred = states - weighted.sum(axis=0)
+    cov = np.empty((markers, d, d))
+    for i in range(d):
+        wc = weights * centred[..., i]
+        for j in range(i + 1):
+            cov[:, i, j] = cov[:, j, i] = np.einsum("nm,nm->m", wc, centred[..., j])
     cov += 1e-12 * np.eye(d)  # a collapsed cloud has a singular covariance
-    factor = np.linalg.cholesky(cov)  # (M, D, D)
+    factor = np.linalg.cholesky(cov)  # (M, D, D), lower triangular
     h = scale * kernel_bandwidth(n, d)
     noise = rng.standard_normal(states.shape)
-    jitter = h * np.einsum("mde,nme->nmd", factor, noise)
-    return np.where(columns[None, :, None], resampled + jitter, resampled)
+    out = resampled.copy()
+    for i in range(d):
+        jitter = factor[:, i, 0] * noise[..., 0]
+        for j in range(1, i + 1):
+            jitter += factor[:, i, j] * noise[..., j]
+        out[..., i] += np.where(columns, h * jitter, 0.0)
+    return out
 
 
 @dataclass
@@ -130,6 +139,38 @@ class OutputBuffers:
         return FilterOutput(
             self.estimates_m, self.covariances_m2, self.ess, self.resampled, self.degenerate
         )
+
+
+@dataclass
+class CloudHistory:
+    """What the offline smoothers need of a cloud over all frames, stored compactly.
+
+    states ``(T, N, K, D)`` float32: the filtered particles of frame k (after the update, before
+    resampling); log_weights ``(T, N, K)`` float32: their normalised log-weights; parents
+    ``(T, N, K)`` int32: particle i of frame k + 1 was propagated from particle
+    ``parents[k, i]`` of frame k (the identity where the column did not resample). K columns are
+    independent filters (markers, or the one pose of a rigid body). Only allocated when a
+    smoother is requested: T N K (4 D + 8) bytes.
+    """
+
+    states: NDArray[np.float32]
+    log_weights: NDArray[np.float32]
+    parents: NDArray[np.int32]
+
+    @classmethod
+    def allocate(cls, frames: int, particles: int, columns: int, dim: int) -> CloudHistory:
+        parents = np.empty((frames, particles, columns), dtype=np.int32)
+        parents[:] = np.arange(particles, dtype=np.int32)[:, None]
+        return cls(
+            states=np.empty((frames, particles, columns, dim), dtype=np.float32),
+            log_weights=np.empty((frames, particles, columns), dtype=np.float32),
+            parents=parents,
+        )
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held, in bytes."""
+        return int(self.states.nbytes + self.log_weights.nbytes + self.parents.nbytes)
 
 
 class Cloud(Protocol):
@@ -176,6 +217,14 @@ class MarkerClouds:
         )
         self.log_weights = np.full((self.n, self.markers.size), -np.log(self.n))
         self.identity = np.arange(self.n)[:, None]
+        self.history: CloudHistory | None = None  # set by a smoother before the first step
+
+    def record_history(self, frames: int) -> CloudHistory:
+        """Keep every frame's particles from now on (for an offline smoother)."""
+        self.history = CloudHistory.allocate(
+            frames, self.n, self.markers.size, self.model.state_dim
+        )
+        return self.history
 
     def step(self, frame: int, out: OutputBuffers) -> tuple[FloatArray, FloatArray]:
         cols = self.markers
@@ -191,6 +240,9 @@ class MarkerClouds:
         else:
             self.log_weights = np.where(finite, self.log_weights + log_lik, self.log_weights)
         self.log_weights, weights = normalise_log_weights(self.log_weights)
+        if self.history is not None:
+            self.history.states[frame] = self.states
+            self.history.log_weights[frame] = self.log_weights
         ess = 1.0 / np.einsum("nm,nm->m", weights, weights)
         out.ess[frame, cols] = ess
         out.estimates_m[frame, cols], out.covariances_m2[frame, cols] = weighted_moments(
@@ -204,6 +256,8 @@ class MarkerClouds:
             ancestors = self.resample(weights, self.rng)
             if not due.all():
                 ancestors = np.where(due, ancestors, self.identity)
+            if self.history is not None:
+                self.history.parents[frame] = ancestors
             resampled = gather_rows(self.states, ancestors)
             if self.regularised:
                 resampled = regularise(
