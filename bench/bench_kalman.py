@@ -1,6 +1,7 @@
 """Kalman-family and grid benchmark: per-frame cost on seed-cube, grid filter on the UNGM.
 
 Prints numbers (never asserts on them). Run: ``python bench/bench_kalman.py [--quick]``.
+Wall and CPU (process) time are both printed: on a shared machine the CPU time is the steadier.
 
 - Filter alone: the filter function on seed-cube's simulated capture (201 frames, 8 markers,
   5 cameras) without observers, median over repeats, in ms per frame for all 8 markers.
@@ -47,20 +48,22 @@ def bench_filters(repeats: int) -> None:
     problem = seed_cube_problem()
     frames = problem.shape[0]
     print(f"seed-cube, {frames} frames, 8 markers, 5 cameras; median of {repeats}")
-    print(f"{'method':<8} {'filter ms/frame':>16} {'run ms/frame':>14} {'ERM mm':>8}")
+    print(f"{'method':<8} {'filter ms/frame':>16} {'(CPU)':>8} {'run ms/frame':>14} {'ERM mm':>8}")
     for method in METHODS:
         spec = FilterSpec(method=method)
-        alone = []
+        alone, cpu = [], []
         for _ in range(repeats):
-            started = time.perf_counter()
+            started, started_cpu = time.perf_counter(), time.process_time()
             FILTERS[method](problem, spec, np.random.default_rng(0), FilterHooks())
             alone.append(time.perf_counter() - started)
+            cpu.append(time.process_time() - started_cpu)
         runs = [run(RunSpec.model_validate({"scene": {"preset": "seed-cube"},
                                             "filter": {"method": method}, "seed": 1}))
                 for _ in range(repeats)]
         end_to_end = statistics.median(r.summary["filter_runtime_s"] for r in runs)
         erm = np.mean([m["mean_error_mm"] for m in runs[-1].summary["markers"]])
         print(f"{method:<8} {1000 * statistics.median(alone) / frames:16.3f} "
+              f"{1000 * statistics.median(cpu) / frames:8.3f} "
               f"{1000 * end_to_end / frames:14.3f} {erm:8.1f}")
 
 
@@ -68,14 +71,15 @@ def bench_grid(repeats: int) -> None:
     model = ungm_model(UNGM_PARAMS["classic"])
     _, observations = simulate_ungm(model, 100, random_streams(0)[0])
     print("\ngrid filter, classic UNGM, one run of 100 steps")
-    print(f"{'cells':>6} {'seconds':>9}")
+    print(f"{'cells':>6} {'seconds':>9} {'CPU s':>7}")
     for points in (1000, 2000, 4000):
-        times = []
+        times, cpu = [], []
         for _ in range(repeats):
-            started = time.perf_counter()
+            started, started_cpu = time.perf_counter(), time.process_time()
             grid_filter(model, observations[None], points=points)
             times.append(time.perf_counter() - started)
-        print(f"{points:6d} {statistics.median(times):9.3f}")
+            cpu.append(time.process_time() - started_cpu)
+        print(f"{points:6d} {statistics.median(times):9.3f} {statistics.median(cpu):7.3f}")
 
 
 def bench_ungm(repeats: int) -> None:

@@ -16,13 +16,15 @@ renormalised).
 
 Cost: O(G x A) per step, A <= G the cells whose weight exceeds ``PRUNE`` x the largest (the
 others are left out of the prediction: they carry less than G x PRUNE of the mass), and only
-the cells within ``BAND_SIGMAS`` s of f(x_j, k) are evaluated (Phi(-BAND_SIGMAS) ~ 6e-16).
-R problems (Monte Carlo repeats, observations ``(R, K)``) share P, so their predictions are one
-matrix product.
+the cells within ``BAND_SIGMAS`` s of f(x_j, k) are evaluated (Phi(-7) ~ 1e-12). Both
+truncations sit far below the discretisation error itself (on the classic UNGM the posterior
+means at 2000 and 6000 cells differ by ~5e-5 RMS). R problems (Monte Carlo repeats,
+observations ``(R, K)``) share P: up to ``SCATTER_PROBLEMS`` of them scatter-add the banded
+kernel, more use one dense matrix product.
 
-A step whose posterior vanishes everywhere (every cell's predicted mass or likelihood
-underflowed) is flagged degenerate and keeps the prediction (or, if the prediction left the
-grid, a uniform posterior).
+A step whose posterior vanishes everywhere (no predicted mass left on the grid, or a
+non-finite log-likelihood) is flagged degenerate and keeps the prediction (or, if the
+prediction left the grid, a uniform posterior).
 """
 
 from __future__ import annotations
@@ -40,8 +42,8 @@ from engine.filters.scalar import ScalarEstimates, ScalarModel
 from engine.geometry import FloatArray
 from engine.spec import FilterSpec
 
-PRUNE = 1e-20
-BAND_SIGMAS = 8.0
+PRUNE = 1e-16
+BAND_SIGMAS = 7.0
 SCATTER_PROBLEMS = 8
 """Up to this many problems, the prediction scatter-adds the banded kernel (no dense P)."""
 
@@ -75,14 +77,16 @@ def cell_probabilities(
     """
     half = math.ceil(BAND_SIGMAS * std / grid.width) + 1
     first = np.floor((means - grid.first_edge) / grid.width).astype(np.int64) - half
-    offsets = grid.first_edge + first * grid.width - means  # (A,)
-    t = (offsets[:, None] + grid.width * np.arange(2 * half + 2)) / std
-    c = ndtr(-np.abs(t))
+    offsets = (grid.first_edge + first * grid.width - means) / std  # (A,)
+    t = offsets[:, None] + (grid.width / std) * np.arange(2 * half + 2)
+    np.abs(t, out=t)
+    np.negative(t, out=t)
+    c = ndtr(t, out=t)  # c = Phi(-|t|), in place: the largest array of a grid step
     mass = np.empty((means.size, 2 * half + 1))
-    mass[:, :half] = c[:, 1 : half + 1] - c[:, :half]
+    np.subtract(c[:, 1 : half + 1], c[:, :half], out=mass[:, :half])
     mass[:, half] = 1.0 - c[:, half] - c[:, half + 1]
-    mass[:, half + 1 :] = c[:, half + 1 : -1] - c[:, half + 2 :]
-    return first, np.maximum(mass, 0.0)
+    np.subtract(c[:, half + 1 : -1], c[:, half + 2 :], out=mass[:, half + 1 :])
+    return first, np.maximum(mass, 0.0, out=mass)
 
 
 def _padded_cells(

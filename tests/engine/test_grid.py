@@ -133,6 +133,6 @@ def test_many_problems_at_once_equal_one_at_a_time() -> None:
     together = grid_filter(model, observations, points=500)
     for r in (0, SCATTER_PROBLEMS):
         alone = grid_filter(model, observations[r : r + 1], points=500)
-        # the pruned sets differ (a union over problems) by cells of relative weight < 1e-20
+        # the pruned sets differ (a union over problems) by cells of relative weight < 1e-16
         np.testing.assert_allclose(together.means[r], alone.means[0], rtol=0, atol=1e-10)
         np.testing.assert_allclose(together.variances[r], alone.variances[0], rtol=1e-10)
