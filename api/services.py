@@ -80,13 +80,30 @@ def _summary_fields(job: Any) -> dict[str, Any]:
 SUMMARY_COLUMNS = [c for c in JOBS.c if c.name != "spec"]
 
 
-def get_job(db: Database, job_id: int) -> JobOut:
-    """A job, or 404."""
+def _job_row(db: Database, job_id: int) -> Any:
     with db.reading() as connection:
         job = connection.execute(sa.select(JOBS).where(JOBS.c.id == job_id)).first()
     if job is None:
         raise ProblemError(404, f"no job {job_id}", type_="/problems/not-found")
+    return job
+
+
+def get_job(db: Database, job_id: int) -> JobOut:
+    """A job, or 404."""
+    job = _job_row(db, job_id)
     return JobOut(**_summary_fields(job), spec=job.spec)
+
+
+def get_job_json(db: Database, job_id: int) -> bytes:
+    """A job as JSON bytes, the shape of JobOut, without a pydantic round trip (the hot
+    path of clients polling a job)."""
+    job = _job_row(db, job_id)
+    fields = _summary_fields(job)
+    for key in ("created_at", "started_at", "finished_at", "updated_at"):
+        value = fields[key]
+        fields[key] = None if value is None else value.isoformat().replace("+00:00", "Z")
+    fields["spec"] = job.spec
+    return orjson.dumps(fields)
 
 
 def job_status(db: Database, job_id: int) -> str:

@@ -36,7 +36,7 @@ class Settings(BaseSettings):
         True, description="Renew leases while running. Off only to test that the tests catch it."
     )
     progress_s: float = Field(0.5, gt=0, description="Seconds between progress writes.")
-    poll_s: float = Field(0.2, gt=0, description="Idle worker's wait between claim attempts.")
+    poll_s: float = Field(0.02, gt=0, description="Idle worker's wait between queue checks.")
     job_timeout_s: float = Field(6 * 3600.0, gt=0, description="A run is killed after this.")
     drain_finish_fraction: float = Field(
         0.9, ge=0, le=1, description="On SIGTERM, a job at least this far along is finished."

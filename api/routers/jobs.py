@@ -65,9 +65,9 @@ def list_jobs(
 
 @router.get("/{job_id}", response_model=JobOut, dependencies=[Read],
             responses=problems(*READ_ERRORS))
-def get_job(job_id: JobId, db: DbDep) -> JobOut:
+def get_job(job_id: JobId, db: DbDep) -> Response:
     """A job's status, progress, attempts, timestamps and error."""
-    return services.get_job(db, job_id)
+    return Response(services.get_job_json(db, job_id), media_type="application/json")
 
 
 @router.post("/{job_id}/cancel", response_model=JobOut, dependencies=[Write],

@@ -1,0 +1,235 @@
+"""Service benchmark: prints numbers (no pass/fail).
+
+- tiny-job overhead: submit -> claim -> run -> stored, minus the engine's own runtime, from
+  the database's timestamps (created_at is the submit commit, finished_at the result commit);
+- jobs per second with 1 and 2 workers on a 100-job sweep of small jobs;
+- GET /jobs/{id} latency p50/p99 under 50 concurrent clients;
+
+each on SQLite and on PostgreSQL (a scratch database on MOCAP_TEST_POSTGRES_URL's server,
+default postgresql://postgres@127.0.0.1:5432/test, dropped afterwards).
+
+    python bench/bench_service.py [--backends sqlite postgresql] [--jobs 100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import httpx
+import psycopg
+import sqlalchemy as sa
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from store.db import Database  # noqa: E402
+from store.migrate import upgrade  # noqa: E402
+
+TINY = {"scene": {"preset": "seed-cube", "frames": 20}, "filter": {"particles": 200}, "seed": 1}
+SMALL = {"scene": {"preset": "seed-cube", "frames": 50}, "filter": {"particles": 500}, "seed": 1}
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+@contextmanager
+def database(kind: str) -> Iterator[str]:
+    """A fresh, migrated database URL."""
+    if kind == "sqlite":
+        with tempfile.TemporaryDirectory() as tmp:
+            url = f"sqlite:///{tmp}/bench.db"
+            db = Database(url)
+            upgrade(db)
+            db.dispose()
+            yield url
+        return
+    admin_url = os.environ.get("MOCAP_TEST_POSTGRES_URL",
+                               "postgresql://postgres@127.0.0.1:5432/test")
+    name = f"mocap_bench_{uuid.uuid4().hex[:8]}"
+    with psycopg.connect(admin_url.replace("+psycopg", ""), autocommit=True) as admin:
+        admin.execute(f'CREATE DATABASE "{name}"')
+        url = sa.engine.make_url(admin_url).set(drivername="postgresql+psycopg", database=name)
+        rendered = url.render_as_string(hide_password=False)
+        db = Database(rendered)
+        upgrade(db)
+        db.dispose()
+        try:
+            yield rendered
+        finally:
+            admin.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+class Service:
+    """An API server and workers as subprocesses."""
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        self.env = {**os.environ, "MOCAP_DATABASE_URL": url, "PYTHONPATH": str(REPO)}
+        self.processes: list[subprocess.Popen[bytes]] = []
+        self.db = Database(url)
+
+    def api(self) -> str:
+        port = free_port()
+        self.processes.append(subprocess.Popen(
+            [sys.executable, "-m", "api", "--port", str(port), "--log-level", "warning"],
+            cwd=REPO, env=self.env, start_new_session=True))
+        base = f"http://127.0.0.1:{port}"
+        for _ in range(600):
+            try:
+                if httpx.get(base + "/health").status_code == 200:
+                    return base
+            except httpx.HTTPError:
+                time.sleep(0.1)
+        raise RuntimeError("API did not start")
+
+    def workers(self, n: int) -> None:
+        for _ in range(n):
+            self.processes.append(subprocess.Popen(
+                [sys.executable, "-m", "worker", "--log-level", "WARNING"],
+                cwd=REPO, env=self.env, start_new_session=True))
+        deadline = time.monotonic() + 120
+        while self.scalar("SELECT count(*) FROM workers") < n:
+            if time.monotonic() > deadline:
+                raise RuntimeError("workers did not start")
+            time.sleep(0.1)
+
+    def stop_workers(self) -> None:
+        for process in self.processes[1:]:
+            os.killpg(process.pid, signal.SIGTERM)
+            process.wait(60)
+        self.processes = self.processes[:1]
+        with self.db.writing() as connection:
+            connection.exec_driver_sql("DELETE FROM workers")
+
+    def scalar(self, sql: str) -> Any:
+        with self.db.reading() as connection:
+            return connection.exec_driver_sql(sql).scalar()
+
+    def close(self) -> None:
+        for process in self.processes:
+            if process.poll() is None:
+                os.killpg(process.pid, signal.SIGTERM)
+        for process in self.processes:
+            process.wait(60)
+        self.db.dispose()
+
+
+def wait_done(service: Service, count: int) -> None:
+    while service.scalar("SELECT count(*) FROM jobs WHERE status IN "
+                         "('succeeded', 'failed', 'cancelled')") < count:
+        time.sleep(0.02)
+
+
+def tiny_overhead(service: Service, base: str, samples: int = 30) -> list[float]:
+    """Per tiny job: (stored - submitted) - engine runtime, in ms. One job at a time."""
+    out = []
+    with httpx.Client(base_url=base) as client:
+        for i in range(samples):
+            job_id = client.post("/jobs", json={**TINY, "seed": i}).json()["id"]
+            while client.get(f"/jobs/{job_id}").json()["status"] != "succeeded":
+                time.sleep(0.005)
+            created, finished = (float(v) for v in service.db.read.connect().exec_driver_sql(
+                f"SELECT created_at, finished_at FROM jobs WHERE id = {int(job_id)}").one())
+            runtime = client.get(f"/jobs/{job_id}/result").json()["runtime_s"]
+            out.append((finished - created - runtime) * 1000)
+    return out
+
+
+def throughput(service: Service, base: str, workers: int, jobs: int) -> tuple[float, float]:
+    """(jobs per second, mean engine runtime s) for a sweep of ``jobs`` small jobs."""
+    service.workers(workers)
+    with service.db.writing() as connection:
+        before = connection.exec_driver_sql("SELECT count(*) FROM jobs").scalar() or 0
+    started = time.time()
+    response = httpx.post(base + "/batches", json={"base": SMALL, "repeats": jobs})
+    assert response.status_code == 202, response.text
+    wait_done(service, before + jobs)
+    batch = response.json()["id"]
+    last = service.scalar(f"SELECT max(finished_at) FROM jobs WHERE batch_id = {int(batch)}")
+    runtimes = [float(r["runtime_s_mean"]) for r in httpx.get(
+        f"{base}/batches/{batch}").json()["table"]]
+    service.stop_workers()
+    return jobs / (float(last) - started), statistics.mean(runtimes)
+
+
+async def get_latencies(base: str, job_id: int, clients: int, requests: int) -> list[float]:
+    """Latency (ms) of GET /jobs/{id} with ``clients`` concurrent clients."""
+    latencies: list[float] = []
+    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
+    async with httpx.AsyncClient(base_url=base, limits=limits) as client:
+        async def one_client() -> None:
+            for _ in range(requests):
+                t = time.perf_counter()
+                response = await client.get(f"/jobs/{job_id}")
+                latencies.append((time.perf_counter() - t) * 1000)
+                assert response.status_code == 200
+
+        await asyncio.gather(*(one_client() for _ in range(5)))  # warm up connections
+        latencies.clear()
+        await asyncio.gather(*(one_client() for _ in range(clients)))
+    return latencies
+
+
+def pct(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, round(q / 100 * (len(ordered) - 1)))]
+
+
+def bench(kind: str, jobs: int) -> None:
+    with database(kind) as url:
+        service = Service(url)
+        try:
+            base = service.api()
+            service.workers(1)
+            overhead = tiny_overhead(service, base)
+            service.stop_workers()
+            print(f"[{kind}] tiny-job overhead (submit->claim->run->stored minus engine time):"
+                  f" median {statistics.median(overhead):.1f} ms, p90 {pct(overhead, 90):.1f} ms"
+                  f" over {len(overhead)} jobs", flush=True)
+            rates = {}
+            for n in (1, 2):
+                rate, runtime = throughput(service, base, n, jobs)
+                rates[n] = rate
+                print(f"[{kind}] {jobs}-job sweep, {n} worker(s): {rate:.1f} jobs/s "
+                      f"(engine time {runtime * 1000:.0f} ms per job)", flush=True)
+            print(f"[{kind}] speed-up 2 vs 1 workers: {rates[2] / rates[1]:.2f}x", flush=True)
+            job_id = httpx.post(base + "/jobs", json=TINY).json()["id"]
+            latencies = asyncio.run(get_latencies(base, job_id, clients=50, requests=40))
+            print(f"[{kind}] GET /jobs/{{id}}, 50 concurrent clients, {len(latencies)} requests:"
+                  f" p50 {pct(latencies, 50):.1f} ms, p99 {pct(latencies, 99):.1f} ms",
+                  flush=True)
+        finally:
+            service.close()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--backends", nargs="+", default=["sqlite", "postgresql"],
+                        choices=["sqlite", "postgresql"])
+    parser.add_argument("--jobs", type=int, default=100)
+    args = parser.parse_args()
+    print(f"cpus: {os.cpu_count()}, load average: {os.getloadavg()[0]:.1f}")
+    for kind in args.backends:
+        bench(kind, args.jobs)
+
+
+if __name__ == "__main__":
+    main()
