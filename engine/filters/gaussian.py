@@ -223,8 +223,11 @@ class GaussianTrack:
         self.covariances[k] = P[:, :2, :2]
         self.degenerate[k] |= degenerate
         if self._eps is not None:  # P is positive definite here (accept_update checked it)
-            L, _ = safe_cholesky(P[:, :2, :2])
-            positions = x[:, :2] + np.einsum("mij,smj->smi", L, self._eps)
+            L, _ = safe_cholesky(P[:, :2, :2])  # lower: x + L eps, written out for 2 x 2
+            e0, e1 = self._eps[..., 0], self._eps[..., 1]
+            positions = np.empty_like(self._eps)
+            positions[..., 0] = x[:, 0] + L[:, 0, 0] * e0
+            positions[..., 1] = x[:, 1] + L[:, 1, 0] * e0 + L[:, 1, 1] * e1
             self.hooks.observe(k, positions, self._weights)
         self.hooks.frame_done(k, self.estimates.shape[0])
 
