@@ -13,7 +13,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api import problems
 from api.problems import PROBLEM_MEDIA_TYPE, Problem
-from api.routers import batches, jobs, meta
+from api.routers import batches, dashboard, jobs, meta
 from store.db import Database
 from store.migrate import upgrade
 from store.settings import Settings, get_settings
@@ -102,6 +102,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(jobs.router)
     app.include_router(batches.router)
     app.include_router(meta.router)
+    dashboard.install(app)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
 
     def openapi() -> dict[str, Any]:

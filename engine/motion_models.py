@@ -105,7 +105,8 @@ class ConstantVelocity:
     def process_covariance(self) -> FloatArray:
         dt, var = self.frame_period_s, self.accel_std_m_s2**2
         block = var * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
-        return np.kron(block, np.eye(2))
+        covariance: FloatArray = np.kron(block, np.eye(2)).astype(float)
+        return covariance
 
     def prior_covariance(self, position_std_m: float) -> FloatArray:
         return np.diag([position_std_m**2] * 2 + [self.prior_velocity_std_m_s**2] * 2)

@@ -41,7 +41,15 @@ def scene_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Figu
     ax = figure.subplots()
     for start, end in scene.obstacles_m:
         ax.plot(*np.stack([start, end]).T, color="black", linewidth=3, solid_capstyle="round")
-    ax.scatter(*scene.cameras_m.T, marker="s", s=60, color="tab:red", label="cameras", zorder=3)
+    ax.scatter(
+        scene.cameras_m[:, 0],
+        scene.cameras_m[:, 1],
+        marker="s",
+        s=60,
+        color="tab:red",
+        label="cameras",
+        zorder=3,
+    )
     for c, (x, y) in enumerate(scene.cameras_m, start=1):
         ax.annotate(f"C{c}", (x, y), textcoords="offset points", xytext=(5, 5))
     colours = _colours(truth.shape[1])

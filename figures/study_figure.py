@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -13,7 +13,7 @@ Line = tuple[Sequence[float | None], Sequence[float | None]]
 def study_figure(
     parameter: str,
     values: Sequence[object],
-    lines: dict[str, Line],
+    lines: Mapping[str, Line],
     y_label: str,
     title: str | None = None,
 ) -> Figure:

@@ -1,0 +1,188 @@
+"""The dashboard (a static page at ``/``), what it draws from, and report figures.
+
+The page is plain HTML + JavaScript with uPlot vendored under ``api/static/vendor`` (no build
+step, no CDN). Besides the series endpoints it reads the scene geometry and the stored
+particle-cloud samples; figures are rendered server-side with matplotlib.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import orjson
+from fastapi import APIRouter, FastAPI, Query, Response
+from fastapi import Path as FastApiPath
+from fastapi.responses import FileResponse
+from fastapi.staticfiles import StaticFiles
+from starlette.concurrency import run_in_threadpool
+
+from api import services
+from api.deps import DbDep, Read
+from api.problems import ProblemError
+from api.responses import problems
+from api.routers.jobs import JobId
+from engine.scene import build_scene
+from engine.spec import RunSpec
+from figures import FORMATS, RUN_FIGURES, render, study_figure
+from store.results import load_arrays, load_summary
+
+STATIC_DIR = Path(__file__).resolve().parents[1] / "static"
+BatchId = Annotated[int, FastApiPath(ge=1, le=2**62, description="The batch's id.")]
+router = APIRouter(tags=["dashboard"])
+FigureFormat = Literal["png", "svg"]
+FIGURE_RESPONSES: dict[int | str, dict[str, Any]] = {
+    200: {"description": "The figure.", "content": {media: {} for media in FORMATS.values()}},
+    **problems(401, 404, 409, 422),
+}
+
+
+def install(app: FastAPI) -> None:
+    """Serve the page at ``/`` and its assets under ``/static``."""
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    app.include_router(router)
+
+
+@router.get("/", include_in_schema=False)
+def index() -> FileResponse:
+    """The dashboard."""
+    return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
+
+
+def _run_spec(db: DbDep, job_id: int) -> RunSpec:
+    return RunSpec.model_validate(services.get_job(db, job_id).spec)
+
+
+def _json(body: Any) -> Response:
+    return Response(
+        orjson.dumps(body, option=orjson.OPT_SERIALIZE_NUMPY), media_type="application/json"
+    )
+
+
+@router.get("/jobs/{job_id}/scene", dependencies=[Read], responses=problems(401, 404, 422))
+def scene(job_id: JobId, db: DbDep) -> Response:
+    """The job's cameras (`cameras_m`, C x [x, y]) and obstacles (`obstacles_m`, K x 2 x [x, y])."""
+    built = build_scene(_run_spec(db, job_id).scene)
+    return _json({"job_id": job_id, "cameras_m": built.cameras_m, "obstacles_m": built.obstacles_m})
+
+
+@router.get("/jobs/{job_id}/cloud", dependencies=[Read], responses=problems(401, 404, 409, 422))
+def cloud(
+    job_id: JobId,
+    db: DbDep,
+    frame: Annotated[
+        int, Query(ge=0, description="Wanted frame; the nearest sample is served.")
+    ] = 0,
+) -> Response:
+    """The stored particle-cloud sample nearest to ``frame``: `particles_m` (S x M x [x, y])."""
+    services.require_succeeded(db, job_id)
+    arrays = load_arrays(db, job_id, ["cloud_frames", "cloud_m"])
+    if "cloud_frames" not in arrays:
+        return _json({"job_id": job_id, "frame": None, "frames": [], "particles_m": []})
+    frames = arrays["cloud_frames"]
+    nearest = int(np.argmin(np.abs(frames - frame)))
+    return _json(
+        {
+            "job_id": job_id,
+            "frame": int(frames[nearest]),
+            "frames": frames,
+            "particles_m": arrays["cloud_m"][nearest],
+        }
+    )
+
+
+def _figure_response(png_or_svg: bytes, fmt: str, name: str) -> Response:
+    return Response(
+        png_or_svg,
+        media_type=FORMATS[fmt],
+        headers={"Content-Disposition": f'inline; filename="{name}.{fmt}"'},
+    )
+
+
+@router.get(
+    "/jobs/{job_id}/figures/{name}.{fmt}",
+    dependencies=[Read],
+    responses=FIGURE_RESPONSES,
+    response_class=Response,
+)
+async def job_figure(
+    job_id: JobId,
+    name: Literal["scene", "trajectories", "errors", "chronogram", "ess"],
+    fmt: FigureFormat,
+    db: DbDep,
+) -> Response:
+    """A report figure of a finished job (matplotlib, PNG or SVG)."""
+
+    def draw() -> bytes:
+        services.require_succeeded(db, job_id)
+        summary = load_summary(db, job_id) or {}
+        arrays = load_arrays(
+            db,
+            job_id,
+            ["truth_m", "estimates_m", "errors_mm", "cameras_not_seeing", "visible", "ess"],
+        )
+        return render(RUN_FIGURES[name](_run_spec(db, job_id), arrays, summary), fmt)
+
+    return _figure_response(await run_in_threadpool(draw), fmt, f"job-{job_id}-{name}")
+
+
+STUDY_METRICS = {
+    "erm": ("mean_error_mm", "ERM (mm)"),
+    "p100": ("p_within_100mm", "P(error <= 100 mm)"),
+    "runtime": ("runtime_s", "run time (s)"),
+}
+
+
+@router.get(
+    "/batches/{batch_id}/figures/study.{fmt}",
+    dependencies=[Read],
+    responses=FIGURE_RESPONSES,
+    response_class=Response,
+)
+async def batch_figure(
+    batch_id: BatchId,
+    fmt: FigureFormat,
+    db: DbDep,
+    metric: Annotated[Literal["erm", "p100", "runtime"], Query()] = "erm",
+) -> Response:
+    """The study curve: a metric (mean +- std over repeats) against the first swept parameter."""
+
+    def draw() -> bytes:
+        batch, _, table = services.batch_state(db, batch_id)
+        if not table:
+            raise ProblemError(
+                409,
+                f"batch {batch_id} has no finished table yet",
+                type_="/problems/not-finished",
+                title="Not finished",
+            )
+        parameter = next(iter(batch.sweep), "point")
+        values = [row["params"].get(parameter, row["point"]) for row in table]
+        field, label = STUDY_METRICS[metric]
+        if field == "runtime_s":
+            lines = {
+                "run time": (
+                    [r["runtime_s_mean"] for r in table],
+                    [r["runtime_s_std"] for r in table],
+                )
+            }
+        else:
+            count = max((len(r["markers"]) for r in table), default=0)
+            lines = {
+                f"M{m + 1}": (
+                    [
+                        r["markers"][m].get(f"{field}_mean") if m < len(r["markers"]) else None
+                        for r in table
+                    ],
+                    [
+                        r["markers"][m].get(f"{field}_std") if m < len(r["markers"]) else None
+                        for r in table
+                    ],
+                )
+                for m in range(count)
+            }
+        title = f"Batch {batch_id}: {label} against {parameter}"
+        return render(study_figure(parameter, values, lines, label, title), fmt)
+
+    return _figure_response(await run_in_threadpool(draw), fmt, f"batch-{batch_id}-study")

@@ -1,0 +1,479 @@
+/* mocap-pf dashboard: jobs, a job's scene / errors / chronogram / ESS, batches and studies.
+   Plain JavaScript over the REST API; uPlot (vendored) draws the series. Long series are
+   thinned for drawing only (MAX_POINTS); the CSV downloads stay full. */
+"use strict";
+
+const MAX_POINTS = 2000;
+const TERMINAL = new Set(["succeeded", "failed", "cancelled"]);
+const COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
+  "#7f7f7f", "#bcbd22", "#17becf"];
+const STUDIES = {
+  noise: { "scene.noise_std_rad": [Math.PI / 90, Math.PI / 180, Math.PI / 540, Math.PI / 900] },
+  particles: { "filter.particles": [100, 500, 1000, 5000, 10000, 50000] },
+  obstacles: { "scene.preset": ["seed-cube-1-obstacle", "seed-cube-2-obstacles", "seed-cube"] },
+  cameras: { "scene.preset": ["seed-cube", "seed-cube-6-cams", "seed-cube-7-cams",
+    "corridor-5-cams", "corridor-6-cams", "corridor-7-cams"] },
+};
+
+let timers = [];
+const view = document.getElementById("view");
+const colour = (m) => COLOURS[m % COLOURS.length];
+
+function later(fn, ms) { const t = setTimeout(fn, ms); timers.push(t); return t; }
+function clearTimers() { timers.forEach(clearTimeout); timers = []; }
+
+async function api(path, options = {}) {
+  const response = await fetch(path, {
+    headers: { "Content-Type": "application/json", Accept: "application/json" }, ...options,
+  });
+  const text = await response.text();
+  const body = text ? JSON.parse(text) : null;
+  if (!response.ok) {
+    const detail = body && (body.detail || body.title) ? (body.detail || body.title) : response.status;
+    throw new Error(String(detail));
+  }
+  return body;
+}
+
+function mount(id) {
+  view.replaceChildren(document.getElementById(id).content.cloneNode(true));
+  return view;
+}
+
+function cell(row, text) { const td = row.insertCell(); td.textContent = text; return td; }
+function fmt(value, digits = 1) {
+  return value === null || value === undefined ? "–" : Number(value).toFixed(digits);
+}
+function thinIndex(length) {
+  const step = Math.max(1, Math.ceil(length / MAX_POINTS));
+  const index = [];
+  for (let k = 0; k < length; k += step) index.push(k);
+  return index;
+}
+
+/* ---------------- jobs list ---------------- */
+function showJobs() {
+  const root = mount("jobs-template");
+  const form = root.querySelector("#job-filter");
+  const tbody = root.querySelector("#jobs-table tbody");
+  const more = root.querySelector("#more-jobs");
+  let cursor = null;
+  async function load(append) {
+    const params = new URLSearchParams({ limit: "25" });
+    const data = new FormData(form);
+    if (data.get("status")) params.set("status", data.get("status"));
+    if (data.get("batch")) params.set("batch", data.get("batch"));
+    if (append && cursor) params.set("cursor", cursor);
+    const page = await api(`/jobs?${params}`);
+    if (!append) tbody.replaceChildren();
+    for (const job of page.items) {
+      const row = tbody.insertRow();
+      row.dataset.jobId = job.id;
+      const link = document.createElement("a");
+      link.href = `#/jobs/${job.id}`; link.textContent = job.id;
+      row.insertCell().append(link);
+      cell(row, job.name || "");
+      const status = cell(row, job.status); status.className = `status ${job.status}`;
+      const bar = document.createElement("progress");
+      bar.max = 1; bar.value = job.progress; row.insertCell().append(bar);
+      cell(row, `${job.attempts}/${job.max_attempts}`);
+      if (job.batch_id) {
+        const b = document.createElement("a");
+        b.href = `#/batches/${job.batch_id}`; b.textContent = job.batch_id;
+        row.insertCell().append(b);
+      } else cell(row, "");
+      cell(row, new Date(job.created_at).toLocaleString());
+    }
+    cursor = page.next_cursor;
+    more.hidden = !cursor;
+  }
+  form.addEventListener("change", () => load(false));
+  more.addEventListener("click", () => load(true));
+  const poll = () => load(false).catch(() => {}).finally(() => later(poll, 2000));
+  poll();
+}
+
+/* ---------------- submit ---------------- */
+async function showSubmit() {
+  const root = mount("submit-template");
+  const jobForm = root.querySelector("#job-form");
+  const studyForm = root.querySelector("#study-form");
+  const presets = await api("/presets");
+  const select = jobForm.querySelector("[name=preset]");
+  for (const preset of presets.presets) select.add(new Option(preset.name, preset.name));
+  jobForm.addEventListener("submit", async (event) => {
+    event.preventDefault();
+    const f = new FormData(jobForm);
+    const body = {
+      scene: { preset: f.get("preset"), noise_std_rad: Number(f.get("noise_std_rad")) },
+      filter: { method: f.get("method"), particles: Number(f.get("particles")),
+        resampling: f.get("resampling") },
+      seed: Number(f.get("seed")),
+    };
+    if (f.get("name")) body.name = f.get("name");
+    try {
+      const accepted = await api("/jobs", { method: "POST", body: JSON.stringify(body) });
+      location.hash = `#/jobs/${accepted.id}`;
+    } catch (error) { jobForm.querySelector(".error").textContent = error.message; }
+  });
+  studyForm.addEventListener("submit", async (event) => {
+    event.preventDefault();
+    const f = new FormData(studyForm);
+    const body = {
+      name: `study ${f.get("study")} (${f.get("method")})`,
+      base: { scene: { preset: "seed-cube" },
+        filter: { method: f.get("method"), particles: Number(f.get("particles")) }, seed: 0 },
+      sweep: STUDIES[f.get("study")],
+      repeats: Number(f.get("repeats")),
+    };
+    try {
+      const accepted = await api("/batches", { method: "POST", body: JSON.stringify(body) });
+      location.hash = `#/batches/${accepted.id}`;
+    } catch (error) { studyForm.querySelector(".error").textContent = error.message; }
+  });
+}
+
+/* ---------------- one job ---------------- */
+function showJob(id) {
+  const root = mount("job-template");
+  root.querySelector(".job-title").textContent = `Job ${id}`;
+  const status = root.querySelector(".status");
+  const bar = root.querySelector("progress");
+  const detail = root.querySelector(".detail");
+  const cancel = root.querySelector(".cancel");
+  cancel.addEventListener("click", () => api(`/jobs/${id}/cancel`, { method: "POST" }));
+  async function poll() {
+    let job;
+    try { job = await api(`/jobs/${id}`); } catch (error) {
+      detail.textContent = error.message; return;
+    }
+    status.textContent = job.status; status.className = `status ${job.status}`;
+    bar.value = job.progress;
+    detail.textContent = job.error ? `— ${job.error}` : `attempt ${job.attempts}`;
+    cancel.hidden = TERMINAL.has(job.status);
+    if (job.name) root.querySelector(".job-title").textContent = `Job ${id}: ${job.name}`;
+    if (job.status === "succeeded") await drawResult(id, root);
+    else if (!TERMINAL.has(job.status)) later(poll, 800);
+  }
+  poll();
+}
+
+async function drawResult(id, root) {
+  const [result, traj, errors, occ, ess, scene] = await Promise.all([
+    api(`/jobs/${id}/result`), api(`/jobs/${id}/trajectories`), api(`/jobs/${id}/errors`),
+    api(`/jobs/${id}/occlusions`), api(`/jobs/${id}/ess`), api(`/jobs/${id}/scene`),
+  ]);
+  root.querySelector(".result").hidden = false;
+  summaryTable(root, result);
+  downloads(root, id);
+  const sceneView = new SceneView(root, id, scene, traj, occ);
+  sceneView.draw();
+  seriesPlot(root.querySelector("#errors-plot"), errors, "errors_mm", "error (mm)", {
+    extra: { label: `${result.radii_mm ? result.radii_mm[0] : 100} mm`,
+      value: result.radii_mm ? result.radii_mm[0] : 100 } });
+  chronogram(root.querySelector("#chronogram-canvas"), occ, result.hypothesis_violations || []);
+  seriesPlot(root.querySelector("#ess-plot"), ess, "ess", "ESS", { log: true });
+}
+
+function summaryTable(root, result) {
+  const tbody = root.querySelector("#summary-table tbody");
+  for (const m of result.markers) {
+    const row = tbody.insertRow();
+    cell(row, `M${m.marker}`); cell(row, fmt(m.mean_error_mm)); cell(row, fmt(m.std_error_mm));
+    cell(row, m.p_within_100mm === null || m.p_within_100mm === undefined ? "–"
+      : `${(100 * m.p_within_100mm).toFixed(1)} %`);
+    cell(row, m.max_occluded_cameras ?? "–");
+  }
+  const v = result.hypothesis_violations || [];
+  root.querySelector(".hypothesis").textContent = result.hypothesis_holds
+    ? "Every marker is seen by at least 2 cameras in every frame."
+    : `The 2-camera hypothesis breaks in ${v.length} frames (${v[0]}–${v[v.length - 1]}).`;
+}
+
+function downloads(root, id) {
+  const list = root.querySelector(".downloads");
+  const links = [["result (JSON)", `/jobs/${id}/result`]];
+  for (const kind of ["errors", "trajectories", "occlusions", "ess"]) {
+    links.push([`${kind} (CSV)`, `/jobs/${id}/${kind}?format=csv`]);
+  }
+  for (const name of ["scene", "trajectories", "errors", "chronogram", "ess"]) {
+    links.push([`${name} (PNG)`, `/jobs/${id}/figures/${name}.png`]);
+  }
+  for (const [label, href] of links) {
+    const a = document.createElement("a");
+    a.href = href; a.textContent = label; a.target = "_blank";
+    if (href.includes("format=csv")) a.download = `job-${id}-${label.split(" ")[0]}.csv`;
+    const li = document.createElement("li"); li.append(a); list.append(li);
+  }
+}
+
+function seriesPlot(target, series, field, label, options = {}) {
+  const frames = series.frame_count;
+  const index = thinIndex(frames);
+  const data = [index];
+  const lines = [{ label: "frame" }];
+  series.markers.forEach((m, i) => {
+    data.push(index.map((k) => {
+      const v = m[field][k];
+      return v === null || v === undefined || (options.log && v <= 0) ? null : v;
+    }));
+    lines.push({ label: `M${m.marker}`, stroke: colour(i), width: 1 });
+  });
+  if (options.extra) {
+    data.push(index.map(() => options.extra.value));
+    lines.push({ label: options.extra.label, stroke: "#000", dash: [4, 4], width: 1 });
+  }
+  const width = Math.max(400, target.clientWidth || 900);
+  target.replaceChildren();
+  const plot = new uPlot({
+    width, height: 260, series: lines,
+    scales: { x: { time: false }, y: options.log ? { distr: 3 } : {} },
+    axes: [{ label: "frame" }, { label }],
+  }, data, target);
+  target.dataset.series = String(lines.length - 1);
+  target.dataset.points = String(index.length);
+  return plot;
+}
+
+function chronogram(canvas, occ, broken) {
+  const ctx = canvas.getContext("2d");
+  const frames = occ.frame_count, markers = occ.marker_count, cameras = occ.camera_count;
+  const left = 40, top = 14, width = canvas.width - left - 10;
+  const rowHeight = Math.max(4, Math.floor((canvas.height - top - 24) / markers));
+  const columns = Math.min(frames, width);
+  const perColumn = frames / columns;
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  let cells = 0;
+  occ.markers.forEach((m, row) => {
+    for (let c = 0; c < columns; c++) {
+      let worst = 0;
+      for (let k = Math.floor(c * perColumn); k < Math.floor((c + 1) * perColumn); k++) {
+        worst = Math.max(worst, m.cameras_not_seeing[k]);
+      }
+      const shade = Math.round(255 * (1 - worst / cameras));
+      ctx.fillStyle = `rgb(${shade}, ${Math.round(shade * 0.85)}, ${Math.round(shade * 0.6)})`;
+      ctx.fillRect(left + (c * width) / columns, top + row * rowHeight,
+        Math.ceil(width / columns), rowHeight - 1);
+      cells++;
+    }
+    ctx.fillStyle = "#333"; ctx.font = "11px sans-serif";
+    ctx.fillText(`M${m.marker}`, 4, top + row * rowHeight + rowHeight * 0.7);
+  });
+  ctx.fillStyle = "#c62828";
+  for (const k of broken) ctx.fillRect(left + (k * width) / frames, 2, Math.max(1, width / frames), 8);
+  ctx.fillStyle = "#333";
+  ctx.fillText("frame 0", left, top + markers * rowHeight + 14);
+  ctx.fillText(`${frames - 1}`, left + width - 24, top + markers * rowHeight + 14);
+  canvas.dataset.cells = String(cells);
+  canvas.dataset.broken = String(broken.length);
+}
+
+class SceneView {
+  constructor(root, id, scene, traj, occ) {
+    this.id = id; this.scene = scene; this.traj = traj; this.occ = occ;
+    this.canvas = root.querySelector("#scene-canvas");
+    this.slider = root.querySelector("#frame-slider");
+    this.label = root.querySelector("#frame-label");
+    this.select = root.querySelector("#marker-select");
+    this.cloud = null; this.cloudFrame = null;
+    this.slider.max = String(traj.frame_count - 1);
+    traj.markers.forEach((m) => this.select.add(new Option(`M${m.marker}`, String(m.marker - 1))));
+    this.slider.addEventListener("input", () => this.draw());
+    this.select.addEventListener("change", () => this.draw());
+    this.fitBounds();
+  }
+
+  fitBounds() {
+    const xs = [], ys = [];
+    for (const [x, y] of this.scene.cameras_m) { xs.push(x); ys.push(y); }
+    for (const m of this.traj.markers) {
+      for (const p of m.truth_m) if (p && p[0] !== null) { xs.push(p[0]); ys.push(p[1]); }
+    }
+    const pad = 1.0;
+    this.x0 = Math.min(...xs) - pad; this.x1 = Math.max(...xs) + pad;
+    this.y0 = Math.min(...ys) - pad; this.y1 = Math.max(...ys) + pad;
+    this.scale = Math.min(this.canvas.width / (this.x1 - this.x0),
+      this.canvas.height / (this.y1 - this.y0));
+  }
+
+  px(p) {
+    return [(p[0] - this.x0) * this.scale, this.canvas.height - (p[1] - this.y0) * this.scale];
+  }
+
+  path(ctx, points, dash) {
+    ctx.setLineDash(dash); ctx.beginPath();
+    let started = false;
+    for (const k of thinIndex(points.length)) {
+      const p = points[k];
+      if (!p || p[0] === null) { started = false; continue; }
+      const [x, y] = this.px(p);
+      if (started) ctx.lineTo(x, y); else { ctx.moveTo(x, y); started = true; }
+    }
+    ctx.stroke(); ctx.setLineDash([]);
+  }
+
+  async loadCloud(frame) {
+    try {
+      const cloud = await api(`/jobs/${this.id}/cloud?frame=${frame}`);
+      if (cloud.frame !== this.cloudFrame) {
+        this.cloud = cloud; this.cloudFrame = cloud.frame; this.draw(false);
+      }
+    } catch (error) { /* the cloud is optional */ }
+  }
+
+  draw(fetchCloud = true) {
+    const ctx = this.canvas.getContext("2d");
+    const k = Number(this.slider.value);
+    const chosen = Number(this.select.value || 0);
+    this.label.textContent = String(k);
+    ctx.clearRect(0, 0, this.canvas.width, this.canvas.height);
+    const cameras = this.scene.cameras_m;
+    const truth = this.traj.markers[chosen].truth_m[k];
+    if (truth && truth[0] !== null) {
+      const visible = this.occ.markers[chosen].visible[k];
+      cameras.forEach((c, i) => {
+        ctx.strokeStyle = visible[i] ? "rgba(46,125,50,.7)" : "rgba(198,40,40,.6)";
+        ctx.setLineDash(visible[i] ? [] : [5, 4]);
+        ctx.beginPath(); ctx.moveTo(...this.px(c)); ctx.lineTo(...this.px(truth)); ctx.stroke();
+      });
+      ctx.setLineDash([]);
+    }
+    ctx.strokeStyle = "#111"; ctx.lineWidth = 4;
+    for (const [a, b] of this.scene.obstacles_m) {
+      ctx.beginPath(); ctx.moveTo(...this.px(a)); ctx.lineTo(...this.px(b)); ctx.stroke();
+    }
+    ctx.lineWidth = 1;
+    this.traj.markers.forEach((m, i) => {
+      ctx.strokeStyle = colour(i);
+      this.path(ctx, m.truth_m, []);
+      this.path(ctx, m.estimates_m, [4, 3]);
+    });
+    let particles = 0;
+    if (this.cloud && this.cloud.particles_m.length) {
+      for (const sample of this.cloud.particles_m) {
+        sample.forEach((p, i) => {
+          if (p[0] === null) return;
+          ctx.fillStyle = colour(i); const [x, y] = this.px(p);
+          ctx.fillRect(x - 0.75, y - 0.75, 1.5, 1.5); particles++;
+        });
+      }
+    }
+    this.traj.markers.forEach((m, i) => {
+      const t = m.truth_m[k], e = m.estimates_m[k];
+      if (t && t[0] !== null) {
+        ctx.fillStyle = colour(i); const [x, y] = this.px(t);
+        ctx.beginPath(); ctx.arc(x, y, 4, 0, 2 * Math.PI); ctx.fill();
+      }
+      if (e) {
+        ctx.strokeStyle = "#000"; const [x, y] = this.px(e);
+        ctx.beginPath(); ctx.moveTo(x - 4, y - 4); ctx.lineTo(x + 4, y + 4);
+        ctx.moveTo(x - 4, y + 4); ctx.lineTo(x + 4, y - 4); ctx.stroke();
+      }
+    });
+    ctx.fillStyle = "#c62828";
+    cameras.forEach((c, i) => {
+      const [x, y] = this.px(c); ctx.fillRect(x - 5, y - 5, 10, 10);
+      ctx.fillStyle = "#333"; ctx.fillText(`C${i + 1}`, x + 7, y - 7); ctx.fillStyle = "#c62828";
+    });
+    this.canvas.dataset.frame = String(k);
+    this.canvas.dataset.particles = String(particles);
+    this.canvas.dataset.cloudFrame = this.cloudFrame === null ? "" : String(this.cloudFrame);
+    if (fetchCloud) this.loadCloud(k);
+  }
+}
+
+/* ---------------- batches ---------------- */
+function showBatch(id) {
+  const root = mount("batch-template");
+  root.querySelector(".batch-title").textContent = `Batch ${id}`;
+  root.querySelector(".csv-link").href = `/batches/${id}?format=csv`;
+  root.querySelector(".png-link").href = `/batches/${id}/figures/study.png`;
+  const metric = root.querySelector("#study-metric");
+  let last = null;
+  metric.addEventListener("change", () => last && studyPlot(root, last, metric.value));
+  async function poll() {
+    let batch;
+    try { batch = await api(`/batches/${id}`); } catch (error) {
+      root.querySelector(".counts").textContent = error.message; return;
+    }
+    if (batch.name) root.querySelector(".batch-title").textContent = `Batch ${id}: ${batch.name}`;
+    const counts = Object.entries(batch.counts).map(([s, n]) => `${n} ${s}`).join(", ");
+    root.querySelector(".counts").textContent = `${batch.job_count} jobs: ${counts}`;
+    if (batch.table && batch.table.length) {
+      last = batch; batchTable(root, batch); studyPlot(root, batch, metric.value);
+      root.querySelector("#study-plot").png = `/batches/${id}/figures/study.png?metric=${metric.value}`;
+    }
+    if (!batch.done) later(poll, 1500);
+  }
+  poll();
+}
+
+function batchTable(root, batch) {
+  const head = root.querySelector("#batch-table thead");
+  const body = root.querySelector("#batch-table tbody");
+  const params = Object.keys(batch.sweep);
+  const markers = Math.max(...batch.table.map((r) => r.markers.length));
+  head.replaceChildren(); body.replaceChildren();
+  const h = head.insertRow();
+  for (const p of [...params, "jobs", "run time (s)"]) cell(h, p);
+  for (let m = 1; m <= markers; m++) cell(h, `ERM${m} (mm)`);
+  for (const row of batch.table) {
+    const r = body.insertRow();
+    for (const p of params) {
+      const v = row.params[p];
+      cell(r, typeof v === "number" && !Number.isInteger(v) ? v.toPrecision(4) : v);
+    }
+    cell(r, `${row.succeeded}/${row.jobs}`); cell(r, fmt(row.runtime_s_mean, 3));
+    for (const m of row.markers) {
+      cell(r, `${fmt(m.mean_error_mm_mean)} ± ${fmt(m.mean_error_mm_std)}`);
+    }
+  }
+}
+
+function studyPlot(root, batch, metric) {
+  const target = root.querySelector("#study-plot");
+  const parameter = Object.keys(batch.sweep)[0];
+  const values = batch.table.map((r) => r.params[parameter]);
+  const numeric = values.every((v) => typeof v === "number");
+  const x = numeric ? values : values.map((_, i) => i);
+  const order = x.map((_, i) => i).sort((a, b) => x[a] - x[b]);
+  const data = [order.map((i) => x[i])];
+  const series = [{ label: parameter }];
+  if (metric === "runtime") {
+    data.push(order.map((i) => batch.table[i].runtime_s_mean));
+    series.push({ label: "run time (s)", stroke: colour(0), width: 2 });
+  } else {
+    const field = metric === "erm" ? "mean_error_mm_mean" : "p_within_100mm_mean";
+    const markers = Math.max(...batch.table.map((r) => r.markers.length));
+    for (let m = 0; m < markers; m++) {
+      data.push(order.map((i) => {
+        const entry = batch.table[i].markers[m];
+        return entry ? entry[field] : null;
+      }));
+      series.push({ label: `M${m + 1}`, stroke: colour(m), width: 2, points: { show: true } });
+    }
+  }
+  target.replaceChildren();
+  const positive = numeric && Math.min(...x) > 0 && Math.max(...x) / Math.min(...x) > 50;
+  new uPlot({
+    width: Math.max(400, target.clientWidth || 900), height: 300, series,
+    scales: { x: { time: false, distr: positive ? 3 : 1 } },
+    axes: [{ label: parameter, values: numeric ? undefined : (u, ticks) =>
+      ticks.map((t) => values[t] ?? "") }, { label: metric }],
+  }, data, target);
+  target.dataset.series = String(series.length - 1);
+  target.dataset.points = String(x.length);
+}
+
+/* ---------------- routing ---------------- */
+function route() {
+  clearTimers();
+  const hash = location.hash || "#/";
+  let match;
+  if ((match = hash.match(/^#\/jobs\/(\d+)/))) showJob(Number(match[1]));
+  else if ((match = hash.match(/^#\/batches\/(\d+)/))) showBatch(Number(match[1]));
+  else if (hash.startsWith("#/new")) showSubmit();
+  else showJobs();
+}
+window.addEventListener("hashchange", route);
+route();

@@ -1,0 +1,157 @@
+"""The dashboard in a real headless Chromium, against a real API server and worker.
+
+Debian's chromium is driven by Playwright (no browser download). Screenshots are saved under
+``artifacts/dashboard/`` as test artifacts.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.service.fixtures import REPO, Backend, Processes, wait_for
+
+playwright_api = pytest.importorskip("playwright.sync_api")
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+ARTIFACTS = REPO / "artifacts" / "dashboard"
+TIMEOUT_MS = 90_000
+
+
+@pytest.fixture(scope="module")
+def service(sqlite_backend: Backend, session_procs: Processes) -> str:
+    url = session_procs.server(sqlite_backend)
+    session_procs.worker(sqlite_backend, concurrency=1)
+    return url
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[object]:
+    if not Path(CHROMIUM).exists():
+        pytest.fail(f"expected Debian's chromium at {CHROMIUM} (apt-get install chromium)")
+    with playwright_api.sync_playwright() as p:
+        launched = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
+        yield launched
+        launched.close()
+
+
+@pytest.fixture
+def page(browser: object) -> Iterator[object]:
+    context = browser.new_context(
+        viewport={"width": 1400, "height": 1100},  # type: ignore[attr-defined]
+        accept_downloads=True,
+    )
+    pg = context.new_page()
+    errors: list[str] = []
+    pg.on("pageerror", lambda error: errors.append(str(error)))
+    yield pg
+    context.close()
+    assert not errors, errors  # no JavaScript exception on any page
+
+
+def _painted_pixels(page: object, selector: str) -> int:
+    """Non-white pixels of a canvas: it carries a drawing, not just an empty box."""
+    return int(
+        page.evaluate(  # type: ignore[attr-defined]
+            """(sel) => { const c = document.querySelector(sel);
+             const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+             let n = 0; for (let i = 0; i < d.length; i += 4)
+               if (d[i + 3] > 0 && (d[i] < 240 || d[i + 1] < 240 || d[i + 2] < 240)) n++;
+             return n; }""",
+            selector,
+        )
+    )
+
+
+def test_submit_watch_inspect_and_download(service: str, page: object, tmp_path: Path) -> None:
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    pg = page
+    pg.goto(f"{service}/#/new")  # type: ignore[attr-defined]
+    form = pg.locator("#job-form")  # type: ignore[attr-defined]
+    form.locator("[name=preset]").select_option("seed-cube")
+    form.locator("[name=method]").select_option("bootstrap")
+    form.locator("[name=particles]").fill("1000")
+    form.locator("[name=name]").fill("e2e seed-cube")
+    pg.screenshot(path=str(ARTIFACTS / "submit.png"))  # type: ignore[attr-defined]
+    form.locator("button[type=submit]").click()
+
+    pg.wait_for_url("**/#/jobs/*", timeout=TIMEOUT_MS)  # type: ignore[attr-defined]
+    job_id = int(pg.url.rsplit("/", 1)[1])  # type: ignore[attr-defined]
+    pg.locator(".status.succeeded").wait_for(timeout=TIMEOUT_MS)  # type: ignore[attr-defined]
+    pg.locator("#summary-table tbody tr").nth(7).wait_for(timeout=TIMEOUT_MS)  # type: ignore[attr-defined]
+
+    # The plots rendered with data: 8 markers (+ the 100 mm line) over 201 frames.
+    errors_plot = pg.locator("#errors-plot")  # type: ignore[attr-defined]
+    assert errors_plot.get_attribute("data-series") == "9"
+    assert errors_plot.get_attribute("data-points") == "201"
+    assert errors_plot.locator("canvas").count() == 1
+    assert pg.locator("#ess-plot").get_attribute("data-series") == "8"  # type: ignore[attr-defined]
+    chrono = pg.locator("#chronogram-canvas")  # type: ignore[attr-defined]
+    assert int(chrono.get_attribute("data-cells")) >= 8 * 201
+    assert _painted_pixels(pg, "#chronogram-canvas") > 5000
+    assert _painted_pixels(pg, "#errors-plot canvas") > 2000
+    rows = pg.locator("#summary-table tbody tr")  # type: ignore[attr-defined]
+    assert rows.count() == 8 and "%" in rows.nth(0).inner_text()
+
+    # The scene with the particle cloud sample of frame 0, then moved to frame 100.
+    scene = pg.locator("#scene-canvas")  # type: ignore[attr-defined]
+    pg.wait_for_function(  # type: ignore[attr-defined]
+        "document.querySelector('#scene-canvas').dataset.cloudFrame === '0'", timeout=TIMEOUT_MS
+    )
+    assert int(scene.get_attribute("data-particles")) > 0
+    before = _painted_pixels(pg, "#scene-canvas")
+    slider = pg.locator("#frame-slider")  # type: ignore[attr-defined]
+    slider.fill("100")
+    pg.wait_for_function(  # type: ignore[attr-defined]
+        "document.querySelector('#scene-canvas').dataset.cloudFrame === '100'", timeout=TIMEOUT_MS
+    )
+    assert scene.get_attribute("data-frame") == "100"
+    assert pg.locator("#frame-label").inner_text() == "100"  # type: ignore[attr-defined]
+    assert _painted_pixels(pg, "#scene-canvas") > 1000 and before > 1000
+    pg.screenshot(path=str(ARTIFACTS / "job.png"), full_page=True)  # type: ignore[attr-defined]
+
+    # Download the error series as CSV: every frame and marker is there.
+    with pg.expect_download() as download_info:  # type: ignore[attr-defined]
+        pg.get_by_text("errors (CSV)").click()  # type: ignore[attr-defined]
+    saved = tmp_path / "errors.csv"
+    download_info.value.save_as(saved)
+    table = list(csv.DictReader(io.StringIO(saved.read_text())))
+    assert len(table) == 201 * 8 and {"frame", "marker", "error_mm"} <= set(table[0])
+
+    # The figure links serve PNGs.
+    png = httpx.get(f"{service}/jobs/{job_id}/figures/scene.png", timeout=60)
+    assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
+
+    # The jobs list shows it, succeeded.
+    pg.goto(f"{service}/#/")  # type: ignore[attr-defined]
+    row = pg.locator(f"#jobs-table tr[data-job-id='{job_id}']")  # type: ignore[attr-defined]
+    row.wait_for(timeout=TIMEOUT_MS)
+    assert "succeeded" in row.inner_text() and "e2e seed-cube" in row.inner_text()
+    pg.screenshot(path=str(ARTIFACTS / "jobs.png"))  # type: ignore[attr-defined]
+
+
+def test_study_batch_page_draws_the_curve(service: str, page: object) -> None:
+    pg = page
+    body = {
+        "name": "particles study",
+        "base": {"scene": {"preset": "seed-cube", "frames": 40}, "filter": {"particles": 100}},
+        "sweep": {"filter.particles": [100, 300, 1000]},
+        "repeats": 2,
+    }
+    batch = httpx.post(f"{service}/batches", json=body, timeout=30).json()
+    pg.goto(f"{service}/#/batches/{batch['id']}")  # type: ignore[attr-defined]
+    pg.locator("#batch-table tbody tr").nth(2).wait_for(timeout=TIMEOUT_MS)  # type: ignore[attr-defined]
+    plot = pg.locator("#study-plot")  # type: ignore[attr-defined]
+    wait_for(lambda: plot.get_attribute("data-series") == "8", timeout_s=30)
+    assert plot.get_attribute("data-points") == "3"
+    assert "6 succeeded" in pg.locator(".counts").inner_text()  # type: ignore[attr-defined]
+    pg.locator("#study-metric").select_option("runtime")  # type: ignore[attr-defined]
+    assert plot.get_attribute("data-series") == "1"
+    pg.screenshot(path=str(ARTIFACTS / "batch.png"), full_page=True)  # type: ignore[attr-defined]
+    figure = httpx.get(f"{service}/batches/{batch['id']}/figures/study.svg", timeout=60)
+    assert figure.status_code == 200 and b"<svg" in figure.content
