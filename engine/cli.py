@@ -82,6 +82,9 @@ def _spec_from_args(args: argparse.Namespace) -> RunSpec:
         ("particles", filt, "particles"),
         ("process_noise_m", filt, "process_noise_m"),
         ("motion_model", filt, "motion_model"),
+        ("smoother", filt, "smoother"),
+        ("smoother_trajectories", filt, "smoother_trajectories"),
+        ("lag_frames", filt, "smoother_lag_frames"),
     ]:
         value = getattr(args, flag, None)
         if value is not None:
@@ -117,18 +120,31 @@ def _print_run(summary: dict[str, Any]) -> None:
     )
     radius = summary["radii_mm"][0]
     p_key = f"p_within_{radius:g}mm"
-    rows = [{**m, p_key: None if m[p_key] is None else 100 * m[p_key]} for m in summary["markers"]]
-    print_table(
-        rows,
-        [
-            ("marker", "marker", 0),
-            ("mean_error_mm", "ERM mm", 1),
-            ("std_error_mm", "std mm", 1),
-            ("max_error_mm", "max mm", 1),
-            (p_key, f"P(<={radius:g}mm) %", 1),
-            ("max_occluded_cameras", "max occluded", 0),
-        ],
-    )
+    smoothed_p_key = f"smoothed_{p_key}"
+    rows = [
+        {
+            **m,
+            p_key: None if m[p_key] is None else 100 * m[p_key],
+            smoothed_p_key: None if m.get(smoothed_p_key) is None else 100 * m[smoothed_p_key],
+        }
+        for m in summary["markers"]
+    ]
+    columns = [
+        ("marker", "marker", 0),
+        ("mean_error_mm", "ERM mm", 1),
+        ("std_error_mm", "std mm", 1),
+        ("max_error_mm", "max mm", 1),
+        (p_key, f"P(<={radius:g}mm) %", 1),
+    ]
+    if summary.get("smoother", "none") != "none":
+        columns += [
+            ("smoothed_mean_error_mm", "smoothed ERM mm", 1),
+            ("smoothed_max_error_mm", "smoothed max mm", 1),
+            (smoothed_p_key, f"smoothed P(<={radius:g}mm) %", 1),
+        ]
+    if summary.get("has_truth"):
+        columns += [("rmse_mm", "RMSE mm", 1), ("pcrb_rmse_mm", "PCRB mm", 1)]
+    print_table(rows, [*columns, ("max_occluded_cameras", "max occluded", 0)])
     violations = summary["hypothesis_violations"]
     if summary["hypothesis_holds"]:
         print("hypothesis (every marker seen by >= 2 cameras in every frame): holds")
@@ -140,10 +156,15 @@ def _print_run(summary: dict[str, Any]) -> None:
             f"degenerate updates (likelihood underflow) in {len(summary['degenerate_frames'])} "
             "frames"
         )
+    smoother_s = summary.get("smoother_runtime_s")
     print(
         f"simulation {summary['simulation_runtime_s']:.3f} s, "
         f"filter {summary['filter_runtime_s']:.3f} s"
+        + ("" if smoother_s is None else f", smoother ({summary['smoother']}) {smoother_s:.3f} s")
     )
+    pcrb = summary.get("pcrb")
+    if pcrb is not None:
+        print(f"PCRB ({pcrb['motion_model']}): {pcrb['note']}")
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -236,6 +257,13 @@ def build_parser() -> argparse.ArgumentParser:
     run_p.add_argument("--process-noise-m", type=float)
     run_p.add_argument("--motion-model")
     run_p.add_argument("--frames", type=int)
+    run_p.add_argument(
+        "--smoother", choices=["none", "ffbsi", "fixed_lag", "rts"],
+        help="offline smoother after the filter (ffbsi/fixed_lag: particle methods; rts: "
+        "Kalman family)",
+    )
+    run_p.add_argument("--smoother-trajectories", type=int, help="FFBSi backward trajectories")
+    run_p.add_argument("--lag-frames", type=int, help="fixed-lag smoother lag L in frames")
     run_p.add_argument("--seed", type=int)
     run_p.add_argument("--json", metavar="PATH", help="write the full result as JSON")
     run_p.add_argument("--quiet", action="store_true", help="no progress bar")

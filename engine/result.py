@@ -26,6 +26,9 @@ ARRAY_AXES: dict[str, str] = {
     "under the filter's per-marker motion model; a strict bound only when the truth follows "
     "that model (summary.pcrb.strict_bound), otherwise a reference curve; NaN without truth",
     "pcrb_smoothed_rmse_mm": "(T, M) the same bound for smoothing (all frames' bearings)",
+    "smoothed_estimates_m": "(T, M, 2) smoothed posterior means (with a smoother)",
+    "smoothed_covariances_m2": "(T, M, 2, 2) smoothed posterior covariances (with a smoother)",
+    "smoothed_errors_mm": "(T, M) Euclidean error of the smoothed estimates",
     "posterior_mass": "(R, T, M) posterior probability within radii_mm[r] of the truth",
     "cloud_frames": "(F,) frames of the particle-cloud samples",
     "cloud_m": "(F, S, M, 2) particle-cloud samples",

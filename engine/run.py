@@ -26,6 +26,14 @@ from engine.motion_models import MOTION_MODELS
 from engine.pcrb import pcrb_series_mm, rmse_bound_mm
 from engine.result import RunResult, finite_or_none
 from engine.scene import Scene, build_scene
+from engine.smoothing import (
+    MAX_HISTORY_BYTES,
+    PARTICLE_METHODS,
+    SmoothedOutput,
+    check_smoother,
+    filter_and_smooth,
+    history_bytes,
+)
 from engine.spec import DEFAULT_MAX_WORK_UNITS, FilterSpec, RunSpec
 
 MEASUREMENT_STREAM, FILTER_STREAM = 0, 1
@@ -69,6 +77,24 @@ def check_budget(spec: RunSpec, max_work_units: int) -> None:
             f"particles x markers x frames = {spec.filter.particles} x {markers} x {frames} = "
             f"{units} exceeds the work budget of {max_work_units}",
         )
+
+
+def check_smoother_spec(spec: RunSpec) -> None:
+    """SpecError for a smoother the method does not support, or whose recorded particle
+    history would exceed ``MAX_HISTORY_BYTES``."""
+    filt = spec.filter
+    if filt.smoother == "none":
+        return
+    check_smoother(filt)
+    if filt.method in PARTICLE_METHODS:
+        frames, markers = scene_size(spec)
+        needed = history_bytes(filt, frames, markers, spec.scene.frame_period_s)
+        if needed > MAX_HISTORY_BYTES:
+            raise SpecError(
+                "filter.smoother",
+                f"the smoother would record {needed / 1e9:.1f} GB of particle history "
+                f"(T N M (4 D + 8) bytes), above the limit of {MAX_HISTORY_BYTES / 1e9:.0f} GB",
+            )
 
 
 def triangulate(bearings_rad: FloatArray, cameras_m: FloatArray) -> FloatArray:
@@ -135,6 +161,7 @@ def run(
     for a spec that validates field by field but cannot run (budget, prior).
     """
     check_budget(spec, max_work_units)
+    check_smoother_spec(spec)
     measurement_rng, filter_rng = random_streams(spec.seed)
 
     started = time.perf_counter()
@@ -162,11 +189,19 @@ def run(
     observers.append(cloud)
     hooks = FilterHooks(progress=progress, should_stop=should_stop, observers=tuple(observers))
 
-    started = time.perf_counter()
-    output = FILTERS[spec.filter.method](problem, spec.filter, filter_rng, hooks)
-    filter_runtime_s = time.perf_counter() - started
+    smoothed: SmoothedOutput | None = None
+    smoother_runtime_s: float | None = None
+    if spec.filter.smoother == "none":
+        started = time.perf_counter()
+        output = FILTERS[spec.filter.method](problem, spec.filter, filter_rng, hooks)
+        filter_runtime_s = time.perf_counter() - started
+    else:
+        output, smoothed, filter_runtime_s, smoother_runtime_s = filter_and_smooth(
+            problem, spec.filter, filter_rng, hooks
+        )
     return assemble_result(
-        spec, scene, capture, output, mass, cloud, simulation_runtime_s, filter_runtime_s
+        spec, scene, capture, output, mass, cloud, simulation_runtime_s, filter_runtime_s,
+        smoothed, smoother_runtime_s,
     )
 
 
@@ -179,8 +214,10 @@ def assemble_result(
     cloud: CloudSampler,
     simulation_runtime_s: float,
     filter_runtime_s: float,
+    smoothed: SmoothedOutput | None = None,
+    smoother_runtime_s: float | None = None,
 ) -> RunResult:
-    """Metrics and arrays of a finished run."""
+    """Metrics and arrays of a finished run (filtered, and smoothed when a smoother ran)."""
     frames, markers = scene.frames, scene.markers
     truth = scene.truth_m if scene.truth_m is not None else np.full((frames, markers, 2), np.nan)
     errors = error_series_mm(output.estimates_m, truth)
@@ -191,6 +228,17 @@ def assemble_result(
     )
     not_seeing = cameras_not_seeing(capture.visible)
     rows = marker_statistics(errors, spec.radii_mm)
+    smoothed_errors = None
+    if smoothed is not None:
+        smoothed_errors = error_series_mm(smoothed.estimates_m, truth)
+        for row, smoothed_row in zip(
+            rows, marker_statistics(smoothed_errors, spec.radii_mm), strict=True
+        ):
+            row |= {
+                f"smoothed_{key}": value
+                for key, value in smoothed_row.items()
+                if key not in ("marker", "frames_evaluated")
+            }
     mass_means = mass.marker_means() if mass is not None else None
     for m, row in enumerate(rows):
         for r, radius in enumerate(spec.radii_mm):
@@ -231,6 +279,9 @@ def assemble_result(
         "filter_runtime_s": filter_runtime_s,
         "runtime_s": simulation_runtime_s + filter_runtime_s,
         "pcrb": pcrb_info,
+        "smoother": spec.filter.smoother,
+        "smoother_info": None if smoothed is None else smoothed.info,
+        "smoother_runtime_s": smoother_runtime_s,
     }
     arrays: dict[str, np.ndarray] = {
         "truth_m": truth,
@@ -245,6 +296,10 @@ def assemble_result(
         "resampled": output.resampled,
         "degenerate": output.degenerate,
     }
+    if smoothed is not None and smoothed_errors is not None:
+        arrays["smoothed_estimates_m"] = smoothed.estimates_m
+        arrays["smoothed_covariances_m2"] = smoothed.covariances_m2
+        arrays["smoothed_errors_mm"] = smoothed_errors
     if pcrb is not None and pcrb_smoothed is not None:
         arrays["pcrb_rmse_mm"] = pcrb
         arrays["pcrb_smoothed_rmse_mm"] = pcrb_smoothed

@@ -288,6 +288,27 @@ class FilterSpec(_Spec):
         1000, gt=0, le=100_000, description="Kalman-family methods: draws from each posterior "
         "handed to observers per frame (posterior mass, clouds); reported as their ESS."
     )
+    smoother: Literal["none", "ffbsi", "fixed_lag", "rts"] = Field(
+        "none", description="Offline smoother run after the filter (engine.smoothing): 'ffbsi' "
+        "(forward filtering, backward simulation) or 'fixed_lag' for the particle methods, "
+        "'rts' (Rauch-Tung-Striebel) for the Kalman family; results then carry both."
+    )
+    smoother_trajectories: int | None = Field(
+        None, gt=0, le=100_000, description="FFBSi: backward trajectories drawn (default "
+        "max(1, particles // 10))."
+    )
+    smoother_lag_frames: int = Field(
+        20, ge=1, le=10_000, description="Fixed-lag smoother: frames of lag L."
+    )
+    ffbsi_algorithm: Literal["auto", "exact", "rejection"] = Field(
+        "auto", description="FFBSi backward draw: 'exact' O(N M) per frame and column, "
+        "'rejection' (O(M) proposals, falling back on Metropolis-Hastings from the particle's "
+        "ancestor), 'auto' exact while N M K <= 2.5e5."
+    )
+    ffbsi_tries: int = Field(
+        10, ge=1, le=1000, description="FFBSi rejection: proposals per trajectory and frame "
+        "before the Metropolis-Hastings fallback (which takes as many steps)."
+    )
 
     @field_validator("method")
     @classmethod

@@ -27,6 +27,7 @@ from engine.filters.likelihood import bearing_log_likelihood
 from engine.filters.particle import (
     LOG_UNDERFLOW,
     Cloud,
+    CloudHistory,
     MarkerClouds,
     OutputBuffers,
     gather_rows,
@@ -75,14 +76,37 @@ class PoseCloud:
         )
         self.jitter = np.zeros((self.n, markers.size, 2)) if spec.layout_jitter_m > 0 else None
         self.log_weights = np.full(self.n, -np.log(self.n))
+        self.history: CloudHistory | None = None  # set by a smoother before the first step
+
+    @property
+    def state_dim(self) -> int:
+        """D of the recorded state: the pose, then the flattened layout jitter if any."""
+        return POSE_DIM + (0 if self.jitter is None else 2 * self.markers.size)
+
+    def record_history(self, frames: int) -> CloudHistory:
+        """Keep every frame's pose particles (one column, state per ``state_dim``)."""
+        self.history = CloudHistory.allocate(frames, self.n, 1, self.state_dim)
+        return self.history
 
     def marker_positions(self) -> FloatArray:
         """c + R(theta)(o + delta) for every particle: ``(N, M_r, 2)``."""
-        offsets = self.offsets_m if self.jitter is None else self.offsets_m + self.jitter
-        cos, sin = np.cos(self.poses[:, 2:3]), np.sin(self.poses[:, 2:3])
-        x = self.poses[:, 0:1] + cos * offsets[..., 0] - sin * offsets[..., 1]
-        y = self.poses[:, 1:2] + sin * offsets[..., 0] + cos * offsets[..., 1]
+        return self.positions_of(self.poses, self.jitter)
+
+    def positions_of(self, poses: FloatArray, jitter: FloatArray | None) -> FloatArray:
+        """c + R(theta)(o + delta) for poses ``(S, 6)`` and jitter ``(S, M_r, 2)``:
+        ``(S, M_r, 2)``."""
+        offsets = self.offsets_m if jitter is None else self.offsets_m + jitter
+        cos, sin = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
+        x = poses[:, 0:1] + cos * offsets[..., 0] - sin * offsets[..., 1]
+        y = poses[:, 1:2] + sin * offsets[..., 0] + cos * offsets[..., 1]
         return np.stack([x, y], axis=-1)
+
+    def positions_of_states(self, states: FloatArray) -> FloatArray:
+        """Marker positions ``(S, M_r, 2)`` of recorded states ``(S, D)``."""
+        jitter = None if self.jitter is None else states[:, POSE_DIM:].reshape(
+            states.shape[0], -1, 2
+        )
+        return self.positions_of(states[:, :POSE_DIM], jitter)
 
     def propagate(self) -> None:
         dt, spec = self.dt, self.spec
@@ -112,6 +136,11 @@ class PoseCloud:
             self.log_weights = self.log_weights + log_lik
         log_weights, weights = normalise_log_weights(self.log_weights[:, None])
         self.log_weights = log_weights[:, 0]
+        if self.history is not None:
+            self.history.states[frame, :, 0, :POSE_DIM] = self.poses
+            if self.jitter is not None:
+                self.history.states[frame, :, 0, POSE_DIM:] = self.jitter.reshape(self.n, -1)
+            self.history.log_weights[frame, :, 0] = self.log_weights
         ess = 1.0 / float(weights[:, 0] @ weights[:, 0])
         out.ess[frame, cols] = ess
         marker_weights = np.broadcast_to(weights, (self.n, cols.size))
@@ -122,6 +151,8 @@ class PoseCloud:
 
         if ess < self.spec.ess_threshold * self.n:
             ancestors = self.resample(weights, self.rng)[:, 0]
+            if self.history is not None:
+                self.history.parents[frame, :, 0] = ancestors
             self.poses = self.poses[ancestors]
             if self.jitter is not None:
                 self.jitter = gather_rows(
@@ -152,6 +183,14 @@ def rigid(
 ) -> FilterOutput:
     """Rigid-body particle filter (pose under constant velocity) + per-marker filters for the
     markers outside the body. The pose cloud resamples when ESS < ess_threshold * N."""
+    return run_clouds(rigid_clouds(problem, spec, rng), problem, hooks)
+
+
+def rigid_clouds(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator
+) -> list[Cloud]:
+    """The rigid filter's clouds: the pose cloud of the body, then (if any) the per-marker
+    bootstrap filters of the markers outside it."""
     markers = problem.shape[1]
     if markers < 2:
         raise SpecError("filter.method", "the rigid filter needs a body of at least 2 markers")
@@ -161,4 +200,4 @@ def rigid(
     free = np.setdiff1d(np.arange(markers), body)
     if free.size:
         clouds.append(MarkerClouds(problem, spec, free_rng, np.inf, markers=free))
-    return run_clouds(clouds, problem, hooks)
+    return clouds

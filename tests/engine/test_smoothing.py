@@ -1,0 +1,283 @@
+"""Offline smoothers: particle smoothers against the exact RTS smoother on a linear-Gaussian
+model, RTS against a hand-written one, the genealogy of the fixed-lag smoother, results, specs,
+determinism, and the filtered numbers left untouched."""
+
+import json
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from engine import RunSpec, SpecError, run
+from engine.cli import main
+from engine.filters import FILTERS, FilterHooks, FilterOutput, TrackingProblem
+from engine.filters.particle import CloudHistory, MarkerClouds, run_clouds
+from engine.smoothing import (
+    filter_and_smooth,
+    fixed_lag_indices,
+    smooth_gaussian,
+    smooth_particles,
+)
+from engine.spec import FilterSpec
+
+T, M = 40, 2
+Q_M, R_M, P0_M = 0.1, 0.08, 0.05
+
+
+def _data(seed=0):
+    rng = np.random.default_rng(seed)
+    truth = np.cumsum(Q_M * rng.standard_normal((T, M, 2)), axis=0)
+    observations = truth + R_M * rng.standard_normal((T, M, 2))
+    observations[15:25, 1] = np.nan  # marker 2 unobserved for 10 frames
+    return truth, observations
+
+
+def _kalman_rts(observations, prior_mean):
+    """Exact filter and RTS smoother of x_k = x_{k-1} + q w, y_k = x_k + r v, per coordinate."""
+    mean, var, pred = (np.empty(observations.shape) for _ in range(3))
+    m, p = prior_mean.copy(), np.full(prior_mean.shape, P0_M**2)
+    for k in range(T):
+        if k > 0:
+            p = p + Q_M**2
+        pred[k] = p
+        y = observations[k]
+        seen = ~np.isnan(y)
+        gain = p / (p + R_M**2)
+        m = np.where(seen, m + gain * (np.nan_to_num(y) - m), m)
+        p = np.where(seen, (1 - gain) * p, p)
+        mean[k], var[k] = m, p
+    s_mean, s_var = mean.copy(), var.copy()
+    for k in range(T - 2, -1, -1):
+        g = var[k] / pred[k + 1]
+        s_mean[k] = mean[k] + g * (s_mean[k + 1] - mean[k])
+        s_var[k] = var[k] + g**2 * (s_var[k + 1] - pred[k + 1])
+    return mean, var, s_mean, s_var
+
+
+def _gaussian_log_likelihood(observations):
+    def log_likelihood(k, positions):
+        y = observations[k]
+        residual = np.where(np.isnan(y), 0.0, positions - y)
+        return -0.5 * np.sum(residual**2, axis=-1) / R_M**2
+
+    return log_likelihood
+
+
+def _problem(prior_mean):
+    return TrackingProblem(
+        bearings_rad=np.full((T, M, 1), np.nan),
+        cameras_m=np.zeros((1, 2)),
+        noise_std_rad=np.ones(1),
+        prior_mean_m=prior_mean,
+        frame_period_s=1.0,
+    )
+
+
+def _linear_gaussian_smoother(smoother, particles, **fields):
+    truth, observations = _data()
+    prior_mean = truth[0] + 0.02
+    spec = FilterSpec(
+        particles=particles, process_noise_m=Q_M, prior_std_m=P0_M, smoother=smoother, **fields
+    )
+    problem = _problem(prior_mean)
+    cloud = MarkerClouds(
+        problem, spec, np.random.default_rng(1), np.inf,
+        log_likelihood=_gaussian_log_likelihood(observations),
+    )
+    history = cloud.record_history(T)
+    run_clouds([cloud], problem, FilterHooks())
+    smoothed = smooth_particles([(cloud, history)], problem, spec, np.random.default_rng(2))
+    _, _, s_mean, s_var = _kalman_rts(observations, prior_mean)
+    return smoothed, s_mean, s_var
+
+
+@pytest.mark.parametrize(
+    ("smoother", "fields", "mean_tol", "var_tol"),
+    [
+        # S = 400 backward trajectories from N = 2000 particles: a smoothed mean's Monte Carlo
+        # error is about sqrt(var / S) = 0.05 std, its mean absolute value 0.04; measured
+        # mean |z| 0.057 (exact) and 0.053 (rejection), variance error 8-9%: the bounds leave
+        # about 2x.
+        ("ffbsi", {"ffbsi_algorithm": "exact", "smoother_trajectories": 400}, 0.12, 0.2),
+        ("ffbsi", {"ffbsi_algorithm": "rejection", "smoother_trajectories": 400}, 0.12, 0.2),
+        # The genealogy of a bootstrap filter coalesces: 10 frames back, the N = 2000 particles
+        # have few distinct ancestors, so a larger Monte Carlo error (measured mean |z| 0.125,
+        # variance error 18%); the bounds leave 2x.
+        ("fixed_lag", {"smoother_lag_frames": 10}, 0.25, 0.36),
+    ],
+)
+def test_particle_smoothers_agree_with_rts(smoother, fields, mean_tol, var_tol):
+    smoothed, s_mean, s_var = _linear_gaussian_smoother(smoother, 2000, **fields)
+    z = np.abs(smoothed.estimates_m - s_mean) / np.sqrt(s_var)
+    assert z.mean() < mean_tol, z.mean()
+    assert z.max() < 6 * mean_tol, z.max()
+    pf_var = np.stack(
+        [smoothed.covariances_m2[..., 0, 0], smoothed.covariances_m2[..., 1, 1]], axis=-1
+    )
+    relative = np.abs(pf_var / s_var - 1)
+    assert relative.mean() < var_tol, relative.mean()
+    # Mid-gap (marker 2 unobserved in frames 15-24) the smoothed spread is the exact one.
+    assert np.all(np.abs(pf_var[19, 1] / s_var[19, 1] - 1) < 0.4)
+
+
+def test_particle_smoother_is_worse_with_few_trajectories():
+    """The oracle comparison can fail: 5 backward trajectories miss the tolerance above
+    (measured mean |z| 0.32)."""
+    smoothed, s_mean, s_var = _linear_gaussian_smoother(
+        "ffbsi", 2000, ffbsi_algorithm="exact", smoother_trajectories=5
+    )
+    z = np.abs(smoothed.estimates_m - s_mean) / np.sqrt(s_var)
+    assert z.mean() > 0.12
+
+
+def test_rts_from_filter_outputs_equals_hand_written_rts():
+    truth, observations = _data()
+    prior_mean = truth[0]
+    mean, var, s_mean, s_var = _kalman_rts(observations, prior_mean)
+    covariances = var[..., None] * np.eye(2)  # (T, M, 2, 2): independent coordinates
+    output = FilterOutput(
+        estimates_m=mean,
+        covariances_m2=covariances,
+        ess=np.ones((T, M)),
+        resampled=np.zeros((T, M), bool),
+        degenerate=np.zeros((T, M), bool),
+    )
+    spec = FilterSpec(method="kf", process_noise_m=Q_M, prior_std_m=P0_M, smoother="rts")
+    smoothed = smooth_gaussian(output, None, _problem(prior_mean), spec)
+    np.testing.assert_allclose(smoothed.estimates_m, s_mean, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        smoothed.covariances_m2, s_var[..., None] * np.eye(2), rtol=1e-10, atol=1e-15
+    )
+
+
+def test_fixed_lag_traces_the_genealogy():
+    """3 frames, 3 particles, one column: parents[k, i] is the frame-k parent of particle i of
+    frame k + 1."""
+    history = CloudHistory.allocate(3, 3, 1, 2)
+    history.parents[0, :, 0] = [2, 2, 0]
+    history.parents[1, :, 0] = [1, 0, 0]
+    out, weight_frames = fixed_lag_indices(history, 1)
+    np.testing.assert_array_equal(weight_frames, [1, 2, 2])
+    np.testing.assert_array_equal(out[2, :, 0], [0, 1, 2])
+    np.testing.assert_array_equal(out[1, :, 0], [1, 0, 0])  # frame-2 particles' parents
+    np.testing.assert_array_equal(out[0, :, 0], [2, 2, 0])  # frame-1 particles' parents
+    out, weight_frames = fixed_lag_indices(history, 5)  # lag beyond the run: final cloud
+    np.testing.assert_array_equal(weight_frames, [2, 2, 2])
+    np.testing.assert_array_equal(out[0, :, 0], [2, 2, 2])  # parents[0][parents[1]]
+
+
+def _spec(method="bootstrap", smoother="none", preset="corridor-5-cams", **fields):
+    return RunSpec.model_validate(
+        {
+            "scene": {"preset": preset, "frames": 50},
+            "filter": {"method": method, "particles": 300, "smoother": smoother, **fields},
+            "seed": 3,
+            "cloud_particles": 20,
+        }
+    )
+
+
+FILTERED = ("estimates_m", "covariances_m2", "ess", "errors_mm", "posterior_mass", "cloud_m")
+
+
+@pytest.mark.parametrize(
+    ("method", "smoother", "fields"),
+    [
+        ("bootstrap", "ffbsi", {}),
+        ("sis", "fixed_lag", {}),
+        ("regularized", "ffbsi", {}),
+        ("rigid", "ffbsi", {"rigid_markers": [1, 2, 3, 4, 5, 6], "layout_jitter_m": 0.001}),
+        ("rigid", "fixed_lag", {}),
+        ("bootstrap", "ffbsi", {"motion_model": "constant_velocity"}),
+        ("kf", "rts", {}),
+        ("kf", "rts", {"motion_model": "constant_velocity"}),
+        ("ekf", "rts", {"motion_model": "constant_velocity"}),
+        ("iekf", "rts", {"motion_model": "constant_velocity"}),
+        ("ukf", "rts", {"motion_model": "constant_velocity"}),
+    ],
+)
+def test_smoother_leaves_the_filter_untouched_and_is_deterministic(method, smoother, fields):
+    plain = run(_spec(method, **fields))
+    smoothed = run(_spec(method, smoother, **fields))
+    for name in FILTERED:
+        np.testing.assert_array_equal(smoothed.arrays[name], plain.arrays[name], err_msg=name)
+    again = run(_spec(method, smoother, **fields))
+    for name in ("smoothed_estimates_m", "smoothed_covariances_m2", "smoothed_errors_mm"):
+        assert smoothed.arrays[name].shape[:2] == (50, 8)
+        assert np.isfinite(smoothed.arrays[name]).all()
+        np.testing.assert_array_equal(again.arrays[name], smoothed.arrays[name])
+    summary = smoothed.summary
+    assert summary["smoother"] == smoother and summary["smoother_runtime_s"] >= 0
+    assert summary["smoother_info"]["memory_bytes"] > 0
+    for row in summary["markers"]:
+        for key in ("mean_error_mm", "std_error_mm", "max_error_mm", "rmse_mm",
+                    "p_within_100mm"):
+            assert row[f"smoothed_{key}"] is not None
+    json.dumps(smoothed.to_json(), allow_nan=False)
+    assert "smoothed_estimates_m" not in plain.arrays and plain.summary["smoother"] == "none"
+
+
+def test_smoothing_beats_filtering_through_the_corridor():
+    """corridor-5-cams breaks the 2-camera hypothesis; the smoothers use the frames after."""
+    rows = {
+        smoother: run(_spec("bootstrap", smoother, particles=1000)).summary["markers"]
+        for smoother in ("ffbsi", "fixed_lag")
+    }
+    for markers in rows.values():
+        filtered = np.mean([m["rmse_mm"] for m in markers])
+        smoothed = np.mean([m["smoothed_rmse_mm"] for m in markers])
+        assert smoothed < 0.8 * filtered
+
+
+@pytest.mark.parametrize(
+    ("method", "smoother"),
+    [("bootstrap", "rts"), ("kf", "ffbsi"), ("ekf", "fixed_lag"), ("grid", "ffbsi")],
+)
+def test_unsupported_smoother_is_a_spec_error(method, smoother):
+    with pytest.raises(SpecError, match=r"filter\.smoother"):
+        run(_spec(method, smoother))
+
+
+def test_smoother_fields_are_validated():
+    with pytest.raises(ValidationError, match="smoother"):
+        FilterSpec(smoother="bogus")
+    with pytest.raises(ValidationError, match="smoother_trajectories"):
+        FilterSpec(smoother="ffbsi", smoother_trajectories=0)
+
+
+def test_filter_and_smooth_matches_the_registered_filter():
+    spec = _spec("bootstrap", "ffbsi")
+    from engine.measurement import simulate_capture
+    from engine.run import prior_mean, random_streams
+    from engine.scene import build_scene
+
+    measurement_rng, _ = random_streams(spec.seed)
+    scene = build_scene(spec.scene)
+    capture = simulate_capture(scene, measurement_rng)
+    problem = TrackingProblem(
+        capture.bearings_rad, scene.cameras_m, scene.noise_std_rad,
+        prior_mean(scene, capture, spec.filter), scene.frame_period_s,
+    )
+    out, smoothed, _, _ = filter_and_smooth(
+        problem, spec.filter, np.random.default_rng(5), FilterHooks()
+    )
+    reference = FILTERS["bootstrap"](problem, spec.filter, np.random.default_rng(5), FilterHooks())
+    np.testing.assert_array_equal(out.estimates_m, reference.estimates_m)
+    assert smoothed.info["trajectories"] == 30  # N // 10
+
+
+def test_cli_runs_a_smoother(capsys, tmp_path):
+    path = tmp_path / "out.json"
+    status = main(
+        ["run", "--preset", "seed-cube", "--particles", "200", "--frames", "30", "--smoother",
+         "ffbsi", "--smoother-trajectories", "20", "--quiet", "--json", str(path)]
+    )
+    assert status == 0
+    printed = capsys.readouterr().out
+    assert "smoothed ERM mm" in printed and "smoother (ffbsi)" in printed
+    result = json.loads(path.read_text())
+    assert result["smoother_info"]["trajectories"] == 20
+    assert result["markers"][0]["smoothed_p_within_100mm"] is not None
+    assert "smoothed_errors_mm" in result["arrays"]
+    assert main(["run", "--method", "kf", "--smoother", "ffbsi", "--frames", "10",
+                 "--quiet"]) == 2
