@@ -1,4 +1,5 @@
-"""Dependencies: settings, database, bearer-token checks."""
+"""Dependencies: settings, database, bearer-token checks. They are ``async`` because they
+never block: FastAPI then runs them on the event loop, not in the thread pool."""
 
 from __future__ import annotations
 
@@ -15,13 +16,13 @@ from store.settings import Settings
 bearer = HTTPBearer(auto_error=False, description="MOCAP_API_TOKEN (writes) or MOCAP_READ_TOKEN.")
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     """The app's settings."""
     settings: Settings = request.app.state.settings
     return settings
 
 
-def get_db(request: Request) -> Database:
+async def get_db(request: Request) -> Database:
     """The app's database."""
     database: Database = request.app.state.db
     return database
@@ -44,13 +45,13 @@ def _unauthorized(detail: str) -> ProblemError:
                         headers={"WWW-Authenticate": "Bearer"})
 
 
-def require_write(settings: SettingsDep, credentials: Credentials) -> None:
+async def require_write(settings: SettingsDep, credentials: Credentials) -> None:
     """Writes need MOCAP_API_TOKEN when it is set."""
     if settings.api_token and not _matches(credentials, settings.api_token):
         raise _unauthorized("this server needs a bearer token (MOCAP_API_TOKEN) for writes")
 
 
-def require_read(settings: SettingsDep, credentials: Credentials) -> None:
+async def require_read(settings: SettingsDep, credentials: Credentials) -> None:
     """Reads need MOCAP_READ_TOKEN (or the write token) when it is set."""
     if settings.read_token and not _matches(credentials, settings.read_token, settings.api_token):
         raise _unauthorized("this server needs a bearer token (MOCAP_READ_TOKEN) for reads")

@@ -169,21 +169,37 @@ def throughput(service: Service, base: str, workers: int, jobs: int) -> tuple[fl
     return jobs / (float(last) - started), statistics.mean(runtimes)
 
 
-async def get_latencies(base: str, job_id: int, clients: int, requests: int) -> list[float]:
-    """Latency (ms) of GET /jobs/{id} with ``clients`` concurrent clients."""
-    latencies: list[float] = []
-    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
-    async with httpx.AsyncClient(base_url=base, limits=limits) as client:
-        async def one_client() -> None:
-            for _ in range(requests):
-                t = time.perf_counter()
-                response = await client.get(f"/jobs/{job_id}")
-                latencies.append((time.perf_counter() - t) * 1000)
-                assert response.status_code == 200
+async def _one_client(host: str, port: int, path: str, requests: int,
+                      latencies: list[float]) -> None:
+    """A keep-alive HTTP/1.1 client on a raw socket: as little client CPU as possible, so
+    that the numbers are the server's (client and server share this machine)."""
+    reader, writer = await asyncio.open_connection(host, port)
+    request = f"GET {path} HTTP/1.1\r\nHost: {host}\r\n\r\n".encode()
+    try:
+        for _ in range(requests):
+            started = time.perf_counter()
+            writer.write(request)
+            head = await reader.readuntil(b"\r\n\r\n")
+            assert head.startswith(b"HTTP/1.1 200"), head[:40]
+            length = next(int(line.split(b":")[1]) for line in head.split(b"\r\n")
+                          if line.lower().startswith(b"content-length:"))
+            await reader.readexactly(length)
+            latencies.append((time.perf_counter() - started) * 1000)
+    finally:
+        writer.close()
 
-        await asyncio.gather(*(one_client() for _ in range(5)))  # warm up connections
-        latencies.clear()
-        await asyncio.gather(*(one_client() for _ in range(clients)))
+
+async def get_latencies(base: str, job_id: int, clients: int, requests: int) -> list[float]:
+    """Latency (ms) of GET /jobs/{id} with ``clients`` concurrent keep-alive clients, each
+    sending its next request as soon as the previous answer is in."""
+    url = httpx.URL(base)
+    host, port = str(url.host), int(url.port or 80)
+    path = f"/jobs/{job_id}"
+    warmup: list[float] = []
+    await asyncio.gather(*(_one_client(host, port, path, 20, warmup) for _ in range(5)))
+    latencies: list[float] = []
+    await asyncio.gather(*(_one_client(host, port, path, requests, latencies)
+                           for _ in range(clients)))
     return latencies
 
 

@@ -17,7 +17,7 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="MOCAP_", env_file=".env", extra="ignore")
 
     database_url: str = Field(
-        f"sqlite:///{DEFAULT_DATA_DIR / 'mocap.db'}",
+        f"sqlite:///{DEFAULT_DATA_DIR / 'mocap.sqlite'}",
         description="SQLAlchemy URL: sqlite:///path (one host) or postgresql+psycopg://...",
     )
     api_token: str | None = Field(None, description="When set, every write needs this bearer.")

@@ -65,8 +65,10 @@ def list_jobs(
 
 @router.get("/{job_id}", response_model=JobOut, dependencies=[Read],
             responses=problems(*READ_ERRORS))
-def get_job(job_id: JobId, db: DbDep) -> Response:
+async def get_job(job_id: JobId, db: DbDep) -> Response:
     """A job's status, progress, attempts, timestamps and error."""
+    # The hot path of polling clients: one indexed read, run on the event loop rather than
+    # hopping to the thread pool, which keeps latency fair under many concurrent clients.
     return Response(services.get_job_json(db, job_id), media_type="application/json")
 
 
