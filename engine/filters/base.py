@@ -42,7 +42,8 @@ class TrackingProblem:
 @dataclass(frozen=True)
 class FilterOutput:
     """Per frame and marker: posterior mean ``(T, M, 2)``, covariance ``(T, M, 2, 2)``,
-    effective sample size ``(T, M)`` (N for non-particle methods), whether the marker's filter
+    effective sample size ``(T, M)`` (for the Kalman family: the number of posterior draws S
+    handed to observers), whether the marker's filter
     resampled ``(T, M)``, and whether its update was degenerate ``(T, M)`` (every particle's
     likelihood underflowed, or a singular innovation: the estimate fell back on the prediction
     or on the best particles)."""
