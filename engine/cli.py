@@ -27,6 +27,7 @@ from engine.resampling import RESAMPLERS
 from engine.run import run
 from engine.spec import RunSpec
 from engine.studies import STUDIES, run_study
+from engine.ungm import add_ungm_parser
 
 _PI_FRACTION = re.compile(r"^\s*(?:(\d*\.?\d+)\s*\*?\s*)?pi\s*(?:/\s*(\d*\.?\d+))?\s*$")
 
@@ -195,7 +196,33 @@ def _print_compact_study(rows: list[dict[str, Any]], parameter: str) -> None:
             ("worst_mean_error_mm", "worst ERM mm", 1),
             ("max_error_mm", "max error mm", 1),
             ("min_p_percent", "min P(<=100mm) %", 1),
+            ("max_rmse_pcrb_ratio", "RMSE/PCRB", 2),
             ("filter_runtime_s", "filter s", 3),
+        ],
+    )
+    if not any("worst_smoothed_mean_error_mm" in r for r in rows):
+        return
+    print()
+    smoothed = [
+        {
+            **r,
+            "min_p_percent": None
+            if r.get("min_smoothed_p_within_100mm") is None
+            else 100 * r["min_smoothed_p_within_100mm"],
+        }
+        for r in rows
+    ]
+    print_table(
+        smoothed,
+        [
+            (parameter, parameter, 0),
+            ("smoother", "smoother", 0),
+            ("average_smoothed_mean_error_mm", "smoothed mean ERM mm", 1),
+            ("worst_smoothed_mean_error_mm", "smoothed worst ERM mm", 1),
+            ("smoothed_max_error_mm", "smoothed max mm", 1),
+            ("min_p_percent", "smoothed min P(<=100mm) %", 1),
+            ("max_smoothed_rmse_pcrb_ratio", "RMSE/PCRB (smoothing)", 2),
+            ("smoother_runtime_s", "smoother s", 3),
         ],
     )
 
@@ -277,6 +304,8 @@ def build_parser() -> argparse.ArgumentParser:
     study_p.add_argument("--json", metavar="PATH")
     study_p.add_argument("--quiet", action="store_true")
     study_p.set_defaults(handler=_cmd_study)
+
+    add_ungm_parser(sub)
     return parser
 
 

@@ -236,6 +236,7 @@ def ffbsi_indices(
             log_p -= 0.5 * np.einsum("kdn,kdn->kn", yt, yt)[:, None, :]
             log_p += np.log(np.maximum(w, 1e-300)).T[:, None, :]
             log_p -= log_p.max(axis=2, keepdims=True)
+            np.maximum(log_p, -700.0, out=log_p)  # exp stays normal (subnormals are slow)
             cdf = np.cumsum(np.exp(log_p, out=log_p), axis=2).reshape(k_cols * s, n)
             cdf /= cdf[:, -1:]
             cdf[:, -1] = 1.0

@@ -2,7 +2,10 @@
 
 A study is a list of sweep points (a label and the spec overrides it applies to a base run),
 each run ``repeats`` times with seeds ``seed, seed + 1, ...``; a row gives, per marker, the
-mean and std across repeats of its ERM and P(error <= 100 mm), and the filter's wall time.
+mean and std across repeats of its ERM, max error, P(error <= 100 mm), RMSE, the PCRB on the
+RMSE and the ratio RMSE / PCRB (with the smoothed counterparts when the runs smoothed), and the
+filter's (and smoother's) wall time. The PCRB is computed under the filter's per-marker motion
+model: on the presets' smooth paths it is a reference curve, not a strict lower bound.
 """
 
 from __future__ import annotations
@@ -81,14 +84,44 @@ def _mean_std(values: list[float | None]) -> tuple[float | None, float | None]:
     return float(np.mean(finite)), float(np.std(finite))
 
 
+FILTERED_KEYS = ("mean_error_mm", "max_error_mm", "p_within_100mm", "rmse_mm", "pcrb_rmse_mm")
+SMOOTHED_KEYS = (
+    "smoothed_mean_error_mm",
+    "smoothed_max_error_mm",
+    "smoothed_p_within_100mm",
+    "smoothed_rmse_mm",
+    "smoothed_pcrb_rmse_mm",
+)
+
+
+def _ratio(numerator: float | None, denominator: float | None) -> float | None:
+    if numerator is None or denominator is None or not denominator > 0:
+        return None
+    return numerator / denominator
+
+
+def _marker_entry(summaries: list[dict[str, Any]], m: int, smoothed: bool) -> dict[str, Any]:
+    """Means and stds across repeats of one marker's fields; the RMSE / PCRB ratio is taken
+    per run (each run's truth has its own bound) and then averaged."""
+    entry: dict[str, Any] = {"marker": m + 1}
+    rows = [s["markers"][m] for s in summaries]
+    for key in FILTERED_KEYS + (SMOOTHED_KEYS if smoothed else ()):
+        entry[key], entry[f"{key}_std"] = _mean_std([r.get(key) for r in rows])
+    ratios = [("rmse_pcrb_ratio", "rmse_mm", "pcrb_rmse_mm")]
+    if smoothed:
+        ratios.append(("smoothed_rmse_pcrb_ratio", "smoothed_rmse_mm", "smoothed_pcrb_rmse_mm"))
+    for name, num, den in ratios:
+        entry[name], entry[f"{name}_std"] = _mean_std(
+            [_ratio(r.get(num), r.get(den)) for r in rows]
+        )
+    return entry
+
+
 def _aggregate(study: Study, value: Any, summaries: list[dict[str, Any]]) -> dict[str, Any]:
-    markers = []
-    for m in range(len(summaries[0]["markers"])):
-        entry: dict[str, Any] = {"marker": m + 1}
-        for key in ("mean_error_mm", "max_error_mm", "p_within_100mm"):
-            mean, std = _mean_std([s["markers"][m].get(key) for s in summaries])
-            entry[key], entry[f"{key}_std"] = mean, std
-        markers.append(entry)
+    smoothed = any(s.get("smoother", "none") != "none" for s in summaries)
+    markers = [
+        _marker_entry(summaries, m, smoothed) for m in range(len(summaries[0]["markers"]))
+    ]
     runtime, runtime_std = _mean_std([s["filter_runtime_s"] for s in summaries])
     columns = value if isinstance(value, dict) else {study.parameter: value}
     label = " ".join(str(v) for v in columns.values())
@@ -108,6 +141,33 @@ def _aggregate(study: Study, value: Any, summaries: list[dict[str, Any]]) -> dic
         "hypothesis_holds": all(s["hypothesis_holds"] for s in summaries),
         "filter_runtime_s": runtime,
         "filter_runtime_s_std": runtime_std,
+        "max_rmse_pcrb_ratio": max(
+            (m["rmse_pcrb_ratio"] for m in markers if m["rmse_pcrb_ratio"] is not None),
+            default=None,
+        ),
+        **(_smoothed_columns(summaries, markers) if smoothed else {}),
+    }
+
+
+def _smoothed_columns(
+    summaries: list[dict[str, Any]], markers: list[dict[str, Any]]
+) -> dict[str, Any]:
+    """Row-level smoothed columns: worst ERM, mean ERM, min P(<= 100 mm), max error, ratio."""
+
+    def values(key: str) -> list[float]:
+        return [m[key] for m in markers if m[key] is not None]
+
+    runtime, runtime_std = _mean_std([s.get("smoother_runtime_s") for s in summaries])
+    erms = values("smoothed_mean_error_mm")
+    return {
+        "smoother": summaries[0].get("smoother"),
+        "worst_smoothed_mean_error_mm": max(erms, default=None),
+        "average_smoothed_mean_error_mm": float(np.mean(erms)) if erms else None,
+        "min_smoothed_p_within_100mm": min(values("smoothed_p_within_100mm"), default=None),
+        "smoothed_max_error_mm": max(values("smoothed_max_error_mm"), default=None),
+        "max_smoothed_rmse_pcrb_ratio": max(values("smoothed_rmse_pcrb_ratio"), default=None),
+        "smoother_runtime_s": runtime,
+        "smoother_runtime_s_std": runtime_std,
     }
 
 
@@ -120,11 +180,18 @@ NOISE_LEVELS_RAD = {
 PARTICLE_COUNTS = [100, 500, 1000, 5000, 10000, 50000]
 
 BEYOND_METHODS: dict[str, Overrides] = {
-    "bootstrap": {"filter.method": "bootstrap"},
-    "regularized": {"filter.method": "regularized"},
-    "bootstrap-cv": {"filter.method": "bootstrap", "filter.motion_model": "constant_velocity"},
-    "rigid": {"filter.method": "rigid"},
+    "bootstrap": {"filter.method": "bootstrap", "filter.smoother": "ffbsi"},
+    "regularized": {"filter.method": "regularized", "filter.smoother": "ffbsi"},
+    "bootstrap-cv": {
+        "filter.method": "bootstrap",
+        "filter.motion_model": "constant_velocity",
+        "filter.smoother": "ffbsi",
+    },
+    "rigid": {"filter.method": "rigid", "filter.smoother": "fixed_lag"},
+    "rigid-ffbsi": {"filter.method": "rigid", "filter.smoother": "ffbsi"},
 }
+"""Each method runs with a smoother: its filtered columns are those of the filter alone (the
+smoother never changes them), the smoothed columns sit beside them."""
 BEYOND_PRESETS = ["seed-cube", "corridor-5-cams", "corridor-6-cams", "corridor-7-cams"]
 
 
@@ -190,7 +257,8 @@ STUDIES: dict[str, Study] = {
         "case",
         _beyond_points(),
         "the thesis' bootstrap against the regularised, constant-velocity and rigid-body "
-        "filters, on seed-cube and the corridors, at noise pi/180 and pi/540",
+        "filters, on seed-cube and the corridors, at noise pi/180 and pi/540; filtered and "
+        "smoothed (FFBSi, fixed-lag for rigid), RMSE next to the PCRB (random-walk reference)",
         default_repeats=5,
     ),
     "compare": Study(

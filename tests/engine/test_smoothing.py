@@ -281,3 +281,27 @@ def test_cli_runs_a_smoother(capsys, tmp_path):
     assert "smoothed_errors_mm" in result["arrays"]
     assert main(["run", "--method", "kf", "--smoother", "ffbsi", "--frames", "10",
                  "--quiet"]) == 2
+
+
+def test_beyond_study_has_smoothed_columns_and_the_bound():
+    from engine.studies import STUDIES, run_study
+
+    study = STUDIES["beyond"]
+    points = [
+        (v, {**o, "scene": {**o["scene"], "frames": 30}})
+        for v, o in study.points
+        if v["preset"] == "corridor-5-cams" and v["noise_std_rad"] == "pi/180"
+        and v["method"] in ("bootstrap", "rigid")
+    ]
+    small = type(study)(study.name, study.parameter, points, study.description)
+    rows = run_study(small, repeats=2, particles=100)
+    assert [r["method"] for r in rows] == ["bootstrap", "rigid"]
+    assert [r["smoother"] for r in rows] == ["ffbsi", "fixed_lag"]
+    for row in rows:
+        assert row["worst_smoothed_mean_error_mm"] > 0 and row["smoother_runtime_s"] > 0
+        assert row["max_rmse_pcrb_ratio"] > 0 and row["max_smoothed_rmse_pcrb_ratio"] > 0
+        for m in row["markers"]:
+            assert m["rmse_pcrb_ratio"] > 0 and m["smoothed_rmse_pcrb_ratio"] > 0
+            assert m["pcrb_rmse_mm"] > m["smoothed_pcrb_rmse_mm"] > 0
+            assert m["smoothed_p_within_100mm"] is not None
+    json.dumps(rows, allow_nan=False)
