@@ -67,6 +67,60 @@ def scene(job_id: JobId, db: DbDep) -> Response:
     return _json({"job_id": job_id, "cameras_m": built.cameras_m, "obstacles_m": built.obstacles_m})
 
 
+OVERVIEW_ARRAYS = ["truth_m", "estimates_m", "errors_mm", "ess", "cameras_not_seeing", "visible"]
+
+
+def frame_bins(frames: int, max_frames: int) -> np.ndarray:
+    """Start frames of at most ``max_frames`` contiguous bins covering 0..frames-1."""
+    if frames <= max_frames:
+        return np.arange(frames)
+    return np.unique(np.linspace(0, frames, max_frames, endpoint=False).astype(np.int64))
+
+
+def bin_max(array: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Max over each bin along axis 0 (NaN-aware: a bin of NaN stays NaN)."""
+    if starts.size == array.shape[0]:
+        return array
+    filled = np.where(np.isnan(array), -np.inf, array) if array.dtype.kind == "f" else array
+    pooled = np.maximum.reduceat(filled, starts, axis=0)
+    return np.where(np.isneginf(pooled), np.nan, pooled) if array.dtype.kind == "f" else pooled
+
+
+@router.get("/jobs/{job_id}/overview", dependencies=[Read], responses=problems(401, 404, 409, 422))
+def overview(
+    job_id: JobId,
+    db: DbDep,
+    max_frames: Annotated[int, Query(ge=10, le=100_000, description="Most frames served.")] = 2000,
+) -> Response:
+    """What the dashboard draws, in one response and at most ``max_frames`` frames: the
+    summary, the scene, and per frame bin (``frames``: each bin's first frame) truth and
+    estimates (at the bin's first frame), ESS and visibility (likewise), and the error and
+    cameras-not-seeing maxima over the bin (so short spikes and occlusions stay visible).
+    The series endpoints and their CSV keep every frame."""
+    services.require_succeeded(db, job_id)
+    summary = load_summary(db, job_id) or {}
+    arrays = load_arrays(db, job_id, OVERVIEW_ARRAYS)
+    built = build_scene(_run_spec(db, job_id).scene)
+    frames = int(arrays["errors_mm"].shape[0])
+    starts = frame_bins(frames, max_frames)
+    return _json(
+        {
+            "job_id": job_id,
+            "frame_count": frames,
+            "frames": starts,
+            "summary": summary,
+            "cameras_m": built.cameras_m,
+            "obstacles_m": built.obstacles_m,
+            "truth_m": arrays["truth_m"][starts],
+            "estimates_m": arrays["estimates_m"][starts],
+            "ess": arrays["ess"][starts],
+            "visible": arrays["visible"][starts],
+            "errors_mm": bin_max(arrays["errors_mm"], starts),
+            "cameras_not_seeing": bin_max(arrays["cameras_not_seeing"], starts),
+        }
+    )
+
+
 @router.get("/jobs/{job_id}/cloud", dependencies=[Read], responses=problems(401, 404, 409, 422))
 def cloud(
     job_id: JobId,

@@ -44,12 +44,6 @@ function cell(row, text) { const td = row.insertCell(); td.textContent = text; r
 function fmt(value, digits = 1) {
   return value === null || value === undefined ? "–" : Number(value).toFixed(digits);
 }
-function thinIndex(length) {
-  const step = Math.max(1, Math.ceil(length / MAX_POINTS));
-  const index = [];
-  for (let k = 0; k < length; k += step) index.push(k);
-  return index;
-}
 
 /* ---------------- jobs list ---------------- */
 function showJobs() {
@@ -159,20 +153,19 @@ function showJob(id) {
 }
 
 async function drawResult(id, root) {
-  const [result, traj, errors, occ, ess, scene] = await Promise.all([
-    api(`/jobs/${id}/result`), api(`/jobs/${id}/trajectories`), api(`/jobs/${id}/errors`),
-    api(`/jobs/${id}/occlusions`), api(`/jobs/${id}/ess`), api(`/jobs/${id}/scene`),
-  ]);
+  // One downsampled response (at most MAX_POINTS frame bins) keeps big jobs responsive.
+  const ov = await api(`/jobs/${id}/overview?max_frames=${MAX_POINTS}`);
+  const result = ov.summary;
   root.querySelector(".result").hidden = false;
   summaryTable(root, result);
   downloads(root, id);
-  const sceneView = new SceneView(root, id, scene, traj, occ);
+  const sceneView = new SceneView(root, id, ov);
   sceneView.draw();
-  seriesPlot(root.querySelector("#errors-plot"), errors, "errors_mm", "error (mm)", {
-    extra: { label: `${result.radii_mm ? result.radii_mm[0] : 100} mm`,
-      value: result.radii_mm ? result.radii_mm[0] : 100 } });
-  chronogram(root.querySelector("#chronogram-canvas"), occ, result.hypothesis_violations || []);
-  seriesPlot(root.querySelector("#ess-plot"), ess, "ess", "ESS", { log: true });
+  const radius = result.radii_mm ? result.radii_mm[0] : 100;
+  seriesPlot(root.querySelector("#errors-plot"), ov.frames, ov.errors_mm, "error (mm)",
+    { extra: { label: `${radius} mm`, value: radius } });
+  chronogram(root.querySelector("#chronogram-canvas"), ov, result.hypothesis_violations || []);
+  seriesPlot(root.querySelector("#ess-plot"), ov.frames, ov.ess, "ESS", { log: true });
 }
 
 function summaryTable(root, result) {
@@ -207,20 +200,20 @@ function downloads(root, id) {
   }
 }
 
-function seriesPlot(target, series, field, label, options = {}) {
-  const frames = series.frame_count;
-  const index = thinIndex(frames);
-  const data = [index];
+/* values: frame-major [bin][marker]; frames: the bins' first frames */
+function seriesPlot(target, frames, values, label, options = {}) {
+  const markers = values.length ? values[0].length : 0;
+  const data = [frames];
   const lines = [{ label: "frame" }];
-  series.markers.forEach((m, i) => {
-    data.push(index.map((k) => {
-      const v = m[field][k];
+  for (let m = 0; m < markers; m++) {
+    data.push(values.map((row) => {
+      const v = row[m];
       return v === null || v === undefined || (options.log && v <= 0) ? null : v;
     }));
-    lines.push({ label: `M${m.marker}`, stroke: colour(i), width: 1 });
-  });
+    lines.push({ label: `M${m + 1}`, stroke: colour(m), width: 1 });
+  }
   if (options.extra) {
-    data.push(index.map(() => options.extra.value));
+    data.push(frames.map(() => options.extra.value));
     lines.push({ label: options.extra.label, stroke: "#000", dash: [4, 4], width: 1 });
   }
   const width = Math.max(400, target.clientWidth || 900);
@@ -231,53 +224,54 @@ function seriesPlot(target, series, field, label, options = {}) {
     axes: [{ label: "frame" }, { label }],
   }, data, target);
   target.dataset.series = String(lines.length - 1);
-  target.dataset.points = String(index.length);
+  target.dataset.points = String(frames.length);
   return plot;
 }
 
-function chronogram(canvas, occ, broken) {
+function chronogram(canvas, ov, broken) {
   const ctx = canvas.getContext("2d");
-  const frames = occ.frame_count, markers = occ.marker_count, cameras = occ.camera_count;
+  const bins = ov.frames.length, frames = ov.frame_count;
+  const markers = ov.cameras_not_seeing.length ? ov.cameras_not_seeing[0].length : 0;
+  const cameras = ov.cameras_m.length;
   const left = 40, top = 14, width = canvas.width - left - 10;
-  const rowHeight = Math.max(4, Math.floor((canvas.height - top - 24) / markers));
-  const columns = Math.min(frames, width);
-  const perColumn = frames / columns;
+  const rowHeight = Math.max(2, Math.floor((canvas.height - top - 24) / Math.max(1, markers)));
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   let cells = 0;
-  occ.markers.forEach((m, row) => {
-    for (let c = 0; c < columns; c++) {
-      let worst = 0;
-      for (let k = Math.floor(c * perColumn); k < Math.floor((c + 1) * perColumn); k++) {
-        worst = Math.max(worst, m.cameras_not_seeing[k]);
-      }
-      const shade = Math.round(255 * (1 - worst / cameras));
+  for (let b = 0; b < bins; b++) {
+    const x0 = left + (ov.frames[b] * width) / frames;
+    const x1 = left + ((b + 1 < bins ? ov.frames[b + 1] : frames) * width) / frames;
+    for (let m = 0; m < markers; m++) {
+      const shade = Math.round(255 * (1 - ov.cameras_not_seeing[b][m] / cameras));
       ctx.fillStyle = `rgb(${shade}, ${Math.round(shade * 0.85)}, ${Math.round(shade * 0.6)})`;
-      ctx.fillRect(left + (c * width) / columns, top + row * rowHeight,
-        Math.ceil(width / columns), rowHeight - 1);
+      ctx.fillRect(x0, top + m * rowHeight, Math.max(1, x1 - x0), rowHeight - (rowHeight > 4 ? 1 : 0));
       cells++;
     }
-    ctx.fillStyle = "#333"; ctx.font = "11px sans-serif";
-    ctx.fillText(`M${m.marker}`, 4, top + row * rowHeight + rowHeight * 0.7);
-  });
+  }
+  ctx.fillStyle = "#333"; ctx.font = "11px sans-serif";
+  const labelEvery = Math.max(1, Math.ceil(12 / rowHeight));  // labels 12 px apart at least
+  for (let m = 0; m < markers; m += labelEvery) {
+    ctx.fillText(`M${m + 1}`, 4, top + m * rowHeight + Math.min(rowHeight, 12) * 0.8);
+  }
   ctx.fillStyle = "#c62828";
   for (const k of broken) ctx.fillRect(left + (k * width) / frames, 2, Math.max(1, width / frames), 8);
   ctx.fillStyle = "#333";
   ctx.fillText("frame 0", left, top + markers * rowHeight + 14);
-  ctx.fillText(`${frames - 1}`, left + width - 24, top + markers * rowHeight + 14);
+  ctx.fillText(`${frames - 1}`, left + width - 30, top + markers * rowHeight + 14);
   canvas.dataset.cells = String(cells);
   canvas.dataset.broken = String(broken.length);
 }
 
 class SceneView {
-  constructor(root, id, scene, traj, occ) {
-    this.id = id; this.scene = scene; this.traj = traj; this.occ = occ;
+  constructor(root, id, ov) {
+    this.id = id; this.ov = ov;
     this.canvas = root.querySelector("#scene-canvas");
     this.slider = root.querySelector("#frame-slider");
     this.label = root.querySelector("#frame-label");
     this.select = root.querySelector("#marker-select");
     this.cloud = null; this.cloudFrame = null;
-    this.slider.max = String(traj.frame_count - 1);
-    traj.markers.forEach((m) => this.select.add(new Option(`M${m.marker}`, String(m.marker - 1))));
+    this.markers = ov.truth_m.length ? ov.truth_m[0].length : 0;
+    this.slider.max = String(ov.frames.length - 1);  // the slider walks the served bins
+    for (let m = 0; m < this.markers; m++) this.select.add(new Option(`M${m + 1}`, String(m)));
     this.slider.addEventListener("input", () => this.draw());
     this.select.addEventListener("change", () => this.draw());
     this.fitBounds();
@@ -285,9 +279,9 @@ class SceneView {
 
   fitBounds() {
     const xs = [], ys = [];
-    for (const [x, y] of this.scene.cameras_m) { xs.push(x); ys.push(y); }
-    for (const m of this.traj.markers) {
-      for (const p of m.truth_m) if (p && p[0] !== null) { xs.push(p[0]); ys.push(p[1]); }
+    for (const [x, y] of this.ov.cameras_m) { xs.push(x); ys.push(y); }
+    for (const row of this.ov.truth_m) {
+      for (const p of row) if (p[0] !== null) { xs.push(p[0]); ys.push(p[1]); }
     }
     const pad = 1.0;
     this.x0 = Math.min(...xs) - pad; this.x1 = Math.max(...xs) + pad;
@@ -300,16 +294,35 @@ class SceneView {
     return [(p[0] - this.x0) * this.scale, this.canvas.height - (p[1] - this.y0) * this.scale];
   }
 
-  path(ctx, points, dash) {
+  path(ctx, series, m, dash) {
     ctx.setLineDash(dash); ctx.beginPath();
     let started = false;
-    for (const k of thinIndex(points.length)) {
-      const p = points[k];
+    for (const row of series) {
+      const p = row[m];
       if (!p || p[0] === null) { started = false; continue; }
       const [x, y] = this.px(p);
       if (started) ctx.lineTo(x, y); else { ctx.moveTo(x, y); started = true; }
     }
     ctx.stroke(); ctx.setLineDash([]);
+  }
+
+  /* Obstacles and the full paths do not change with the frame: drawn once, then copied. */
+  background() {
+    if (this.layer) return this.layer;
+    this.layer = document.createElement("canvas");
+    this.layer.width = this.canvas.width; this.layer.height = this.canvas.height;
+    const ctx = this.layer.getContext("2d");
+    ctx.strokeStyle = "#111"; ctx.lineWidth = 4;
+    for (const [a, b] of this.ov.obstacles_m) {
+      ctx.beginPath(); ctx.moveTo(...this.px(a)); ctx.lineTo(...this.px(b)); ctx.stroke();
+    }
+    ctx.lineWidth = 1;
+    for (let m = 0; m < this.markers; m++) {
+      ctx.strokeStyle = colour(m);
+      this.path(ctx, this.ov.truth_m, m, []);
+      this.path(ctx, this.ov.estimates_m, m, [4, 3]);
+    }
+    return this.layer;
   }
 
   async loadCloud(frame) {
@@ -323,14 +336,15 @@ class SceneView {
 
   draw(fetchCloud = true) {
     const ctx = this.canvas.getContext("2d");
-    const k = Number(this.slider.value);
+    const bin = Number(this.slider.value);
+    const k = this.ov.frames[bin];
     const chosen = Number(this.select.value || 0);
     this.label.textContent = String(k);
     ctx.clearRect(0, 0, this.canvas.width, this.canvas.height);
-    const cameras = this.scene.cameras_m;
-    const truth = this.traj.markers[chosen].truth_m[k];
-    if (truth && truth[0] !== null) {
-      const visible = this.occ.markers[chosen].visible[k];
+    const cameras = this.ov.cameras_m;
+    const truth = this.ov.truth_m[bin][chosen];
+    if (truth[0] !== null) {
+      const visible = this.ov.visible[bin][chosen];
       cameras.forEach((c, i) => {
         ctx.strokeStyle = visible[i] ? "rgba(46,125,50,.7)" : "rgba(198,40,40,.6)";
         ctx.setLineDash(visible[i] ? [] : [5, 4]);
@@ -338,16 +352,7 @@ class SceneView {
       });
       ctx.setLineDash([]);
     }
-    ctx.strokeStyle = "#111"; ctx.lineWidth = 4;
-    for (const [a, b] of this.scene.obstacles_m) {
-      ctx.beginPath(); ctx.moveTo(...this.px(a)); ctx.lineTo(...this.px(b)); ctx.stroke();
-    }
-    ctx.lineWidth = 1;
-    this.traj.markers.forEach((m, i) => {
-      ctx.strokeStyle = colour(i);
-      this.path(ctx, m.truth_m, []);
-      this.path(ctx, m.estimates_m, [4, 3]);
-    });
+    ctx.drawImage(this.background(), 0, 0);
     let particles = 0;
     if (this.cloud && this.cloud.particles_m.length) {
       for (const sample of this.cloud.particles_m) {
@@ -358,22 +363,20 @@ class SceneView {
         });
       }
     }
-    this.traj.markers.forEach((m, i) => {
-      const t = m.truth_m[k], e = m.estimates_m[k];
-      if (t && t[0] !== null) {
-        ctx.fillStyle = colour(i); const [x, y] = this.px(t);
+    for (let m = 0; m < this.markers; m++) {
+      const t = this.ov.truth_m[bin][m], e = this.ov.estimates_m[bin][m];
+      if (t[0] !== null) {
+        ctx.fillStyle = colour(m); const [x, y] = this.px(t);
         ctx.beginPath(); ctx.arc(x, y, 4, 0, 2 * Math.PI); ctx.fill();
       }
-      if (e) {
-        ctx.strokeStyle = "#000"; const [x, y] = this.px(e);
-        ctx.beginPath(); ctx.moveTo(x - 4, y - 4); ctx.lineTo(x + 4, y + 4);
-        ctx.moveTo(x - 4, y + 4); ctx.lineTo(x + 4, y - 4); ctx.stroke();
-      }
-    });
-    ctx.fillStyle = "#c62828";
+      ctx.strokeStyle = "#000"; const [x, y] = this.px(e);
+      ctx.beginPath(); ctx.moveTo(x - 4, y - 4); ctx.lineTo(x + 4, y + 4);
+      ctx.moveTo(x - 4, y + 4); ctx.lineTo(x + 4, y - 4); ctx.stroke();
+    }
     cameras.forEach((c, i) => {
-      const [x, y] = this.px(c); ctx.fillRect(x - 5, y - 5, 10, 10);
-      ctx.fillStyle = "#333"; ctx.fillText(`C${i + 1}`, x + 7, y - 7); ctx.fillStyle = "#c62828";
+      const [x, y] = this.px(c);
+      ctx.fillStyle = "#c62828"; ctx.fillRect(x - 5, y - 5, 10, 10);
+      ctx.fillStyle = "#333"; ctx.fillText(`C${i + 1}`, x + 7, y - 7);
     });
     this.canvas.dataset.frame = String(k);
     this.canvas.dataset.particles = String(particles);
