@@ -71,7 +71,7 @@ SMOOTHER_METHODS: dict[str, tuple[str, ...]] = {
     "fixed_lag": PARTICLE_METHODS,
     "rts": GAUSSIAN_METHODS,
 }
-EXACT_PAIRS_LIMIT = 250_000
+EXACT_PAIRS_LIMIT = 50_000
 """'auto' FFBSi uses the exact O(N S) draw while N S K stays at or below this."""
 MAX_HISTORY_BYTES = 4_000_000_000
 """A particle smoother refuses a run whose recorded history would exceed this."""

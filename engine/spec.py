@@ -303,7 +303,7 @@ class FilterSpec(_Spec):
     ffbsi_algorithm: Literal["auto", "exact", "rejection"] = Field(
         "auto", description="FFBSi backward draw: 'exact' O(N M) per frame and column, "
         "'rejection' (O(M) proposals, falling back on Metropolis-Hastings from the particle's "
-        "ancestor), 'auto' exact while N M K <= 2.5e5."
+        "ancestor), 'auto' exact while N M K <= 5e4."
     )
     ffbsi_tries: int = Field(
         10, ge=1, le=1000, description="FFBSi rejection: proposals per trajectory and frame "

@@ -305,3 +305,22 @@ def test_beyond_study_has_smoothed_columns_and_the_bound():
             assert m["pcrb_rmse_mm"] > m["smoothed_pcrb_rmse_mm"] > 0
             assert m["smoothed_p_within_100mm"] is not None
     json.dumps(rows, allow_nan=False)
+
+
+@pytest.mark.parametrize("smoother", ["ffbsi", "fixed_lag"])
+def test_rigid_smoother_fills_the_corridor_better_than_the_filter(smoother):
+    """The rigid pose filter through corridor-5-cams' broken-hypothesis frames: smoothing the
+    pose (FFBSi with the constant-velocity density, or the genealogy) lowers every marker's
+    RMSE and the worst error (5000 particles over 5 seeds: see the report's table)."""
+    spec = RunSpec.model_validate(
+        {
+            "scene": {"preset": "corridor-5-cams", "frames": 120},
+            "filter": {"method": "rigid", "particles": 1000, "smoother": smoother},
+            "seed": 0,
+            "cloud_particles": 0,
+        }
+    )
+    rows = run(spec).summary["markers"]
+    assert all(m["smoothed_rmse_mm"] < m["rmse_mm"] for m in rows)
+    assert max(m["smoothed_max_error_mm"] for m in rows) < max(m["max_error_mm"] for m in rows)
+    assert min(m["smoothed_p_within_100mm"] for m in rows) >= 0.9
