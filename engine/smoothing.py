@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from engine.errors import SpecError
+from engine.errors import Cancelled, SpecError
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.particle import (
     Cloud,
@@ -77,6 +77,12 @@ MAX_HISTORY_BYTES = 4_000_000_000
 """A particle smoother refuses a run whose recorded history would exceed this."""
 
 IntArray = NDArray[np.intp]
+StopCheck = Callable[[], bool] | None
+
+
+def _check_stop(should_stop: StopCheck, frame: int) -> None:
+    if should_stop is not None and should_stop():
+        raise Cancelled(f"stopped while smoothing, at frame {frame + 1}")
 
 
 @dataclass(frozen=True)
@@ -211,6 +217,7 @@ def ffbsi_indices(
     algorithm: str,
     tries: int,
     rng: np.random.Generator,
+    should_stop: StopCheck = None,
 ) -> tuple[IntArray, float]:
     """Particle indices ``(T, S, K)`` of S backward trajectories per column, and the fraction
     of backward draws that were exact (exact algorithm or accepted by rejection)."""
@@ -225,6 +232,8 @@ def ffbsi_indices(
     idx[-1] = _categorical(np.cumsum(w, axis=0), rng.random((s, k_cols)))
     exact_draws, total_draws = 0, 0
     for k in range(frames - 2, -1, -1):
+        if k % 20 == 0:
+            _check_stop(should_stop, k)
         nxt = _take(history.states[k + 1].astype(float), idx[k + 1])  # (S, K, D)
         z = nxt @ whiten.T
         y = history.states[k].astype(float) @ predict_white.T  # (N, K, D)
@@ -308,8 +317,10 @@ def smooth_particles(
     problem: TrackingProblem,
     spec: FilterSpec,
     rng: np.random.Generator,
+    should_stop: StopCheck = None,
 ) -> SmoothedOutput:
-    """FFBSi or fixed-lag smoothing of the recorded clouds (see the module docstring)."""
+    """FFBSi or fixed-lag smoothing of the recorded clouds (see the module docstring);
+    ``should_stop()`` is checked every 20 frames of the backward pass (raises Cancelled)."""
     frames, markers, _ = problem.shape
     estimates = np.empty((frames, markers, 2))
     covariances = np.empty((frames, markers, 2, 2))
@@ -322,7 +333,7 @@ def smooth_particles(
             F, Q = backward_kernel(cloud, spec, problem.frame_period_s)
             s = trajectories_of(spec)
             idx, exact = ffbsi_indices(
-                history, F, Q, s, spec.ffbsi_algorithm, spec.ffbsi_tries, rng
+                history, F, Q, s, spec.ffbsi_algorithm, spec.ffbsi_tries, rng, should_stop
             )
             exact_fractions.append(exact)
             uniform = np.full((s, cols.size), 1.0 / s)
@@ -332,6 +343,7 @@ def smooth_particles(
                     _positions(cloud, chosen), uniform
                 )
         else:
+            _check_stop(should_stop, frames - 1)
             idx_lag, weight_frames = fixed_lag_indices(history, spec.smoother_lag_frames)
             for k in range(frames):
                 chosen = _take(history.states[k].astype(float), idx_lag[k].astype(np.intp))
@@ -482,5 +494,5 @@ def filter_and_smooth(
         filter_s = time.perf_counter() - started
         started = time.perf_counter()
         (smoother_rng,) = rng.spawn(1)
-        smoothed = smooth_particles(recorded, problem, spec, smoother_rng)
+        smoothed = smooth_particles(recorded, problem, spec, smoother_rng, hooks.should_stop)
     return output, smoothed, filter_s, time.perf_counter() - started

@@ -324,3 +324,16 @@ def test_rigid_smoother_fills_the_corridor_better_than_the_filter(smoother):
     assert all(m["smoothed_rmse_mm"] < m["rmse_mm"] for m in rows)
     assert max(m["smoothed_max_error_mm"] for m in rows) < max(m["max_error_mm"] for m in rows)
     assert min(m["smoothed_p_within_100mm"] for m in rows) >= 0.9
+
+
+def test_smoother_honours_the_stop_check():
+    from engine import Cancelled
+
+    calls = []
+
+    def stop_after_forward() -> bool:
+        calls.append(1)
+        return len(calls) > 49  # the forward pass asks 49 times (between its 50 frames)
+
+    with pytest.raises(Cancelled, match="smoothing"):
+        run(_spec("bootstrap", "ffbsi"), should_stop=stop_after_forward)
