@@ -29,6 +29,8 @@ from worker.runner import runner_main
 
 log = logging.getLogger("worker")
 
+STARTUP_S = 300.0
+"""How long a new engine process may take to import the engine and say it is ready."""
 STOP_GRACE_S = 30.0
 """How long a runner asked to stop may take to reach its next frame before it is killed."""
 SEEN_EVERY_S = 10.0
@@ -44,6 +46,10 @@ class RunState:
     done: threading.Event = field(default_factory=threading.Event)
 
 
+class RunnerError(Exception):
+    """The engine process could not be started."""
+
+
 class Runner:
     """The engine's child process (spawned, kept between jobs, replaced when killed)."""
 
@@ -54,7 +60,7 @@ class Runner:
         self.connection: Connection | None = None
 
     def ensure(self) -> Connection:
-        """A live runner's connection."""
+        """A live runner's connection, once it is ready (the engine imported)."""
         if self.process is None or not self.process.is_alive() or self.connection is None:
             self.kill()
             ours, theirs = self.context.Pipe()
@@ -65,6 +71,14 @@ class Runner:
             self.process.start()
             theirs.close()
             self.connection = ours
+            try:
+                ready = ours.poll(STARTUP_S) and ours.recv() == ("ready",)
+            except (EOFError, OSError):
+                ready = False
+            if not ready:
+                code = self.process.exitcode
+                self.kill()
+                raise RunnerError(f"the engine process did not start (exit code {code})")
         return self.connection
 
     def alive(self) -> bool:
@@ -131,7 +145,10 @@ class Worker:
         done = 0
         if self.settings.auto_migrate and self.db.is_sqlite:
             upgrade(self.db)
-        self.runner.ensure()
+        try:
+            self.runner.ensure()  # start the engine process before the first claim
+        except RunnerError:
+            log.exception("the engine process did not start; retrying with the first job")
         failures = 0
         try:
             while not self.draining.is_set():
@@ -201,7 +218,10 @@ class Worker:
     def _run(self, lease: queue.Lease, state: RunState) -> tuple[str, Any]:
         """Drive the runner; returns ``(outcome, payload)``."""
         self.runner.stop.clear()
-        connection = self.runner.ensure()
+        try:
+            connection = self.runner.ensure()
+        except RunnerError as error:
+            return "crashed", str(error)
         connection.send(("run", lease.spec, self.settings.max_work_units))
         started = time.monotonic()
         stop_asked_at: float | None = None
