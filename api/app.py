@@ -120,6 +120,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                     responses = operation.setdefault("responses", {})
                     responses.setdefault("413", {"description": "Content Too Large",
                                                  "content": problem_content})
+                    responses.setdefault("503", {"description": "The database is unavailable.",
+                                                 "content": problem_content})
                     if "requestBody" in operation:
                         responses.setdefault("400", {
                             "description": "The body could not be read (not UTF-8 JSON).",

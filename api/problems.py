@@ -9,6 +9,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field, ValidationError
+from sqlalchemy import exc as sa_exc
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
@@ -157,6 +158,12 @@ def install(app: FastAPI) -> None:
         detail = exc.detail if isinstance(exc.detail, str) else None
         return problem_response(exc.status_code, detail, instance=request.url.path,
                                 headers=dict(exc.headers) if exc.headers else None)
+
+    @app.exception_handler(sa_exc.OperationalError)
+    async def _database_down(request: Request, exc: sa_exc.OperationalError) -> JSONResponse:
+        return problem_response(503, "the database is unavailable; retry later",
+                                instance=request.url.path, type_="/problems/database-unavailable",
+                                headers={"Retry-After": "5"})
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
