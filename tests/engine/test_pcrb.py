@@ -188,7 +188,7 @@ def test_random_walk_motion_is_seeded_and_has_the_given_step():
     assert not np.allclose(other - other[0], walk - walk[0])
 
 
-def _random_walk_spec(seed, particles=500, frames=40):
+def _random_walk_spec(seed, particles=500, frames=40, smoother="none"):
     return RunSpec.model_validate(
         {
             "scene": {
@@ -197,7 +197,12 @@ def _random_walk_spec(seed, particles=500, frames=40):
                 "motion": {"kind": "random_walk", "step_std_m": 0.1, "seed": seed},
                 "frames": frames,
             },
-            "filter": {"method": "bootstrap", "particles": particles, "process_noise_m": 0.1},
+            "filter": {
+                "method": "bootstrap",
+                "particles": particles,
+                "process_noise_m": 0.1,
+                "smoother": smoother,
+            },
             "seed": seed,
             "cloud_particles": 0,
         }
@@ -207,15 +212,19 @@ def _random_walk_spec(seed, particles=500, frames=40):
 def test_bootstrap_filter_is_near_optimal_on_its_own_model():
     """Truth = the filter's random walk, 5 cameras all around (the 2-camera hypothesis holds):
     the bootstrap filter's RMSE over 20 seeds is within 1.3x of the PCRB averaged over the
-    same truths (measured: about 1.0)."""
-    squared_errors, squared_bounds = [], []
+    same truths (measured: 0.96-1.02), and its FFBSi smoother's within 1.3x of the smoothing
+    bound (measured: about 0.98)."""
+    squared: dict[str, list[np.ndarray]] = {k: [] for k in ("e", "b", "se", "sb")}
     for seed in range(20):
-        result = run(_random_walk_spec(seed))
+        result = run(_random_walk_spec(seed, smoother="ffbsi"))
         assert result.summary["hypothesis_holds"] and result.summary["pcrb"]["strict_bound"]
-        squared_errors.append(np.mean(result.arrays["errors_mm"] ** 2, axis=0))
-        squared_bounds.append(np.mean(result.arrays["pcrb_rmse_mm"] ** 2, axis=0))
-    rmse = np.sqrt(np.mean(squared_errors, axis=0))
-    bound = np.sqrt(np.mean(squared_bounds, axis=0))
-    ratio = rmse / bound
+        for key, name in [("e", "errors_mm"), ("b", "pcrb_rmse_mm"),
+                          ("se", "smoothed_errors_mm"), ("sb", "pcrb_smoothed_rmse_mm")]:
+            squared[key].append(np.mean(result.arrays[name] ** 2, axis=0))
+    rms = {key: np.sqrt(np.mean(values, axis=0)) for key, values in squared.items()}
+    ratio, smoothed_ratio = rms["e"] / rms["b"], rms["se"] / rms["sb"]
     assert np.all(ratio < 1.3), ratio
     assert np.all(ratio > 0.85), ratio  # the bound is not loose: the filter nearly attains it
+    assert np.all(smoothed_ratio < 1.3), smoothed_ratio
+    assert np.all(smoothed_ratio > 0.85), smoothed_ratio
+    assert np.all(rms["sb"] < rms["b"])
