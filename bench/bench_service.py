@@ -3,6 +3,7 @@
 - tiny-job overhead: submit -> claim -> run -> stored, minus the engine's own runtime, from
   the database's timestamps (created_at is the submit commit, finished_at the result commit);
 - jobs per second with 1 and 2 workers on a 100-job sweep of small jobs;
+- storing and serving the error series of a 50-marker x 10 000-frame result;
 - GET /jobs/{id} latency p50/p99 under 50 concurrent clients;
 
 each on SQLite and on PostgreSQL (a scratch database on MOCAP_TEST_POSTGRES_URL's server,
@@ -30,12 +31,15 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 import psycopg
 import sqlalchemy as sa
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from store import queue  # noqa: E402
+from store.arrays import encode_all  # noqa: E402
 from store.db import Database  # noqa: E402
 from store.migrate import upgrade  # noqa: E402
 
@@ -65,8 +69,9 @@ def database(kind: str) -> Iterator[str]:
     name = f"mocap_bench_{uuid.uuid4().hex[:8]}"
     with psycopg.connect(admin_url.replace("+psycopg", ""), autocommit=True) as admin:
         admin.execute(f'CREATE DATABASE "{name}"')
-        url = sa.engine.make_url(admin_url).set(drivername="postgresql+psycopg", database=name)
-        rendered = url.render_as_string(hide_password=False)
+        parsed = sa.engine.make_url(admin_url).set(drivername="postgresql+psycopg",
+                                                   database=name)
+        rendered = parsed.render_as_string(hide_password=False)
         db = Database(rendered)
         upgrade(db)
         db.dispose()
@@ -203,6 +208,45 @@ async def get_latencies(base: str, job_id: int, clients: int, requests: int) -> 
     return latencies
 
 
+def large_result(service: Service, base: str, frames: int = 10_000, markers: int = 50,
+                 cameras: int = 5) -> str:
+    """Store a synthetic result of ``markers`` x ``frames`` (every array of a run, NaN where no
+    truth) and time storing it and serving its error series."""
+    rng = np.random.default_rng(0)
+    t, m, c = frames, markers, cameras
+    arrays = {
+        "truth_m": rng.random((t, m, 2)), "estimates_m": rng.random((t, m, 2)),
+        "covariances_m2": rng.random((t, m, 2, 2)), "errors_mm": rng.random((t, m)) * 100,
+        "bearings_rad": rng.random((t, m, c)), "visible": rng.random((t, m, c)) < 0.8,
+        "occluded": rng.random((t, m, c)) < 0.1, "cameras_not_seeing": rng.integers(0, c, (t, m)),
+        "ess": rng.random((t, m)) * 1000, "resampled": rng.random((t, m)) < 0.5,
+        "degenerate": np.zeros((t, m), dtype=bool), "posterior_mass": rng.random((1, t, m)),
+        "cloud_frames": np.arange(0, t, 100), "cloud_m": rng.random((t // 100, 200, m, 2)),
+    }
+    arrays["errors_mm"][::10, 0] = np.nan
+    job_id, _ = queue.submit(service.db, queue.NewJob(spec={}, work_units=0), max_attempts=1)
+    lease = queue.claim(service.db, "bench", 60)
+    assert lease is not None and lease.job_id == job_id
+    started = time.perf_counter()
+    encoded = encode_all(arrays)
+    assert queue.complete(service.db, lease, {"markers": []}, encoded)
+    stored_s = time.perf_counter() - started
+    size_mb = sum(len(data) for _, _, data in encoded.values()) / 1e6
+    timings = {}
+    with httpx.Client(base_url=base, timeout=60) as client:
+        for fmt in ("json", "csv"):
+            samples = []
+            for _ in range(3):
+                t0 = time.perf_counter()
+                response = client.get(f"/jobs/{job_id}/errors", params={"format": fmt})
+                samples.append(time.perf_counter() - t0)
+                assert response.status_code == 200
+            timings[fmt] = statistics.median(samples)
+    return (f"{markers} markers x {frames} frames: stored in {stored_s * 1000:.0f} ms "
+            f"({size_mb:.1f} MB of arrays), GET /errors JSON {timings['json'] * 1000:.0f} ms, "
+            f"CSV {timings['csv'] * 1000:.0f} ms")
+
+
 def pct(values: list[float], q: float) -> float:
     ordered = sorted(values)
     return ordered[min(len(ordered) - 1, round(q / 100 * (len(ordered) - 1)))]
@@ -226,6 +270,7 @@ def bench(kind: str, jobs: int) -> None:
                 print(f"[{kind}] {jobs}-job sweep, {n} worker(s): {rate:.1f} jobs/s "
                       f"(engine time {runtime * 1000:.0f} ms per job)", flush=True)
             print(f"[{kind}] speed-up 2 vs 1 workers: {rates[2] / rates[1]:.2f}x", flush=True)
+            print(f"[{kind}] {large_result(service, base)}", flush=True)
             job_id = httpx.post(base + "/jobs", json=TINY).json()["id"]
             latencies = asyncio.run(get_latencies(base, job_id, clients=50, requests=40))
             print(f"[{kind}] GET /jobs/{{id}}, 50 concurrent clients, {len(latencies)} requests:"
