@@ -8,6 +8,7 @@ With ``--workers N`` it also starts ``python -m worker --concurrency N`` beside 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import os
 import signal
 import subprocess
@@ -18,6 +19,14 @@ import uvicorn
 from store.db import Database
 from store.migrate import upgrade
 from store.settings import get_settings
+
+PR_SET_PDEATHSIG = 1
+
+
+def _drain_when_parent_dies() -> None:
+    """Linux: the workers get SIGTERM (drain) if this process dies, even by SIGKILL."""
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,6 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         worker = subprocess.Popen(
             [sys.executable, "-m", "worker", "--concurrency", str(args.workers)],
             start_new_session=True,  # Ctrl-C reaches it through us, after the server stops
+            preexec_fn=_drain_when_parent_dies,
         )
     print(f"mocap-pf API on http://{args.host}:{args.port}  (docs: /docs)", flush=True)
     try:

@@ -42,8 +42,8 @@ FAST_QUEUE_ENV = {
 }
 
 
-def long_job(frames: int = 1500, particles: int = 800, seed: int = 7) -> dict[str, Any]:
-    """A job that runs for seconds."""
+def long_job(frames: int = 2500, particles: int = 1000, seed: int = 7) -> dict[str, Any]:
+    """A job that runs for seconds (about 5 s on this project's 2-core machines)."""
     return {"scene": {"preset": "seed-cube", "frames": frames},
             "filter": {"particles": particles}, "seed": seed}
 

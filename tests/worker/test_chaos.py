@@ -45,12 +45,12 @@ def violations(backend: Backend, kill_times: dict[int, float]) -> list[str]:
 
 
 def chaos(backend: Backend, procs: Processes, *, jobs: int, heartbeats: bool, kills: int,
-          long_frames: int = 1500, seed: int = 0,
+          lease_s: float = 3.0, long_frames: int = 1500, seed: int = 0,
           stop_at_first_violation: bool = False) -> tuple[list[str], int]:
-    """Run the scenario; ``(violations, unfinished jobs)``. Leases are 3 s, renewed every
-    0.3 s (a wide margin on a loaded machine); every 20th job runs for seconds."""
+    """Run the scenario; ``(violations, unfinished jobs)``. Leases (3 s) are renewed every
+    0.3 s, a wide margin on a loaded machine; every 20th job runs for seconds."""
     rng = random.Random(seed)
-    env = {"MOCAP_LEASE_S": "3", "MOCAP_HEARTBEAT_S": "0.3", "MOCAP_PROGRESS_S": "0.2",
+    env = {"MOCAP_LEASE_S": str(lease_s), "MOCAP_HEARTBEAT_S": "0.3", "MOCAP_PROGRESS_S": "0.2",
            "MOCAP_HEARTBEATS_ENABLED": "true" if heartbeats else "false"}
     for i in range(jobs):
         body = long_job(frames=long_frames, particles=800, seed=i) if i % 20 == 0 else {
@@ -91,7 +91,8 @@ def test_chaos_every_job_finishes_once_without_overlap(clean: Backend, procs: Pr
 
 def test_chaos_without_heartbeats_is_caught(sqlite_backend: Backend, procs: Processes) -> None:
     sqlite_backend.reset()
-    # Jobs longer than a lease: without renewal they are taken over while still running.
-    found, _ = chaos(sqlite_backend, procs, jobs=40, heartbeats=False, kills=3,
+    # Long jobs (seconds) and short leases: without renewal a long job is taken over while
+    # it still runs, however fast the engine gets.
+    found, _ = chaos(sqlite_backend, procs, jobs=40, heartbeats=False, kills=3, lease_s=0.5,
                      long_frames=4000, stop_at_first_violation=True)
     assert any("before run" in v for v in found), found

@@ -21,7 +21,7 @@ def test_a_killed_workers_job_is_rerun_and_equals_a_clean_run(
     body = long_job()
     job_id = submit(clean, body)
     first = procs.worker(clean)
-    wait_for(lambda: job(clean, job_id)["progress"] >= 0.2, 120)
+    wait_for(lambda: job(clean, job_id)["progress"] >= 0.1, 120)
     first.send_signal(signal.SIGKILL)
     first.wait(10)
     assert job(clean, job_id)["status"] == "running"  # until its lease expires
