@@ -45,7 +45,8 @@ def submit(
     response.headers["Location"] = f"/jobs/{job_id}"
     if not created:
         response.headers["Idempotent-Replayed"] = "true"
-    return JobAccepted(id=job_id, status=services.job_status(db, job_id), url=f"/jobs/{job_id}")
+    status = "queued" if created else services.job_status(db, job_id)
+    return JobAccepted(id=job_id, status=status, url=f"/jobs/{job_id}")
 
 
 @router.get("", response_model=JobPage, dependencies=[Read], responses=problems(401, 422))
