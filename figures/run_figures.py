@@ -107,22 +107,22 @@ def trajectories_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) 
     return figure
 
 
-def errors_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Figure:
-    """Per-marker Euclidean error over frames with the first radius (the thesis' 4.21-4.30)."""
-    errors = arrays["errors_mm"]
-    keep = _thin(errors.shape[0])
-    radius = float(summary.get("radii_mm", [100.0])[0])
+def _marker_series(values: np.ndarray) -> tuple[Figure, Any]:
+    """A report-size figure with one line per marker of a ``(T, M)`` series (thinned)."""
+    keep = _thin(values.shape[0])
     figure = Figure(figsize=REPORT_SIZE_IN)
     ax = figure.subplots()
-    colours = _colours(errors.shape[1])
-    for m in range(errors.shape[1]):
-        ax.plot(
-            keep,
-            errors[keep, m],
-            color=colours[m],
-            linewidth=0.9,
-            label=f"M{m + 1}" if errors.shape[1] <= 12 else None,
-        )
+    colours = _colours(values.shape[1])
+    for m in range(values.shape[1]):
+        label = f"M{m + 1}" if values.shape[1] <= 12 else None
+        ax.plot(keep, values[keep, m], color=colours[m], linewidth=0.9, label=label)
+    return figure, ax
+
+
+def errors_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Figure:
+    """Per-marker Euclidean error over frames with the first radius (the thesis' 4.21-4.30)."""
+    radius = float(summary.get("radii_mm", [100.0])[0])
+    figure, ax = _marker_series(arrays["errors_mm"])
     ax.axhline(radius, color="black", linestyle=":", label=f"{radius:g} mm")
     ax.set_xlabel("frame")
     ax.set_ylabel("error (mm)")
@@ -171,19 +171,7 @@ def chronogram_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) ->
 
 def ess_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Figure:
     """Effective sample size per marker over frames."""
-    ess = arrays["ess"]
-    keep = _thin(ess.shape[0])
-    figure = Figure(figsize=REPORT_SIZE_IN)
-    ax = figure.subplots()
-    colours = _colours(ess.shape[1])
-    for m in range(ess.shape[1]):
-        ax.plot(
-            keep,
-            ess[keep, m],
-            color=colours[m],
-            linewidth=0.9,
-            label=f"M{m + 1}" if ess.shape[1] <= 12 else None,
-        )
+    figure, ax = _marker_series(arrays["ess"])
     ax.set_yscale("log")
     ax.set_xlabel("frame")
     ax.set_ylabel("effective sample size")

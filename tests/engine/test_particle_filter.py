@@ -6,53 +6,26 @@ import pytest
 from engine.filters import FILTERS, FilterHooks, TrackingProblem
 from engine.filters.particle import LOG_UNDERFLOW, run_particle_filter
 from engine.spec import FilterSpec
+from tests.engine.linear_gaussian import P0_M, Q_M, gaussian_log_likelihood, kalman_rts, simulate
+from tests.engine.linear_gaussian import problem as linear_problem
 
 T, M = 60, 3
-Q_M, R_M, P0_M = 0.1, 0.08, 0.05
 
 
 def _linear_gaussian_data(seed=0):
-    rng = np.random.default_rng(seed)
-    truth = np.cumsum(Q_M * rng.standard_normal((T, M, 2)), axis=0)
-    observations = truth + R_M * rng.standard_normal((T, M, 2))
-    observations[20:30, 1] = np.nan  # marker 2 unobserved for 10 frames
-    return truth, observations
+    return simulate(T, M, slice(20, 30), seed)
 
 
 def _kalman(observations, prior_mean):
-    """Exact posterior of x_k = x_{k-1} + q w, y_k = x_k + r v (independent coordinates)."""
-    mean = np.empty_like(observations)
-    var = np.empty(observations.shape)
-    m, p = prior_mean.copy(), np.full(prior_mean.shape, P0_M**2)
-    for k in range(T):
-        if k > 0:
-            p = p + Q_M**2
-        y = observations[k]
-        seen = ~np.isnan(y)
-        gain = p / (p + R_M**2)
-        m = np.where(seen, m + gain * (np.nan_to_num(y) - m), m)
-        p = np.where(seen, (1 - gain) * p, p)
-        mean[k], var[k] = m, p
-    return mean, var
-
-
-def _gaussian_log_likelihood(observations):
-    def log_likelihood(k, positions):
-        y = observations[k]
-        residual = np.where(np.isnan(y), 0.0, positions - y)
-        return -0.5 * np.sum(residual**2, axis=-1) / R_M**2
-
-    return log_likelihood
+    moments = kalman_rts(observations, prior_mean)
+    return moments.mean, moments.var
 
 
 def _problem(prior_mean):
-    return TrackingProblem(
-        bearings_rad=np.full((T, M, 1), np.nan),
-        cameras_m=np.zeros((1, 2)),
-        noise_std_rad=np.ones(1),
-        prior_mean_m=prior_mean,
-        frame_period_s=1.0,
-    )
+    return linear_problem(prior_mean, T)
+
+
+_gaussian_log_likelihood = gaussian_log_likelihood
 
 
 @pytest.mark.parametrize("ess_fraction", [np.inf, 0.5])

@@ -19,58 +19,26 @@ from engine.smoothing import (
     smooth_particles,
 )
 from engine.spec import FilterSpec
+from tests.engine.linear_gaussian import P0_M, Q_M, gaussian_log_likelihood, kalman_rts, simulate
+from tests.engine.linear_gaussian import problem as linear_problem
 
 T, M = 40, 2
-Q_M, R_M, P0_M = 0.1, 0.08, 0.05
 
 
 def _data(seed=0):
-    rng = np.random.default_rng(seed)
-    truth = np.cumsum(Q_M * rng.standard_normal((T, M, 2)), axis=0)
-    observations = truth + R_M * rng.standard_normal((T, M, 2))
-    observations[15:25, 1] = np.nan  # marker 2 unobserved for 10 frames
-    return truth, observations
+    return simulate(T, M, slice(15, 25), seed)
 
 
 def _kalman_rts(observations, prior_mean):
-    """Exact filter and RTS smoother of x_k = x_{k-1} + q w, y_k = x_k + r v, per coordinate."""
-    mean, var, pred = (np.empty(observations.shape) for _ in range(3))
-    m, p = prior_mean.copy(), np.full(prior_mean.shape, P0_M**2)
-    for k in range(T):
-        if k > 0:
-            p = p + Q_M**2
-        pred[k] = p
-        y = observations[k]
-        seen = ~np.isnan(y)
-        gain = p / (p + R_M**2)
-        m = np.where(seen, m + gain * (np.nan_to_num(y) - m), m)
-        p = np.where(seen, (1 - gain) * p, p)
-        mean[k], var[k] = m, p
-    s_mean, s_var = mean.copy(), var.copy()
-    for k in range(T - 2, -1, -1):
-        g = var[k] / pred[k + 1]
-        s_mean[k] = mean[k] + g * (s_mean[k + 1] - mean[k])
-        s_var[k] = var[k] + g**2 * (s_var[k + 1] - pred[k + 1])
-    return mean, var, s_mean, s_var
-
-
-def _gaussian_log_likelihood(observations):
-    def log_likelihood(k, positions):
-        y = observations[k]
-        residual = np.where(np.isnan(y), 0.0, positions - y)
-        return -0.5 * np.sum(residual**2, axis=-1) / R_M**2
-
-    return log_likelihood
+    moments = kalman_rts(observations, prior_mean)
+    return moments.mean, moments.var, moments.smoothed_mean, moments.smoothed_var
 
 
 def _problem(prior_mean):
-    return TrackingProblem(
-        bearings_rad=np.full((T, M, 1), np.nan),
-        cameras_m=np.zeros((1, 2)),
-        noise_std_rad=np.ones(1),
-        prior_mean_m=prior_mean,
-        frame_period_s=1.0,
-    )
+    return linear_problem(prior_mean, T)
+
+
+_gaussian_log_likelihood = gaussian_log_likelihood
 
 
 def _linear_gaussian_smoother(smoother, particles, **fields):
@@ -81,7 +49,10 @@ def _linear_gaussian_smoother(smoother, particles, **fields):
     )
     problem = _problem(prior_mean)
     cloud = MarkerClouds(
-        problem, spec, np.random.default_rng(1), np.inf,
+        problem,
+        spec,
+        np.random.default_rng(1),
+        np.inf,
         log_likelihood=_gaussian_log_likelihood(observations),
     )
     history = cloud.record_history(T)
@@ -210,8 +181,7 @@ def test_smoother_leaves_the_filter_untouched_and_is_deterministic(method, smoot
     assert summary["smoother"] == smoother and summary["smoother_runtime_s"] >= 0
     assert summary["smoother_info"]["memory_bytes"] > 0
     for row in summary["markers"]:
-        for key in ("mean_error_mm", "std_error_mm", "max_error_mm", "rmse_mm",
-                    "p_within_100mm"):
+        for key in ("mean_error_mm", "std_error_mm", "max_error_mm", "rmse_mm", "p_within_100mm"):
             assert row[f"smoothed_{key}"] is not None
     json.dumps(smoothed.to_json(), allow_nan=False)
     assert "smoothed_estimates_m" not in plain.arrays and plain.summary["smoother"] == "none"
@@ -255,8 +225,11 @@ def test_filter_and_smooth_matches_the_registered_filter():
     scene = build_scene(spec.scene)
     capture = simulate_capture(scene, measurement_rng)
     problem = TrackingProblem(
-        capture.bearings_rad, scene.cameras_m, scene.noise_std_rad,
-        prior_mean(scene, capture, spec.filter), scene.frame_period_s,
+        capture.bearings_rad,
+        scene.cameras_m,
+        scene.noise_std_rad,
+        prior_mean(scene, capture, spec.filter),
+        scene.frame_period_s,
     )
     out, smoothed, _, _ = filter_and_smooth(
         problem, spec.filter, np.random.default_rng(5), FilterHooks()
@@ -269,8 +242,22 @@ def test_filter_and_smooth_matches_the_registered_filter():
 def test_cli_runs_a_smoother(capsys, tmp_path):
     path = tmp_path / "out.json"
     status = main(
-        ["run", "--preset", "seed-cube", "--particles", "200", "--frames", "30", "--smoother",
-         "ffbsi", "--smoother-trajectories", "20", "--quiet", "--json", str(path)]
+        [
+            "run",
+            "--preset",
+            "seed-cube",
+            "--particles",
+            "200",
+            "--frames",
+            "30",
+            "--smoother",
+            "ffbsi",
+            "--smoother-trajectories",
+            "20",
+            "--quiet",
+            "--json",
+            str(path),
+        ]
     )
     assert status == 0
     printed = capsys.readouterr().out
@@ -279,8 +266,7 @@ def test_cli_runs_a_smoother(capsys, tmp_path):
     assert result["smoother_info"]["trajectories"] == 20
     assert result["markers"][0]["smoothed_p_within_100mm"] is not None
     assert "smoothed_errors_mm" in result["arrays"]
-    assert main(["run", "--method", "kf", "--smoother", "ffbsi", "--frames", "10",
-                 "--quiet"]) == 2
+    assert main(["run", "--method", "kf", "--smoother", "ffbsi", "--frames", "10", "--quiet"]) == 2
 
 
 def test_beyond_study_has_smoothed_columns_and_the_bound():
@@ -290,7 +276,8 @@ def test_beyond_study_has_smoothed_columns_and_the_bound():
     points = [
         (v, {**o, "scene": {**o["scene"], "frames": 30}})
         for v, o in study.points
-        if v["preset"] == "corridor-5-cams" and v["noise_std_rad"] == "pi/180"
+        if v["preset"] == "corridor-5-cams"
+        and v["noise_std_rad"] == "pi/180"
         and v["method"] in ("bootstrap", "rigid")
     ]
     small = type(study)(study.name, study.parameter, points, study.description)
