@@ -159,6 +159,13 @@ def install(app: FastAPI) -> None:
         return problem_response(exc.status_code, detail, instance=request.url.path,
                                 headers=dict(exc.headers) if exc.headers else None)
 
+    @app.exception_handler(sa_exc.DataError)
+    async def _data(request: Request, exc: sa_exc.DataError) -> JSONResponse:
+        # A value the database cannot hold (e.g. an id past 32 bits) is the client's error.
+        return problem_response(422, "a value is out of the range the database can store",
+                                instance=request.url.path, type_="/problems/invalid-request",
+                                title="Invalid request")
+
     @app.exception_handler(sa_exc.OperationalError)
     async def _database_down(request: Request, exc: sa_exc.OperationalError) -> JSONResponse:
         return problem_response(503, "the database is unavailable; retry later",

@@ -12,6 +12,8 @@ from sqlmodel import Field, SQLModel
 
 JSONType = sa.JSON().with_variant(JSONB(), "postgresql")
 
+MAX_ID = 2**31 - 1
+"""Ids are 32-bit integers (PostgreSQL ``integer``)."""
 JOB_STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
 TERMINAL_STATUSES = ("succeeded", "failed", "cancelled")
 

@@ -13,10 +13,11 @@ from api.problems import ProblemError
 from api.responses import CSV_200, problems
 from api.routers.jobs import Format, wants_csv
 from api.schemas import BatchAccepted, BatchBody, BatchOut
+from store.models import MAX_ID
 
 router = APIRouter(prefix="/batches", tags=["batches"])
 
-BatchId = Annotated[int, Path(ge=1, le=2**62)]
+BatchId = Annotated[int, Path(ge=1, le=MAX_ID)]
 
 
 @router.post("", status_code=202, response_model=BatchAccepted, dependencies=[Write],

@@ -14,11 +14,12 @@ from api.problems import ProblemError
 from api.responses import CSV_200, problems
 from api.schemas import JobAccepted, JobBody, JobOut, JobPage, JobStatus, ResultOut, SeriesOut
 from store import queue
+from store.models import MAX_ID
 from store.results import load_arrays, load_summary
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
 
-JobId = Annotated[int, Path(ge=1, le=2**62, description="The job's id.")]
+JobId = Annotated[int, Path(ge=1, le=MAX_ID, description="The job's id.")]
 Format = Annotated[Literal["json", "csv"] | None, Query(description="Or `Accept: text/csv`.")]
 READ_ERRORS = (401, 404, 422)
 
@@ -53,14 +54,14 @@ def submit(
 def list_jobs(
     db: DbDep,
     status: Annotated[JobStatus | None, Query()] = None,
-    batch: Annotated[int | None, Query(ge=1, le=2**62)] = None,
+    batch: Annotated[int | None, Query(ge=1, le=MAX_ID)] = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
-    cursor: Annotated[str | None, Query(pattern=r"^[0-9]{1,18}$",
+    cursor: Annotated[str | None, Query(pattern=r"^[0-9]{1,10}$",
                                         description="next_cursor of the previous page.")] = None,
 ) -> JobPage:
     """Jobs, newest first."""
     items, next_cursor = services.list_jobs(db, status, batch, limit,
-                                            int(cursor) if cursor else None)
+                                            min(int(cursor), MAX_ID) if cursor else None)
     return JobPage(items=items, next_cursor=next_cursor)
 
 

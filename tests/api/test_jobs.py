@@ -162,6 +162,9 @@ def test_not_found_and_bad_ids(api: httpx.Client) -> None:
     _problem(api.post("/jobs/999/cancel"), 404)
     assert _problem(api.get("/jobs/abc"), 422)["errors"][0]["field"] == "path.job_id"
     _problem(api.get("/nowhere"), 404)
+    _problem(api.get(f"/jobs/{2**31 - 1}"), 404)  # ids are 32-bit on PostgreSQL
+    _problem(api.get(f"/jobs/{2**31}"), 422)
+    assert api.get("/jobs", params={"cursor": "9999999999"}).json()["items"] == []
     _problem(api.delete("/jobs/1"), 405)
 
 

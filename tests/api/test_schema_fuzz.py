@@ -21,12 +21,10 @@ from tests.service.fixtures import TINY_JOB, Backend, Processes
 
 
 @pytest.fixture(scope="module")
-def fuzz_server(
-    sqlite_backend: Backend, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[str]:
+def fuzz_server(backend: Backend, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     processes = Processes(logs=tmp_path_factory.mktemp("fuzz"))
     # Small limits so fuzzed jobs stay cheap; no worker: jobs just queue.
-    url = processes.server(sqlite_backend, MOCAP_MAX_WORK_UNITS="2000000",
+    url = processes.server(backend, MOCAP_MAX_WORK_UNITS="2000000",
                            MOCAP_MAX_BATCH_JOBS="50")
     job = httpx.post(url + "/jobs", json=TINY_JOB).json()["id"]  # something to read
     assert job >= 1
