@@ -164,7 +164,7 @@ class BatchAccepted(BaseModel):
 
 
 class BatchOut(BaseModel):
-    """A batch's progress and, once every job is finished, its aggregated table."""
+    """A batch's progress and its aggregated table over the jobs finished so far."""
 
     id: int
     name: str | None
@@ -174,8 +174,9 @@ class BatchOut(BaseModel):
     counts: dict[str, int] = Field(description="Jobs by status.")
     done: bool
     table: list[dict[str, Any]] | None = Field(description=(
-        "One row per sweep point: params, jobs, succeeded, runtime_s_mean/std, and per marker "
-        "mean/std across repeats of mean_error_mm and each p_within_{r}mm."))
+        "One row per sweep point over the jobs finished so far (null before the first): "
+        "params, jobs, succeeded (so far), runtime_s_mean/std, and per marker mean/std "
+        "across repeats of mean_error_mm and each p_within_{r}mm."))
 
 
 class Preset(BaseModel):

@@ -209,22 +209,21 @@ def _validate_point(
 
 def batch_state(
     db: Database, batch_id: int
-) -> tuple[Any, dict[str, int], list[dict[str, Any]] | None]:
-    """A batch, its job counts by status, and (once all its jobs are finished) its table."""
+) -> tuple[Any, dict[str, int], list[dict[str, Any]] | None, bool]:
+    """A batch, its job counts by status, its table over the jobs finished so far (None
+    while none has finished), and whether every job has finished."""
     with db.reading() as connection:
         batch = connection.execute(sa.select(BATCHES).where(BATCHES.c.id == batch_id)).first()
         if batch is None:
             raise ProblemError(404, f"no batch {batch_id}", type_="/problems/not-found")
-        counted = connection.execute(
-            sa.select(JOBS.c.status, sa.func.count()).where(JOBS.c.batch_id == batch_id)
-            .group_by(JOBS.c.status)
-        ).all()
-        counts = {str(status): int(n) for status, n in counted}
-        finished = sum(n for s, n in counts.items() if s in TERMINAL_STATUSES) == batch.job_count
         jobs = connection.execute(
             sa.select(JOBS.c.id, JOBS.c.sweep_point, JOBS.c.status)
             .where(JOBS.c.batch_id == batch_id)
-        ).all() if finished else []
+        ).all()
+    counts: dict[str, int] = {}
+    for job in jobs:
+        counts[str(job[2])] = counts.get(str(job[2]), 0) + 1
+    finished = sum(n for s, n in counts.items() if s in TERMINAL_STATUSES)
     table = None
     if finished:  # finished jobs never change: their results can be read apart
         summaries = load_summaries(db, [j[0] for j in jobs if j[2] == "succeeded"])
@@ -232,4 +231,4 @@ def batch_state(
             batches.sweep_points(batch.sweep),
             [(int(j[1]), str(j[2]), summaries.get(int(j[0]))) for j in jobs],
         )
-    return batch, counts, table
+    return batch, counts, table, finished == batch.job_count

@@ -34,13 +34,14 @@ def submit(body: BatchBody, response: Response, db: DbDep, settings: SettingsDep
 def get_batch(
     batch_id: BatchId, db: DbDep, request: Request, format: Format = None
 ) -> Response | BatchOut:
-    """Counts by status; once every job has finished, one row per sweep point. The CSV (the
-    table) is 409 until then."""
-    batch, counts, table = services.batch_state(db, batch_id)
+    """Counts by status and one row per sweep point over the jobs finished so far (the table
+    fills in while the batch runs; `done` says when every job has finished). The CSV is 409
+    until the first job finishes."""
+    batch, counts, table, done = services.batch_state(db, batch_id)
     if wants_csv(request, format):
         if table is None:
-            raise ProblemError(409, f"batch {batch_id} is not finished",
+            raise ProblemError(409, f"batch {batch_id} has no finished job yet",
                                type_="/problems/not-finished", title="Not finished")
         return Response(table_csv(table), media_type="text/csv")
     return BatchOut(id=batch_id, name=batch.name, job_count=batch.job_count, repeats=batch.repeats,
-                    sweep=batch.sweep, counts=counts, done=table is not None, table=table)
+                    sweep=batch.sweep, counts=counts, done=done, table=table)

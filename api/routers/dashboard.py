@@ -26,10 +26,11 @@ from api.routers.jobs import JobId
 from engine.scene import build_scene
 from engine.spec import RunSpec
 from figures import FORMATS, RUN_FIGURES, render, study_figure
+from store.models import MAX_ID
 from store.results import load_arrays, load_summary
 
 STATIC_DIR = Path(__file__).resolve().parents[1] / "static"
-BatchId = Annotated[int, FastApiPath(ge=1, le=2**62, description="The batch's id.")]
+BatchId = Annotated[int, FastApiPath(ge=1, le=MAX_ID, description="The batch's id.")]
 router = APIRouter(tags=["dashboard"])
 FigureFormat = Literal["png", "svg"]
 FIGURE_RESPONSES: dict[int | str, dict[str, Any]] = {
@@ -203,7 +204,7 @@ async def batch_figure(
     """The study curve: a metric (mean +- std over repeats) against the first swept parameter."""
 
     def draw() -> bytes:
-        batch, _, table = services.batch_state(db, batch_id)
+        batch, _, table, _ = services.batch_state(db, batch_id)
         if not table:
             raise ProblemError(
                 409,

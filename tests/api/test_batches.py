@@ -9,9 +9,12 @@ import httpx
 
 from tests.service.fixtures import TINY_JOB, Backend, Processes, wait_for
 
-SWEEP = {"base": {**TINY_JOB, "seed": 10},
-         "sweep": {"filter.particles": [100, 200], "scene.noise_std_rad": [0.01, 0.02, 0.03]},
-         "repeats": 2, "name": "study"}
+SWEEP = {
+    "base": {**TINY_JOB, "seed": 10},
+    "sweep": {"filter.particles": [100, 200], "scene.noise_std_rad": [0.01, 0.02, 0.03]},
+    "repeats": 2,
+    "name": "study",
+}
 
 
 def test_a_batch_runs_every_point_and_aggregates(
@@ -30,8 +33,9 @@ def test_a_batch_runs_every_point_and_aggregates(
     jobs = api.get("/jobs", params={"batch": batch_id, "limit": 100}).json()["items"]
     assert len(jobs) == 12
     specs = [api.get(f"/jobs/{j['id']}").json()["spec"] for j in jobs]
-    assert {(s["filter"]["particles"], s["scene"]["noise_std_rad"], s["seed"]) for s in specs} \
-        == {(p, n, 10 + r) for p in (100, 200) for n in (0.01, 0.02, 0.03) for r in (0, 1)}
+    assert {(s["filter"]["particles"], s["scene"]["noise_std_rad"], s["seed"]) for s in specs} == {
+        (p, n, 10 + r) for p in (100, 200) for n in (0.01, 0.02, 0.03) for r in (0, 1)
+    }
 
     procs.worker(clean, concurrency=2)
     done = wait_for(lambda: (b := api.get(f"/batches/{batch_id}").json())["done"] and b, 120)
@@ -63,3 +67,24 @@ def test_invalid_batches_are_422_naming_the_sweep_value(api: httpx.Client) -> No
     assert empty.status_code == 422
     assert api.post("/batches", json={**SWEEP, "repeats": 0}).status_code == 422
     assert api.get("/jobs").json()["items"] == []
+
+
+def test_the_table_fills_in_while_the_batch_runs(
+    api: httpx.Client, clean: Backend, procs: Processes
+) -> None:
+    body = {
+        "base": {"scene": {"preset": "seed-cube", "frames": 20}, "filter": {"particles": 50}},
+        "sweep": {"filter.particles": [50, 60]},
+        "repeats": 1,
+    }
+    batch_id = api.post("/batches", json=body).json()["id"]
+    first = api.get("/jobs", params={"batch": batch_id, "limit": 10}).json()["items"][-1]["id"]
+    # Cancel one job: the batch has a finished job while the other is still queued.
+    assert api.post(f"/jobs/{first}/cancel").status_code == 200
+    partial = api.get(f"/batches/{batch_id}").json()
+    assert partial["done"] is False and partial["counts"] == {"cancelled": 1, "queued": 1}
+    assert [row["succeeded"] for row in partial["table"]] == [0, 0]
+    assert [row["jobs"] for row in partial["table"]] == [1, 1]
+    procs.worker(clean)
+    done = wait_for(lambda: (b := api.get(f"/batches/{batch_id}").json())["done"] and b, 120)
+    assert sorted(row["succeeded"] for row in done["table"]) == [0, 1]

@@ -145,11 +145,14 @@ def test_study_batch_page_draws_the_curve(service: str, page: object) -> None:
     }
     batch = httpx.post(f"{service}/batches", json=body, timeout=30).json()
     pg.goto(f"{service}/#/batches/{batch['id']}")  # type: ignore[attr-defined]
+    # The table and the curve appear with the first finished jobs and update until all six.
     pg.locator("#batch-table tbody tr").nth(2).wait_for(timeout=TIMEOUT_MS)  # type: ignore[attr-defined]
+    counts = pg.locator(".counts")  # type: ignore[attr-defined]
+    wait_for(lambda: "6 succeeded" in counts.inner_text(), timeout_s=90)
     plot = pg.locator("#study-plot")  # type: ignore[attr-defined]
     wait_for(lambda: plot.get_attribute("data-series") == "8", timeout_s=30)
     assert plot.get_attribute("data-points") == "3"
-    assert "6 succeeded" in pg.locator(".counts").inner_text()  # type: ignore[attr-defined]
+    assert "2/2" in pg.locator("#batch-table tbody tr").nth(0).inner_text()  # type: ignore[attr-defined]
     pg.locator("#study-metric").select_option("runtime")  # type: ignore[attr-defined]
     assert plot.get_attribute("data-series") == "1"
     pg.screenshot(path=str(ARTIFACTS / "batch.png"), full_page=True)  # type: ignore[attr-defined]
