@@ -7,6 +7,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from engine.spec import MAX_SEED
+
 JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 
 
@@ -30,7 +32,7 @@ class JobBody(BaseModel):
     filter: dict[str, Any] = Field(default_factory=dict, description=(
         "engine FilterSpec: method, particles, resampling, ess_threshold, motion_model, "
         "process_noise_m, prior_std_m, prior_offset_m, prior_mean_m."))
-    seed: int = Field(0, ge=0, description="Seed of every random draw of the run.")
+    seed: int = Field(0, ge=0, le=MAX_SEED, description="Seed of every random draw of the run.")
     radii_mm: list[float] | None = Field(
         None, description="Radii of the P(error <= r) metrics; default [100].")
     cloud_every_frames: int | None = Field(None, description="Particle-cloud sample period.")

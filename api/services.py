@@ -12,7 +12,7 @@ from pydantic import ValidationError
 from api.problems import FieldError, ProblemError, field_errors
 from api.schemas import BatchBody, JobBody, JobOut, JobSummary, iso
 from engine import RunSpec, SpecError
-from engine.run import check_budget, work_units
+from engine.run import check_budget, check_runnable, work_units
 from store import batches, queue
 from store.db import Database
 from store.models import BATCHES, JOBS, TERMINAL_STATUSES
@@ -37,15 +37,27 @@ def validate_job(
         raise ProblemError(422, "; ".join(f"{e.field}: {e.message}" for e in errors[:5]),
                            type_="/problems/invalid-request", title="Invalid request",
                            errors=errors) from None
+
+    def spec_problem(
+        error: SpecError, status: int, type_: str, title: str, rule: str
+    ) -> ProblemError:
+        field = ".".join(str(p) for p in prefix) + ("." if prefix else "") + error.field
+        return ProblemError(
+            status, f"{field}: {error.message}", type_=type_, title=title,
+            errors=[FieldError(field=field, pointer="#/" + field.replace(".", "/"),
+                               rule=rule, message=error.message)],
+        )
+
     try:
         check_budget(spec, settings.max_work_units)
     except SpecError as error:
-        field = ".".join(str(p) for p in prefix) + ("." if prefix else "") + error.field
-        raise ProblemError(
-            413, error.message, type_="/problems/over-work-budget", title="Over the work budget",
-            errors=[FieldError(field=field, pointer="#/" + field.replace(".", "/"),
-                               rule="work_budget", message=error.message)],
-        ) from None
+        raise spec_problem(error, 413, "/problems/over-work-budget", "Over the work budget",
+                           "work_budget") from None
+    try:  # what validates field by field but cannot run fails here, not in a worker
+        check_runnable(spec, settings.max_work_units)
+    except SpecError as error:
+        raise spec_problem(error, 422, "/problems/invalid-request", "Invalid request",
+                           "runnable") from None
     return spec.model_dump(mode="json"), work_units(spec)
 
 

@@ -11,6 +11,8 @@ import numpy as np
 
 from engine.errors import SpecError
 from engine.filters import FILTERS, FilterHooks, TrackingProblem
+from engine.filters.grid import reject_grid_on_mocap
+from engine.filters.rigid import rigid_marker_indices
 from engine.geometry import FloatArray
 from engine.measurement import Capture, recorded_capture, simulate_capture
 from engine.metrics import (
@@ -97,6 +99,28 @@ def check_smoother_spec(spec: RunSpec) -> None:
             )
 
 
+def check_runnable(spec: RunSpec, max_work_units: int = DEFAULT_MAX_WORK_UNITS) -> None:
+    """SpecError for a spec that validates field by field but cannot run: over the work
+    budget, a smoother its method does not support (or too much history), rigid markers or
+    prior means that do not fit the scene's markers, a method that does not model the scene.
+    Cheap (no simulation): the API calls it before accepting a job."""
+    check_budget(spec, max_work_units)
+    check_smoother_spec(spec)
+    filt = spec.filter
+    _, markers = scene_size(spec)
+    if filt.prior_mean_m is not None and len(filt.prior_mean_m) != markers:
+        raise SpecError(
+            "filter.prior_mean_m",
+            f"expected one (x, y) per marker: {markers}, got {len(filt.prior_mean_m)}",
+        )
+    if filt.method == "rigid":
+        if markers < 2:
+            raise SpecError("filter.method", "the rigid filter needs a body of at least 2 markers")
+        rigid_marker_indices(filt, markers)
+    if filt.method == "grid":
+        reject_grid_on_mocap()
+
+
 def triangulate(bearings_rad: FloatArray, cameras_m: FloatArray) -> FloatArray:
     """Least-squares intersection of the bearing lines, per frame and marker: ``(T, M, 2)``.
 
@@ -158,10 +182,10 @@ def run(
 
     ``progress(frames_done, frames)`` is called after every frame; ``should_stop()`` is
     checked between frames and raises ``engine.Cancelled`` when true. Raises ``SpecError``
-    for a spec that validates field by field but cannot run (budget, prior).
+    for a spec that validates field by field but cannot run (``check_runnable``, or a prior
+    that cannot be triangulated).
     """
-    check_budget(spec, max_work_units)
-    check_smoother_spec(spec)
+    check_runnable(spec, max_work_units)
     measurement_rng, filter_rng = random_streams(spec.seed)
 
     started = time.perf_counter()
@@ -200,8 +224,16 @@ def run(
             problem, spec.filter, filter_rng, hooks
         )
     return assemble_result(
-        spec, scene, capture, output, mass, cloud, simulation_runtime_s, filter_runtime_s,
-        smoothed, smoother_runtime_s,
+        spec,
+        scene,
+        capture,
+        output,
+        mass,
+        cloud,
+        simulation_runtime_s,
+        filter_runtime_s,
+        smoothed,
+        smoother_runtime_s,
     )
 
 
@@ -253,9 +285,7 @@ def assemble_result(
         filtered_bound, smoothed_bound = rmse_bound_mm(pcrb), rmse_bound_mm(pcrb_smoothed)
     for m, row in enumerate(rows):
         row["pcrb_rmse_mm"] = None if pcrb is None else finite_or_none(filtered_bound[m])
-        row["smoothed_pcrb_rmse_mm"] = (
-            None if pcrb is None else finite_or_none(smoothed_bound[m])
-        )
+        row["smoothed_pcrb_rmse_mm"] = None if pcrb is None else finite_or_none(smoothed_bound[m])
     violations = hypothesis_violations(capture.visible, evaluated)
     undefined = np.argwhere(capture.undefined)
     summary: dict[str, Any] = {

@@ -14,6 +14,8 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 Point = tuple[float, float]
+MAX_SEED = 2**63 - 1
+"""Seeds are 63-bit: every JSON stack (and the API's) carries them exactly."""
 PositiveFloat = Annotated[float, Field(gt=0)]
 
 
@@ -116,7 +118,7 @@ class RandomWalkMotion(_Spec):
     kind: Literal["random_walk"] = "random_walk"
     start_m: Point = (0.0, 0.0)
     step_std_m: PositiveFloat = Field(0.1, description="Step std per frame of every marker.")
-    seed: int = Field(0, ge=0, description="Seed of the walk's Generator.")
+    seed: int = Field(0, ge=0, le=MAX_SEED, description="Seed of the walk's Generator.")
 
 
 class ExplicitMotion(_Spec):
@@ -255,8 +257,10 @@ class FilterSpec(_Spec):
         2.0, description="Rigid filter: prior std of the body's angular velocity."
     )
     rigid_markers: list[Annotated[int, Field(ge=1)]] | None = Field(
-        None, description="Rigid filter: 1-based markers on the rigid body (default all); the "
-        "others are tracked one by one."
+        None,
+        min_length=2,
+        description="Rigid filter: 1-based markers on the rigid body (default all); the "
+        "others are tracked one by one.",
     )
     layout_jitter_m: float = Field(
         0.0, ge=0, description="Rigid filter: per-frame random-walk std of each marker's "
@@ -343,7 +347,7 @@ class RunSpec(_Spec):
 
     scene: SceneSpec
     filter: FilterSpec = Field(default_factory=FilterSpec)
-    seed: int = Field(0, ge=0)
+    seed: int = Field(0, ge=0, le=MAX_SEED, description="Seed of every random draw of the run.")
     radii_mm: list[PositiveFloat] = Field(default_factory=lambda: [100.0], min_length=1)
     cloud_every_frames: int = Field(
         10, ge=1, description="Keep a particle-cloud sample every this many frames."

@@ -43,8 +43,9 @@ def sweep_points(sweep: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
 def expand(
     base: dict[str, Any], sweep: Mapping[str, Sequence[Any]], repeats: int
 ) -> list[SweepJob]:
-    """Every job of the batch. Repeat ``r`` uses seed ``base.seed + r``: distinct seeds across
-    repeats, the same seeds at every sweep point (common random numbers across the sweep)."""
+    """Every job of the batch. Repeat ``r`` uses seed ``base.seed + r`` (or the swept seed
+    + r): distinct seeds across repeats, the same seeds at every sweep point (common random
+    numbers across the sweep)."""
     base_seed = base.get("seed", 0)
     jobs = []
     for point, params in enumerate(sweep_points(sweep)):
@@ -52,8 +53,9 @@ def expand(
             body = copy.deepcopy(base)
             for path, value in params.items():
                 set_path(body, path, value)
-            if "seed" not in params:
-                body["seed"] = base_seed + repeat if isinstance(base_seed, int) else base_seed
+            # Repeat r adds r to the seed, swept or not: repeats are never the same run.
+            seed = params.get("seed", base_seed)
+            body["seed"] = seed + repeat if isinstance(seed, int) else seed
             jobs.append(SweepJob(point, params, repeat, body))
     return jobs
 

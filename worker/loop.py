@@ -213,7 +213,30 @@ class Worker:
             state.done.set()
             beat.join()
             self.state = None
-        self._finish(lease, state, outcome, payload)
+        self._finish_with_retries(lease, state, outcome, payload)
+
+    def _finish_with_retries(
+        self, lease: queue.Lease, state: RunState, outcome: str, payload: Any
+    ) -> None:
+        """Record the run's end, retrying database errors (a locked SQLite, a dropped
+        PostgreSQL connection) with backoff while the lease could still be ours; past that the
+        lease expires and the job is re-run elsewhere. Every write is guarded by the lease, so
+        a retry after a commit whose answer was lost cannot store anything twice."""
+        deadline = time.monotonic() + self.settings.lease_s
+        delay_s = 0.05
+        while True:
+            try:
+                self._finish(lease, state, outcome, payload)
+                return
+            except sa.exc.SQLAlchemyError:
+                if time.monotonic() + delay_s > deadline:
+                    log.exception("job %d: could not record its end; its lease will expire and "
+                                  "it will run again", lease.job_id)
+                    return
+                log.warning("job %d: database error recording its end; retrying",
+                            lease.job_id, exc_info=True)
+                time.sleep(delay_s)
+                delay_s = min(2 * delay_s, 2.0)
 
     def _run(self, lease: queue.Lease, state: RunState) -> tuple[str, Any]:
         """Drive the runner; returns ``(outcome, payload)``."""

@@ -135,8 +135,8 @@ def cloud(
     arrays = load_arrays(db, job_id, ["cloud_frames", "cloud_m"])
     if "cloud_frames" not in arrays:
         return _json({"job_id": job_id, "frame": None, "frames": [], "particles_m": []})
-    frames = arrays["cloud_frames"]
-    nearest = int(np.argmin(np.abs(frames - frame)))
+    frames = arrays["cloud_frames"].astype(np.int64)
+    nearest = int(np.argmin(np.abs(frames - min(frame, int(frames[-1])))))
     return _json(
         {
             "job_id": job_id,

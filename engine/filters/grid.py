@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NoReturn
 
 import numpy as np
 from numpy.typing import NDArray
@@ -145,8 +146,9 @@ def grid_filter(
     h = model.measurement(x)
     for k in range(1, steps + 1):
         active = np.flatnonzero((weights > PRUNE * weights.max(axis=0)).any(axis=1))
-        predicted = predict(grid, model.transition(x[active], k), model.process_std,
-                            weights[active])  # (G, R)
+        predicted = predict(
+            grid, model.transition(x[active], k), model.process_std, weights[active]
+        )  # (G, R)
         innovation = (observations[:, k - 1] - h[:, None]) / model.noise_std
         with np.errstate(divide="ignore"):
             log_post = np.log(predicted) - 0.5 * innovation * innovation
@@ -167,6 +169,11 @@ def grid_on_mocap(
     problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
 ) -> FilterOutput:
     """``method: grid`` on a MOCAP scene: rejected (the grid filter is one-dimensional)."""
+    reject_grid_on_mocap()
+
+
+def reject_grid_on_mocap() -> NoReturn:
+    """SpecError: the grid filter is one-dimensional, a MOCAP marker state is not."""
     raise SpecError(
         "filter.method",
         "method 'grid' is the one-dimensional point-mass filter (used by `python -m engine "

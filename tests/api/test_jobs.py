@@ -236,3 +236,30 @@ def test_presets_health_and_openapi(api: httpx.Client) -> None:
         assert PROBLEM in responses[code]["content"]
     assert "Problem" in schema["components"]["schemas"]
     assert api.get("/docs").status_code == 200
+
+
+def test_specs_that_cannot_run_are_422_at_submission(api: httpx.Client) -> None:
+    """Fields that validate one by one but do not fit together never reach a worker."""
+    cases = [
+        ({"method": "ekf", "smoother": "ffbsi"}, "filter.smoother"),
+        ({"method": "bootstrap", "smoother": "rts"}, "filter.smoother"),
+        ({"method": "rigid", "rigid_markers": [1, 99]}, "filter.rigid_markers"),
+        ({"method": "rigid", "rigid_markers": []}, "filter.rigid_markers"),
+        ({"prior_mean_m": [[0.0, 0.0]]}, "filter.prior_mean_m"),
+        ({"method": "grid"}, "filter.method"),
+    ]
+    before = api.get("/jobs", params={"limit": 100}).json()["items"]
+    for fields, field in cases:
+        response = api.post("/jobs", json={**TINY_JOB, "filter": {"particles": 50, **fields}})
+        assert response.status_code == 422, (fields, response.text)
+        problem = response.json()
+        assert response.headers["content-type"].startswith("application/problem+json")
+        assert any(e["field"] == field for e in problem["errors"]), (fields, problem)
+    assert api.get("/jobs", params={"limit": 100}).json()["items"] == before  # none queued
+
+
+def test_seeds_beyond_63_bits_are_422(api: httpx.Client) -> None:
+    response = api.post("/jobs", json={**TINY_JOB, "seed": 2**70},
+                        headers={"Idempotency-Key": "big-seed"})
+    assert response.status_code == 422
+    assert response.json()["errors"][0]["field"] == "seed"

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from engine import RunSpec, SpecError, run
 from engine.filters import FilterHooks, TrackingProblem
@@ -118,13 +119,12 @@ def test_layout_jitter_runs_and_is_reproducible():
     np.testing.assert_array_equal(a.arrays["estimates_m"], b.arrays["estimates_m"])
 
 
-@pytest.mark.parametrize(("markers", "words"), [([1], "at least 2"), ([1, 9], "marker 9")])
-def test_bad_rigid_markers(markers, words):
-    spec = RunSpec.model_validate(
-        {
-            "scene": {"preset": "seed-cube", "frames": 10},
-            "filter": {"method": "rigid", "particles": 50, "rigid_markers": markers},
-        }
-    )
-    with pytest.raises(SpecError, match=words):
-        run(spec)
+def test_bad_rigid_markers():
+    def spec(markers):
+        return {"scene": {"preset": "seed-cube", "frames": 10},
+                "filter": {"method": "rigid", "particles": 50, "rigid_markers": markers}}
+
+    with pytest.raises(ValidationError, match="at least 2"):
+        RunSpec.model_validate(spec([1]))
+    with pytest.raises(SpecError, match="marker 9"):
+        run(RunSpec.model_validate(spec([1, 9])))

@@ -46,3 +46,10 @@ def test_aggregate_means_and_stds_across_repeats() -> None:
     assert math.isclose(marker["p_within_100mm_mean"], 0.6)
     assert rows[0]["runtime_s_mean"] == 2.0
     assert rows[1]["succeeded"] == 1 and rows[1]["markers"][0]["mean_error_mm_std"] is None
+
+
+def test_a_swept_seed_still_differs_across_repeats() -> None:
+    from store.batches import expand
+
+    jobs = expand({"seed": 5}, {"seed": [1, 2]}, 3)
+    assert [j.body["seed"] for j in jobs] == [1, 2, 3, 2, 3, 4]
