@@ -14,7 +14,9 @@ from pathlib import Path
 
 import httpx
 import pytest
+from matplotlib.image import imread
 
+from figures.render import DPI
 from tests.service.fixtures import REPO, Backend, Processes, wait_for
 
 playwright_api = pytest.importorskip("playwright.sync_api")
@@ -124,8 +126,13 @@ def test_submit_watch_inspect_and_download(service: str, page: object, tmp_path:
     assert len(table) == 201 * 8 and {"frame", "marker", "error_mm"} <= set(table[0])
 
     # The figure links serve PNGs.
-    png = httpx.get(f"{service}/jobs/{job_id}/figures/scene.png", timeout=60)
-    assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
+    for name, (width_in, height_in) in {"scene": (7.5, 6.5), "errors": (8.0, 4.5)}.items():
+        png = httpx.get(f"{service}/jobs/{job_id}/figures/{name}.png", timeout=60)
+        assert png.status_code == 200 and png.headers["content-type"] == "image/png"
+        image = imread(io.BytesIO(png.content), format="png")  # report size at DPI
+        assert image.shape[1] >= 0.8 * width_in * DPI and image.shape[0] >= 0.8 * height_in * DPI
+    svg = httpx.get(f"{service}/jobs/{job_id}/figures/chronogram.svg", timeout=60)
+    assert svg.headers["content-type"].startswith("image/svg+xml") and b"<svg" in svg.content
 
     # The jobs list shows it, succeeded.
     pg.goto(f"{service}/#/")  # type: ignore[attr-defined]
