@@ -28,20 +28,25 @@ def _problem(prior_mean):
 _gaussian_log_likelihood = gaussian_log_likelihood
 
 
+def _filter_linear(prior_mean, spec, log_likelihood, ess_fraction=np.inf):
+    """The particle filter on the linear-Gaussian problem (filter stream seed 1)."""
+    return run_particle_filter(
+        _problem(prior_mean),
+        spec,
+        np.random.default_rng(1),
+        FilterHooks(),
+        ess_fraction,
+        log_likelihood=log_likelihood,
+    )
+
+
 @pytest.mark.parametrize("ess_fraction", [np.inf, 0.5])
 def test_particle_filter_matches_kalman_at_large_n(ess_fraction):
     truth, observations = _linear_gaussian_data()
     prior_mean = truth[0] + 0.02
     kf_mean, kf_var = _kalman(observations, prior_mean)
     spec = FilterSpec(particles=20000, process_noise_m=Q_M, prior_std_m=P0_M)
-    out = run_particle_filter(
-        _problem(prior_mean),
-        spec,
-        np.random.default_rng(1),
-        FilterHooks(),
-        ess_fraction,
-        log_likelihood=_gaussian_log_likelihood(observations),
-    )
+    out = _filter_linear(prior_mean, spec, _gaussian_log_likelihood(observations), ess_fraction)
     # The Monte Carlo error of a posterior mean is about sqrt(var / ESS) (more after resampling,
     # whose duplicates the ESS of the weights does not see): every frame within 10 such
     # standard errors, and on average within 0.03 posterior std (about 2.5x what N = 20000
@@ -65,14 +70,7 @@ def test_small_particle_count_is_measurably_worse():
     truth, observations = _linear_gaussian_data()
     kf_mean, kf_var = _kalman(observations, truth[0])
     spec = FilterSpec(particles=30, process_noise_m=Q_M, prior_std_m=P0_M)
-    out = run_particle_filter(
-        _problem(truth[0]),
-        spec,
-        np.random.default_rng(1),
-        FilterHooks(),
-        np.inf,
-        log_likelihood=_gaussian_log_likelihood(observations),
-    )
+    out = _filter_linear(truth[0], spec, _gaussian_log_likelihood(observations), np.inf)
     z = np.abs(out.estimates_m - kf_mean) / np.sqrt(kf_var)
     assert z.mean() > 0.03
 
@@ -82,14 +80,7 @@ def test_underflowing_likelihood_is_flagged_not_nan():
     truth, observations = _linear_gaussian_data()
     far_prior = truth[0] + 50.0  # 50 m away, 600 sigma
     spec = FilterSpec(particles=500, process_noise_m=1e-3, prior_std_m=P0_M)
-    out = run_particle_filter(
-        _problem(far_prior),
-        spec,
-        np.random.default_rng(1),
-        FilterHooks(),
-        np.inf,
-        log_likelihood=_gaussian_log_likelihood(observations),
-    )
+    out = _filter_linear(far_prior, spec, _gaussian_log_likelihood(observations), np.inf)
     assert out.degenerate[0].all()
     for field in (out.estimates_m, out.covariances_m2, out.ess):
         assert np.isfinite(field).all()
@@ -105,14 +96,7 @@ def test_non_finite_likelihood_falls_back_to_prediction():
         return value
 
     spec = FilterSpec(particles=500, process_noise_m=Q_M, prior_std_m=P0_M)
-    out = run_particle_filter(
-        _problem(truth[0]),
-        spec,
-        np.random.default_rng(1),
-        FilterHooks(),
-        np.inf,
-        log_likelihood=broken,
-    )
+    out = _filter_linear(truth[0], spec, broken, np.inf)
     assert out.degenerate[5, 0] and not out.degenerate[5, 1]
     assert np.isfinite(out.estimates_m).all()
     assert LOG_UNDERFLOW < -700
