@@ -3,15 +3,19 @@
 Prints numbers (never asserts on them). Run: ``python bench/bench_engine.py [--quick]``.
 Throughput counts particle x marker x camera x frame likelihood terms per second. The scaling
 section times the filter at doubled particles, markers, cameras and frames: a ratio near 2
-means linear.
+means linear. The filter times are of a warm process (kernels compiled and loaded); the last
+section times a new process, with numba's cache of compiled kernels and without it.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import statistics
+import subprocess
 import sys
+import tempfile
 import tracemalloc
 from pathlib import Path
 from typing import Any
@@ -93,6 +97,42 @@ def main() -> None:
     for label, spec in doubled.items():
         seconds, _ = time_filter(spec, 3)
         print(f"{label:>14}: {seconds:.3f} s vs {base_s:.3f} s -> ratio {seconds / base_s:.2f}")
+    new_process_section()
+
+
+NEW_PROCESS = """
+import time
+started = time.perf_counter()
+from engine import RunSpec, run
+imported = time.perf_counter()
+summary = run(RunSpec.model_validate(
+    {"scene": {"preset": "seed-cube"}, "filter": {"particles": 5000}, "seed": 1})).summary
+print(imported - started, summary["filter_runtime_s"], time.perf_counter() - started)
+"""
+
+
+def time_new_process(cache_dir: str | None) -> list[float]:
+    """Import, filter and total seconds of one 5000-particle run in a fresh interpreter."""
+    env = dict(os.environ)
+    if cache_dir is not None:
+        env["NUMBA_CACHE_DIR"] = cache_dir  # an empty cache: every kernel compiles
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run(
+        [sys.executable, "-c", NEW_PROCESS], env=env, cwd=root, check=True,
+        capture_output=True, text=True,
+    ).stdout
+    return [float(v) for v in out.split()]
+
+
+def new_process_section() -> None:
+    print("\na new process, 5000 particles (import s, filter s, total s)")
+    time_new_process(None)  # make sure the cache beside the sources is filled
+    cached = [time_new_process(None) for _ in range(3)]
+    with tempfile.TemporaryDirectory() as empty:
+        compiling = time_new_process(empty)
+    best_cached = min(cached, key=lambda r: r[2])
+    for label, row in [("cached kernels", best_cached), ("compiling", compiling)]:
+        print(f"{label:>14}: import {row[0]:.2f} s, filter {row[1]:.2f} s, total {row[2]:.2f} s")
 
 
 if __name__ == "__main__":

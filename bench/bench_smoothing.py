@@ -57,6 +57,9 @@ def main() -> None:
         f"{'smooth s':>9} {'ratio':>6} {'history MB':>10} {'exact':>6} {'ERM mm':>7} "
         f"{'sm. ERM':>7}"
     )
+    for label, fields in CASES:  # load (or compile) every kernel before timing
+        for smoother in ["none", *SMOOTHERS.get(label, ["ffbsi", "fixed_lag"])]:
+            run(_spec(100, smoother, fields, args.preset))
     for n in counts:
         for label, fields in CASES:
             plain = [run(_spec(n, "none", fields, args.preset)).summary for _ in range(repeats)]

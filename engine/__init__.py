@@ -1,6 +1,7 @@
 """mocap-pf engine: simulate optical motion capture in a plane and reconstruct marker tracks.
 
-Pure numpy/scipy. No HTTP, no database, no settings, no clock (``time.perf_counter``
+numpy/scipy, with the per-frame loops of the particle filters compiled by numba
+(``engine/compiled.py``). No HTTP, no database, no settings, no clock (``time.perf_counter``
 is only read to report wall times), no global random state: every stochastic function takes a
 ``numpy.random.Generator``.
 
@@ -18,7 +19,7 @@ Data flows one way: spec -> scene -> simulated measurements -> filter -> estimat
 """
 
 from engine.errors import Cancelled, SpecError
-from engine.run import run
+from engine.run import run, warm_up
 from engine.spec import FilterSpec, RunSpec, SceneSpec
 
-__all__ = ["Cancelled", "FilterSpec", "RunSpec", "SceneSpec", "SpecError", "run"]
+__all__ = ["Cancelled", "FilterSpec", "RunSpec", "SceneSpec", "SpecError", "run", "warm_up"]

@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from engine.compiled import kernel
 from engine.geometry import BoolArray, FloatArray
 from engine.resampling import inverse_cdf
 
@@ -59,11 +60,8 @@ class PosteriorMass:
         self.mass = np.full((len(radii_mm), *truth_m.shape[:2]), np.nan)
 
     def __call__(self, frame: int, positions_m: FloatArray, weights: FloatArray) -> None:
-        offset = positions_m - self.truth_m[frame]
-        squared = offset[..., 0] ** 2 + offset[..., 1] ** 2  # (N, M)
-        mass = np.stack(
-            [np.where(squared <= r * r, weights, 0.0).sum(axis=0) for r in self.radii_m]
-        )
+        mass = np.empty((self.radii_m.size, positions_m.shape[1]))
+        _mass_within(positions_m, weights, self.truth_m[frame], self.radii_m**2, mass)
         known = ~np.isnan(self.truth_m[frame, :, 0])
         self.mass[:, frame] = np.where(known, mass, np.nan)
 
@@ -115,3 +113,23 @@ def hypothesis_violations(
     """Frames in which some evaluated marker is seen by fewer than ``min_cameras`` cameras."""
     broken = (visible.sum(axis=-1) < min_cameras) & evaluated
     return [int(k) for k in np.flatnonzero(broken.any(axis=1))]
+
+
+@kernel
+def _mass_within(
+    positions_m: FloatArray,
+    weights: FloatArray,
+    truth_m: FloatArray,
+    radii_squared_m2: FloatArray,
+    out: FloatArray,
+) -> None:
+    """out[r, m] = sum_i w_i 1(|x_i,m - truth_m|^2 <= radius_r^2), one pass over ``(N, M)``."""
+    n, markers = weights.shape
+    out[:] = 0.0
+    for i in range(n):
+        for m in range(markers):
+            dx = positions_m[i, m, 0] - truth_m[m, 0]
+            dy = positions_m[i, m, 1] - truth_m[m, 1]
+            squared = dx * dx + dy * dy
+            for r in range(radii_squared_m2.size):
+                out[r, m] += weights[i, m] * (squared <= radii_squared_m2[r])

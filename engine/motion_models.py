@@ -15,6 +15,7 @@ from typing import Protocol
 
 import numpy as np
 
+from engine.compiled import kernel
 from engine.geometry import FloatArray
 from engine.spec import FilterSpec
 
@@ -75,7 +76,8 @@ class RandomWalk:
         return mean_m + std_m * rng.standard_normal((particles, *mean_m.shape))
 
     def propagate(self, states: FloatArray, rng: np.random.Generator) -> FloatArray:
-        states += self.step_std_m * rng.standard_normal(states.shape)
+        states = np.ascontiguousarray(states)
+        _add_scaled_normals(states.reshape(-1), self.step_std_m, rng)
         return states
 
 
@@ -122,11 +124,34 @@ class ConstantVelocity:
         return states
 
     def propagate(self, states: FloatArray, rng: np.random.Generator) -> FloatArray:
-        dt = self.frame_period_s
-        accel = self.accel_std_m_s2 * rng.standard_normal((*states.shape[:-1], 2))
-        states[..., :2] += dt * states[..., 2:] + (dt * dt / 2) * accel
-        states[..., 2:] += dt * accel
+        states = np.ascontiguousarray(states)
+        _add_constant_velocity_step(
+            states.reshape(-1, 4), self.frame_period_s, self.accel_std_m_s2, rng
+        )
         return states
+
+
+@kernel
+def _add_scaled_normals(values: FloatArray, scale: float, rng: np.random.Generator) -> None:
+    """values += scale * rng.standard_normal(values.shape), without the temporary."""
+    for i in range(values.size):
+        values[i] += scale * rng.standard_normal()
+
+
+@kernel
+def _add_constant_velocity_step(
+    states: FloatArray, dt: float, accel_std: float, rng: np.random.Generator
+) -> None:
+    """One step of ``ConstantVelocity`` on ``(N M, 4)`` rows, accelerations drawn row by row
+    as ``rng.standard_normal((N M, 2))`` would draw them."""
+    half_dt2 = dt * dt / 2
+    for i in range(states.shape[0]):
+        ax = accel_std * rng.standard_normal()
+        ay = accel_std * rng.standard_normal()
+        states[i, 0] += dt * states[i, 2] + half_dt2 * ax
+        states[i, 1] += dt * states[i, 3] + half_dt2 * ay
+        states[i, 2] += dt * ax
+        states[i, 3] += dt * ay
 
 
 def _random_walk(spec: FilterSpec, frame_period_s: float) -> RandomWalk:

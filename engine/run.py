@@ -237,6 +237,19 @@ def run(
     )
 
 
+WARM_UP_SPEC: dict[str, Any] = {
+    "scene": {"preset": "seed-cube", "frames": 3},
+    "filter": {"particles": 16},
+    "seed": 0,
+}
+
+
+def warm_up() -> None:
+    """Run a 3-frame, 16-particle job so that the default filter's compiled kernels are loaded
+    (or, on a fresh install, compiled and cached) before a long-lived process's first job."""
+    run(RunSpec.model_validate(WARM_UP_SPEC))
+
+
 def assemble_result(
     spec: RunSpec,
     scene: Scene,

@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from engine.compiled import kernel
 from engine.errors import Cancelled, SpecError
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.particle import (
@@ -62,6 +63,7 @@ from engine.filters.particle import (
 from engine.filters.rigid import POSE_DIM, PoseCloud, rigid_clouds
 from engine.geometry import BoolArray, FloatArray
 from engine.motion_models import MOTION_MODELS
+from engine.resampling import exponential_spacings, inverse_cdf
 from engine.spec import FilterSpec
 
 PARTICLE_METHODS = ("bootstrap", "sis", "regularized", "rigid")
@@ -177,15 +179,6 @@ def backward_kernel(cloud: Cloud, spec: FilterSpec, dt: float) -> tuple[FloatArr
     return F, Q
 
 
-def _categorical(cdf: FloatArray, u: FloatArray) -> IntArray:
-    """Draws ``(S, K)`` from per-column cumulative weights ``cdf`` ``(N, K)`` (last row 1)."""
-    n, k = cdf.shape
-    flat = (cdf + np.arange(k)).T.ravel()
-    index = np.searchsorted(flat, (u + np.arange(k)).T.ravel(), side="right")
-    out: IntArray = np.minimum(index.reshape(k, -1).T - np.arange(k) * n, n - 1)
-    return out
-
-
 def _take(values: FloatArray, index: IntArray) -> FloatArray:
     """``values[index[s, k], k]`` for values ``(N, K, D)``: ``(S, K, D)`` (one flat take)."""
     n, k, d = values.shape
@@ -193,12 +186,11 @@ def _take(values: FloatArray, index: IntArray) -> FloatArray:
     return values.reshape(n * k, d).take(flat, axis=0).reshape(*index.shape, d)
 
 
-def _proposals(cdf: FloatArray, count: int, rng: np.random.Generator) -> IntArray:
-    """``count`` i.i.d. draws per column ``(count, K)`` from cumulative weights ``(N, K)``:
-    sorted uniforms (normalised cumulative exponential spacings, so the search runs over sorted
-    keys), then each column shuffled so that draw r of trajectory j is independent of j."""
-    spacings = np.cumsum(rng.exponential(size=(count + 1, cdf.shape[1])), axis=0)
-    draws = _categorical(cdf, spacings[:-1] / spacings[-1])
+def _proposals(weights: FloatArray, count: int, rng: np.random.Generator) -> IntArray:
+    """``count`` i.i.d. draws per column ``(count, K)`` from weights ``(N, K)``: sorted uniforms
+    (exponential spacings, merged in O(N + count)), then each column shuffled so that draw r of
+    trajectory j is independent of j."""
+    draws = inverse_cdf(weights, exponential_spacings(count, weights.shape[1], rng))
     shuffled: IntArray = rng.permuted(draws, axis=0)
     return shuffled
 
@@ -229,7 +221,7 @@ def ffbsi_indices(
     predict_white = whiten @ F  # L⁻¹ F
     idx = np.empty((frames, s, k_cols), dtype=np.intp)
     w = _normalised_weights(history.log_weights[-1])
-    idx[-1] = _categorical(np.cumsum(w, axis=0), rng.random((s, k_cols)))
+    idx[-1] = inverse_cdf(w, rng.random((s, k_cols)))
     exact_draws, total_draws = 0, 0
     for k in range(frames - 2, -1, -1):
         if k % 20 == 0:
@@ -257,10 +249,8 @@ def ffbsi_indices(
             idx[k] = drawn.T
             exact_draws += s * k_cols
             continue
-        cdf = np.cumsum(w, axis=0)
-        cdf[-1] = 1.0
         # All proposals of the frame at once, i.i.d. from w_k: 2 x tries per trajectory.
-        candidates = _proposals(cdf, 2 * tries * s, rng).reshape(2 * tries, s, k_cols)
+        candidates = _proposals(w, 2 * tries * s, rng).reshape(2 * tries, s, k_cols)
         r = z[None] - _take(y, candidates.reshape(-1, k_cols)).reshape(2 * tries, s, k_cols, -1)
         d2 = np.einsum("rskd,rskd->rsk", r, r)
         log_u = np.log(rng.random((2 * tries, s, k_cols)))
@@ -287,22 +277,31 @@ def ffbsi_indices(
 def fixed_lag_indices(history: CloudHistory, lag: int) -> tuple[NDArray[np.int32], IntArray]:
     """For every frame k: indices ``(T, N, K)`` into frame k's cloud of the ancestors of the
     particles of frame s_k = min(k + L, T - 1), and s_k ``(T,)`` (whose weights apply)."""
-    parents = history.parents
-    frames = parents.shape[0]
-    out = np.empty_like(parents)
-    current = np.empty_like(parents)
-    current[:] = np.arange(parents.shape[1], dtype=np.int32)[:, None]
-    out[-1] = current[-1]
-    steps = min(lag, frames - 1)
-    for step in range(1, steps + 1):
-        # current[s] holds indices into frame s - step + 1; go one generation back.
-        current[step:] = np.take_along_axis(parents[: frames - step], current[step:], axis=1)
-        if step < lag:
-            out[frames - 1 - step] = current[-1]
-    if lag <= frames - 1:
-        out[: frames - lag] = current[lag:]
+    frames = history.parents.shape[0]
+    out = np.empty_like(history.parents)
     weight_frames = np.minimum(np.arange(frames) + lag, frames - 1)
+    _trace_ancestors(history.parents, weight_frames, out)
     return out, weight_frames
+
+
+@kernel
+def _trace_ancestors(
+    parents: NDArray[np.int32], weight_frames: IntArray, out: NDArray[np.int32]
+) -> None:
+    """out[k, i, j] = a_k, with a_{s_k} = i and a_f = parents[f, a_{f + 1}, j] going back from
+    frame s_k to k (the genealogy, ``CloudHistory.parents``). One generation at a time over
+    the whole ``(N, K)`` cloud, so that its lookups are independent of each other."""
+    frames, n, columns = parents.shape
+    for k in range(frames):
+        current = out[k]
+        for i in range(n):
+            for j in range(columns):
+                current[i, j] = i
+        for f in range(weight_frames[k] - 1, k - 1, -1):
+            generation = parents[f]
+            for i in range(n):
+                for j in range(columns):
+                    current[i, j] = generation[current[i, j], j]
 
 
 def _positions(cloud: Cloud, states: FloatArray) -> FloatArray:

@@ -30,7 +30,8 @@ from worker.runner import runner_main
 log = logging.getLogger("worker")
 
 STARTUP_S = 300.0
-"""How long a new engine process may take to import the engine and say it is ready."""
+"""How long a new engine process may take to import the engine, load (on a fresh install:
+compile) its kernels and say it is ready."""
 STOP_GRACE_S = 30.0
 """How long a runner asked to stop may take to reach its next frame before it is killed."""
 SEEN_EVERY_S = 10.0

@@ -20,17 +20,18 @@ PROGRESS_EVERY_S = 0.1
 def runner_main(connection: Connection, stop: Event, parent_pid: int) -> None:
     """Serve ``("run", spec_json, max_work_units)`` requests until ``("exit",)`` or EOF.
 
-    Says ``("ready",)`` once the engine is imported. Answers ``("progress", done, total)``
-    while running, then one of ``("done", summary, arrays)`` (arrays already encoded for
-    storage), ``("cancelled",)``, ``("failed", message)`` (deterministic: the same spec fails
-    the same way)."""
+    Says ``("ready",)`` once the engine is imported and its kernels loaded. Answers
+    ``("progress", done, total)`` while running, then one of ``("done", summary, arrays)``
+    (arrays already encoded for storage), ``("cancelled",)``, ``("failed", message)``
+    (deterministic: the same spec fails the same way)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the worker decides how to stop
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     from pydantic import ValidationError
 
-    from engine import Cancelled, RunSpec, SpecError, run
+    from engine import Cancelled, RunSpec, SpecError, run, warm_up
     from store.arrays import encode_all
 
+    warm_up()  # the first job should not pay for loading the compiled kernels
     connection.send(("ready",))  # imports done: run times start from here
 
     def orphaned() -> bool:

@@ -56,7 +56,9 @@ class FilterOutput:
 
 
 FrameObserver = Callable[[int, FloatArray, FloatArray], None]
-"""Called as ``observer(k, positions_m (N, M, 2), weights (N, M))`` with each frame's posterior."""
+"""Called as ``observer(k, positions_m (N, M, 2), weights (N, M))`` with each frame's posterior.
+
+The arrays are the filter's own, valid during the call: an observer copies what it keeps."""
 
 
 @dataclass(frozen=True)

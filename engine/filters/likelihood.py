@@ -1,10 +1,61 @@
-"""Bearing-only measurement likelihood, vectorised over particles, markers and cameras."""
+"""Bearing-only measurement likelihood, compiled over particles, markers and cameras.
+
+The library ``atan2`` is an opaque call that keeps a loop scalar; ``atan2`` here is arithmetic
+and selects only, so the compiler vectorises the likelihood over particles.
+
+Its reduction to a small interval: with t = min(|x|, |y|) / max(|x|, |y|) in [0, 1],
+atan(t) = pi/4 + atan((t - 1) / (t + 1)) for t > tan(pi/8), which leaves an argument s with
+|s| <= tan(pi/8). There atan(s) = s P(s^2), P of degree 7: least squares on 20001 Chebyshev
+nodes of [0, tan(pi/8)]. Then the octant: pi/2 - r when |y| > |x|, pi - r when x < 0 (or is
+-0), and the sign of y. The maximum error against numpy's arctan2 is 2e-13 rad
+(``tests/engine/test_compiled.py``), ten orders of magnitude below any bearing noise. (It lives
+in this file because numba's cache tracks a kernel's own file only.)
+"""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from engine.compiled import inline_kernel, kernel
 from engine.geometry import FloatArray
+
+TAN_PI_8 = math.tan(math.pi / 8)
+
+ATAN_COEFFICIENTS = (
+    0.9999999999955786,
+    -0.33333333191669684,
+    0.1999998752822123,
+    -0.14285230697644358,
+    0.11101213684867026,
+    -0.08975318640210266,
+    0.06906899628823164,
+    -0.03660525661306071,
+)
+"""atan(s) ~ s sum_j a_j s^(2 j) on |s| <= tan(pi/8)."""
+
+_A0, _A1, _A2, _A3, _A4, _A5, _A6, _A7 = ATAN_COEFFICIENTS
+_QUARTER_PI = math.pi / 4
+_HALF_PI = math.pi / 2
+_PI = math.pi
+_TINY = 1e-300
+
+
+@inline_kernel
+def atan2(y: float, x: float) -> float:
+    """atan2(y, x) in [-pi, pi], the quadrant from the signs of x and y, signed zeros included
+    (atan2(+-0, +0) = +-0, atan2(+-0, -0) = +-pi, as in C)."""
+    ax, ay = abs(x), abs(y)
+    t = min(ax, ay) / max(max(ax, ay), _TINY)
+    far = 1.0 if t > TAN_PI_8 else 0.0
+    s = (t - far) / (1.0 + far * t)
+    s2 = s * s
+    p = ((((((_A7 * s2 + _A6) * s2 + _A5) * s2 + _A4) * s2 + _A3) * s2 + _A2) * s2 + _A1) * s2
+    r = s * (p + _A0) + far * _QUARTER_PI
+    r = _HALF_PI - r if ay > ax else r
+    r = _PI - r if math.copysign(1.0, x) < 0.0 else r  # x = -0 too, as in C's atan2
+    return math.copysign(r, y)
 
 
 def bearing_log_likelihood(
@@ -21,30 +72,55 @@ def bearing_log_likelihood(
         log p = -1/2 sum_c [wrap(z_c - h_c(x)) / sigma_c]^2,  h_c(x) = atan2(y - y_c, x - x_c).
 
     The wrapped innovation needs no h: with d = x - camera_c and u = (cos z_c, sin z_c),
-    wrap(z_c - h_c) = atan2(u_y d_x - u_x d_y, u_x d_x + u_y d_y). Both arguments are affine in
-    x, so one batched matrix product [x, y, 1] @ W_m ``(M, N, 3) @ (M, 3, 2C)`` gives them all.
-    An unobserved camera gets the row pair (0, 1): atan2(0, 1) = 0, it contributes nothing.
-    The product and the arctangent run in float32 (the innovation's round-off, ~1e-7 rad, is
-    far below any bearing noise); the sum over cameras returns to float64.
+    wrap(z_c - h_c) = atan2(u_y d_x - u_x d_y, u_x d_x + u_y d_y). An unobserved camera
+    contributes nothing.
     """
-    observed = ~np.isnan(bearings_rad)
-    z = np.where(observed, bearings_rad, 0.0)
-    ux = np.where(observed, np.cos(z), 0.0)
-    uy = np.where(observed, np.sin(z), 0.0)
-    markers, cameras = bearings_rad.shape
-    cx, cy = cameras_m[:, 0], cameras_m[:, 1]
-    affine = np.empty((markers, 3, 2 * cameras))
-    affine[:, 0, :cameras] = uy
-    affine[:, 1, :cameras] = -ux
-    affine[:, 2, :cameras] = ux * cy - uy * cx
-    affine[:, 0, cameras:] = ux
-    affine[:, 1, cameras:] = uy
-    affine[:, 2, cameras:] = np.where(observed, -(ux * cx + uy * cy), 1.0)
-    homogeneous = np.empty((markers, positions_m.shape[0], 3), dtype=np.float32)
-    homogeneous[..., :2] = positions_m.transpose(1, 0, 2)
-    homogeneous[..., 2] = 1.0
-    projected = np.matmul(homogeneous, affine.astype(np.float32))  # (M, N, 2C)
-    innovation = np.arctan2(projected[..., :cameras], projected[..., cameras:])
-    innovation *= innovation
-    log_lik = innovation @ (-0.5 / noise_std_rad**2).astype(np.float32)  # (M, N)
-    return log_lik.T.astype(np.float64)
+    n, markers, _ = positions_m.shape
+    out = np.empty((n, markers))
+    _accumulate_log_likelihood(
+        np.ascontiguousarray(positions_m[..., :2], dtype=float),
+        np.ascontiguousarray(bearings_rad, dtype=float),
+        np.ascontiguousarray(cameras_m, dtype=float),
+        np.ascontiguousarray(noise_std_rad, dtype=float),
+        out,
+    )
+    return out
+
+
+PARTICLE_BLOCK = 512
+"""Particles per block: a block's rows stay in cache while every marker is computed on them."""
+
+
+@kernel
+def _accumulate_log_likelihood(
+    positions_m: FloatArray,
+    bearings_rad: FloatArray,
+    cameras_m: FloatArray,
+    noise_std_rad: FloatArray,
+    out: FloatArray,
+) -> None:
+    """Fill ``out`` ``(N, M)`` block of particles by block, marker by marker; the loop over a
+    block's particles is the vectorised one."""
+    n, markers, _ = positions_m.shape
+    cameras = cameras_m.shape[0]
+    ux, uy = np.cos(bearings_rad), np.sin(bearings_rad)  # (M, C)
+    scale = -0.5 / noise_std_rad**2
+    x, y = np.empty(PARTICLE_BLOCK), np.empty(PARTICLE_BLOCK)
+    total = np.empty(PARTICLE_BLOCK)
+    for start in range(0, n, PARTICLE_BLOCK):
+        size = min(PARTICLE_BLOCK, n - start)
+        for m in range(markers):
+            for i in range(size):
+                x[i] = positions_m[start + i, m, 0]
+                y[i] = positions_m[start + i, m, 1]
+                total[i] = 0.0
+            for c in range(cameras):
+                if math.isnan(bearings_rad[m, c]):
+                    continue
+                cx, cy, vx, vy, k = cameras_m[c, 0], cameras_m[c, 1], ux[m, c], uy[m, c], scale[c]
+                for i in range(size):
+                    dx, dy = x[i] - cx, y[i] - cy
+                    innovation = atan2(vy * dx - vx * dy, vx * dx + vy * dy)
+                    total[i] += k * innovation * innovation
+            for i in range(size):
+                out[start + i, m] = total[i]

@@ -9,6 +9,7 @@ track some markers with it and the rest otherwise.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
@@ -16,6 +17,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from engine.compiled import kernel
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.likelihood import bearing_log_likelihood
 from engine.geometry import BoolArray, FloatArray
@@ -35,26 +37,93 @@ def weighted_moments(positions_m: FloatArray, weights: FloatArray) -> tuple[Floa
 
     mu = sum_i w_i x_i, Sigma = sum_i w_i (x_i - mu)(x_i - mu)^T.
     """
-    x, y = positions_m[..., 0], positions_m[..., 1]
-    wx, wy = weights * x, weights * y
-    mean = np.stack([wx.sum(axis=0), wy.sum(axis=0)], axis=-1)
-    # E[x x^T] - mu mu^T: positions are metres from the origin and spreads are >= micrometres,
-    # far from float64 cancellation.
-    sxx = (wx * x).sum(axis=0) - mean[:, 0] ** 2
-    sxy = (wx * y).sum(axis=0) - mean[:, 0] * mean[:, 1]
-    syy = (wy * y).sum(axis=0) - mean[:, 1] ** 2
-    cov = np.stack([np.stack([sxx, sxy], axis=-1), np.stack([sxy, syy], axis=-1)], axis=-2)
+    markers = positions_m.shape[1]
+    mean, cov = np.empty((markers, 2)), np.empty((markers, 2, 2))
+    _weighted_moments(positions_m, weights, mean, cov)
     return mean, cov
 
 
+@kernel
+def _weighted_moments(
+    positions_m: FloatArray, weights: FloatArray, mean: FloatArray, cov: FloatArray
+) -> None:
+    """One pass: sums of w x, w y, w x^2, w x y, w y^2 per marker, then
+    Sigma = E[x x^T] - mu mu^T (positions are metres from the origin and spreads are >= 1e-6 m,
+    far from float64 cancellation)."""
+    n, markers = weights.shape
+    sums = np.zeros((markers, 5))
+    for i in range(n):
+        for m in range(markers):
+            w, x, y = weights[i, m], positions_m[i, m, 0], positions_m[i, m, 1]
+            wx, wy = w * x, w * y
+            sums[m, 0] += wx
+            sums[m, 1] += wy
+            sums[m, 2] += wx * x
+            sums[m, 3] += wx * y
+            sums[m, 4] += wy * y
+    for m in range(markers):
+        mx, my = sums[m, 0], sums[m, 1]
+        mean[m, 0], mean[m, 1] = mx, my
+        cov[m, 0, 0] = sums[m, 2] - mx * mx
+        cov[m, 0, 1] = cov[m, 1, 0] = sums[m, 3] - mx * my
+        cov[m, 1, 1] = sums[m, 4] - my * my
+
+
 def normalise_log_weights(log_weights: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Log-weights minus their log-sum-exp per column, and the linear weights ``(N, M)``."""
-    peak = log_weights.max(axis=0)
-    shifted = log_weights - peak
-    weights = np.exp(shifted)
-    total = weights.sum(axis=0)
-    weights /= total
-    return shifted - np.log(total), weights
+    """Log-weights minus their log-sum-exp per column, and the linear weights ``(N, M)``.
+
+    l_i - L with L = max_j l_j + log sum_j exp(l_j - max_j l_j); w_i = exp(l_i - L). Columns
+    must hold a finite maximum (the filters skip an update that would break that).
+    """
+    shifted = np.empty(log_weights.shape)
+    _subtract_column_max(log_weights, shifted)
+    weights = np.exp(shifted)  # numpy's exp is vectorised, a compiled loop's is not
+    _normalise_columns(weights, shifted)
+    return shifted, weights
+
+
+@kernel
+def column_max(values: FloatArray) -> FloatArray:
+    """max over axis 0 of ``(N, M)`` values: ``(M,)``; NaN if a column holds one."""
+    n, markers = values.shape
+    peak = np.full(markers, -np.inf)
+    for i in range(n):
+        for m in range(markers):
+            v = values[i, m]
+            if v > peak[m] or math.isnan(v):  # once NaN, no comparison replaces it
+                peak[m] = v
+    return peak
+
+
+@kernel
+def _subtract_column_max(values: FloatArray, out: FloatArray) -> None:
+    """out[:, m] = values[:, m] - max(values[:, m])."""
+    n, markers = values.shape
+    peak = column_max(values)
+    for i in range(n):
+        for m in range(markers):
+            out[i, m] = values[i, m] - peak[m]
+
+
+@kernel
+def _normalise_columns(weights: FloatArray, log_weights: FloatArray) -> None:
+    """In place, S_m = sum_i w_im: w_im <- w_im / S_m and l_im <- l_im - log S_m."""
+    n, markers = weights.shape
+    total = np.zeros(markers)
+    for i in range(n):
+        for m in range(markers):
+            total[m] += weights[i, m]
+    inverse, log_total = 1.0 / total, np.log(total)
+    for i in range(n):
+        for m in range(markers):
+            weights[i, m] *= inverse[m]
+            log_weights[i, m] -= log_total[m]
+
+
+def effective_sample_size(weights: FloatArray) -> FloatArray:
+    """ESS = 1 / sum_i w_i^2 per column of normalised weights ``(N, M)``: ``(M,)``."""
+    ess: FloatArray = 1.0 / np.einsum("nm,nm->m", weights, weights)
+    return ess
 
 
 def bearing_likelihood_of(problem: TrackingProblem, markers: NDArray[np.intp]) -> LogLikelihood:
@@ -72,10 +141,20 @@ def bearing_likelihood_of(problem: TrackingProblem, markers: NDArray[np.intp]) -
 
 
 def gather_rows(states: FloatArray, ancestors: NDArray[np.intp]) -> FloatArray:
-    """``states[ancestors[i, m], m]`` for ``(N, M, D)`` states: one flat take, no 2-D indexing."""
-    n, markers = ancestors.shape
-    flat = (ancestors * markers + np.arange(markers)).ravel()
-    return states.reshape(n * markers, -1).take(flat, axis=0).reshape(states.shape)
+    """``states[ancestors[i, m], m]`` for ``(N, M, D)`` states and ``(N, M)`` ancestors."""
+    out = np.empty(states.shape)
+    _gather_rows(states, ancestors, out)
+    return out
+
+
+@kernel
+def _gather_rows(states: FloatArray, ancestors: NDArray[np.intp], out: FloatArray) -> None:
+    n, markers, dim = states.shape
+    for i in range(n):
+        for m in range(markers):
+            source = ancestors[i, m]
+            for d in range(dim):
+                out[i, m, d] = states[source, m, d]
 
 
 def kernel_bandwidth(particles: int, dim: int) -> float:
@@ -232,7 +311,7 @@ class MarkerClouds:
             self.states = self.model.propagate(self.states, self.rng)
         positions = self.states[..., :2]
         log_lik = self.log_likelihood(frame, positions)
-        best = log_lik.max(axis=0)  # NaN or +-inf anywhere in a column shows here
+        best = column_max(log_lik)  # NaN or +-inf anywhere in a column shows here
         finite = np.isfinite(best)
         out.degenerate[frame, cols] = ~finite | (best < LOG_UNDERFLOW)
         if finite.all():
@@ -243,13 +322,14 @@ class MarkerClouds:
         if self.history is not None:
             self.history.states[frame] = self.states
             self.history.log_weights[frame] = self.log_weights
-        ess = 1.0 / np.einsum("nm,nm->m", weights, weights)
+        ess = effective_sample_size(weights)
         out.ess[frame, cols] = ess
         out.estimates_m[frame, cols], out.covariances_m2[frame, cols] = weighted_moments(
             positions, weights
         )
-        # The posterior handed on is the weighted cloud before resampling.
-        snapshot = positions.copy(), weights
+        # The posterior handed on is the weighted cloud before resampling. No copy: resampling
+        # replaces self.states, and the next propagation runs after the observers have read it.
+        snapshot = positions, weights
 
         due = ess < self.ess_fraction * self.n
         if due.any():
