@@ -203,3 +203,21 @@ def test_posterior_mass_matches_numpy():
         want = np.where(squared <= radius_m**2, weights, 0.0).sum(axis=0)
         want[2] = np.nan
         np.testing.assert_allclose(mass.mass[r, 1], want, rtol=1e-12)
+
+
+@pytest.mark.parametrize("lag", [1, 3, 7, 50])
+def test_fixed_lag_genealogy_matches_composing_the_parents(lag):
+    from engine.filters.particle import CloudHistory
+    from engine.smoothing import fixed_lag_indices
+
+    frames, particles, columns = 12, 30, 3
+    history = CloudHistory.allocate(frames, particles, columns, 2)
+    rng = np.random.default_rng(lag)
+    history.parents[:] = rng.integers(0, particles, size=history.parents.shape)
+    got, weight_frames = fixed_lag_indices(history, lag)
+    for k in range(frames):
+        assert weight_frames[k] == min(k + lag, frames - 1)
+        a = np.broadcast_to(np.arange(particles)[:, None], (particles, columns))
+        for f in range(weight_frames[k] - 1, k - 1, -1):
+            a = np.take_along_axis(history.parents[f], a, axis=0)
+        np.testing.assert_array_equal(got[k], a)
