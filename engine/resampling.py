@@ -59,6 +59,7 @@ def _cumulative_weights(weights: FloatArray) -> FloatArray:
 
 @kernel
 def _columns_sorted(values: FloatArray) -> bool:
+    """Whether every column of ``(K, M)`` values is non-decreasing."""
     for i in range(1, values.shape[0]):
         for j in range(values.shape[1]):
             if values[i, j] < values[i - 1, j]:

@@ -47,9 +47,10 @@ def atan2(y: float, x: float) -> float:
     """atan2(y, x) in [-pi, pi], the quadrant from the signs of x and y, signed zeros included
     (atan2(+-0, +0) = +-0, atan2(+-0, -0) = +-pi, as in C)."""
     ax, ay = abs(x), abs(y)
-    t = min(ax, ay) / max(max(ax, ay), _TINY)
-    far = 1.0 if t > TAN_PI_8 else 0.0
-    s = (t - far) / (1.0 + far * t)
+    low, high = min(ax, ay), max(max(ax, ay), _TINY)
+    far = 1.0 if low > TAN_PI_8 * high else 0.0
+    # s = (t - far) / (1 + far t) with t = low / high, in one division (the loop's slowest op)
+    s = (low - far * high) / (high + far * low)
     s2 = s * s
     p = ((((((_A7 * s2 + _A6) * s2 + _A5) * s2 + _A4) * s2 + _A3) * s2 + _A2) * s2 + _A1) * s2
     r = s * (p + _A0) + far * _QUARTER_PI
