@@ -142,7 +142,7 @@ def bearing_likelihood_of(problem: TrackingProblem, markers: NDArray[np.intp]) -
 
 def gather_rows(states: FloatArray, ancestors: NDArray[np.intp]) -> FloatArray:
     """``states[ancestors[i, m], m]`` for ``(N, M, D)`` states and ``(N, M)`` ancestors."""
-    out = np.empty(states.shape)
+    out = np.empty_like(states)
     _gather_rows(states, ancestors, out)
     return out
 
