@@ -79,7 +79,7 @@ def bearing_log_likelihood(
     n, markers, _ = positions_m.shape
     out = np.empty((n, markers))
     _accumulate_log_likelihood(
-        np.ascontiguousarray(positions_m[..., :2], dtype=float),
+        positions_m,  # read in place: only components 0 and 1 of the last axis are used
         np.ascontiguousarray(bearings_rad, dtype=float),
         np.ascontiguousarray(cameras_m, dtype=float),
         np.ascontiguousarray(noise_std_rad, dtype=float),

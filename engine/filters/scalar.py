@@ -32,7 +32,7 @@ from scipy.special import logsumexp
 
 from engine.filters.unscented import merwe_weights
 from engine.geometry import BoolArray, FloatArray
-from engine.resampling import inverse_cdf
+from engine.resampling import exponential_spacings, inverse_cdf
 
 ScalarMap = Callable[[FloatArray, int], FloatArray]
 
@@ -127,13 +127,6 @@ def scalar_ukf(
     return ScalarEstimates(means, variances, degenerate)
 
 
-def _sorted_uniforms(rngs: list[np.random.Generator], particles: int) -> FloatArray:
-    """``(N, R)`` sorted uniforms, column r from rngs[r] (normalised exponential spacings)."""
-    draws = np.stack([g.exponential(size=particles + 1) for g in rngs], axis=1)
-    spacings = np.cumsum(draws, axis=0)
-    return spacings[:-1] / spacings[-1]
-
-
 def scalar_bootstrap(
     model: ScalarModel, observations: FloatArray, particles: int, rngs: list[np.random.Generator]
 ) -> ScalarEstimates:
@@ -156,5 +149,7 @@ def scalar_bootstrap(
         w = np.exp(log_w)
         means[:, k - 1] = np.einsum("nr,nr->r", w, x)
         variances[:, k - 1] = np.einsum("nr,nr->r", w, (x - means[:, k - 1]) ** 2)
-        x = x[inverse_cdf(w, _sorted_uniforms(rngs, particles)), np.arange(repeats)]
+        # column r's sorted uniforms from rngs[r]
+        uniforms = np.hstack([exponential_spacings(particles, 1, g) for g in rngs])
+        x = x[inverse_cdf(w, uniforms), np.arange(repeats)]
     return ScalarEstimates(means, variances, degenerate)
