@@ -349,6 +349,11 @@ class RunSpec(_Spec):
     filter: FilterSpec = Field(default_factory=FilterSpec)
     seed: int = Field(0, ge=0, le=MAX_SEED, description="Seed of every random draw of the run.")
     radii_mm: list[PositiveFloat] = Field(default_factory=lambda: [100.0], min_length=1)
+    min_crossing_angle_deg: float = Field(
+        5.0, gt=0, le=90, strict=True, description="Observability check: a marker is observable "
+        "in a frame when the lines of sight of two cameras that see it cross at this angle or "
+        "more (degrees, in (0, 90])."
+    )
     cloud_every_frames: int = Field(
         10, ge=1, description="Keep a particle-cloud sample every this many frames."
     )
