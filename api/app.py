@@ -11,7 +11,7 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from api import problems
+from api import docs, problems
 from api.problems import PROBLEM_MEDIA_TYPE, Problem
 from api.routers import batches, dashboard, jobs, meta
 from store.db import Database
@@ -95,6 +95,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "(per-marker error series, occlusion chronograms, P(error <= r)) are stored and "
             "served. Errors are RFC 9457 problem+json."),
         lifespan=lifespan,
+        docs_url=None,  # served from local assets by api.docs
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.db = database
@@ -103,6 +105,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(batches.router)
     app.include_router(meta.router)
     dashboard.install(app)
+    docs.install(app)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
 
     def openapi() -> dict[str, Any]:

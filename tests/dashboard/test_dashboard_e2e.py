@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import csv
 import io
-import shutil
-from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
@@ -17,11 +15,9 @@ import pytest
 from matplotlib.image import imread
 
 from figures.render import DPI
-from tests.service.fixtures import REPO, Backend, Processes, wait_for
+from tests.dashboard.browser import ARTIFACTS
+from tests.service.fixtures import Backend, Processes, wait_for
 
-playwright_api = pytest.importorskip("playwright.sync_api")
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-ARTIFACTS = REPO / "artifacts" / "dashboard"
 TIMEOUT_MS = 90_000
 
 
@@ -30,30 +26,6 @@ def service(sqlite_backend: Backend, session_procs: Processes) -> str:
     url = session_procs.server(sqlite_backend)
     session_procs.worker(sqlite_backend, concurrency=1)
     return url
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[object]:
-    if not Path(CHROMIUM).exists():
-        pytest.fail(f"expected Debian's chromium at {CHROMIUM} (apt-get install chromium)")
-    with playwright_api.sync_playwright() as p:
-        launched = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
-        yield launched
-        launched.close()
-
-
-@pytest.fixture
-def page(browser: object) -> Iterator[object]:
-    context = browser.new_context(
-        viewport={"width": 1400, "height": 1100},  # type: ignore[attr-defined]
-        accept_downloads=True,
-    )
-    pg = context.new_page()
-    errors: list[str] = []
-    pg.on("pageerror", lambda error: errors.append(str(error)))
-    yield pg
-    context.close()
-    assert not errors, errors  # no JavaScript exception on any page
 
 
 def _painted_pixels(page: object, selector: str) -> int:
