@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import csv
+import io
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -102,6 +104,28 @@ def _cells(column: np.ndarray) -> list[str]:
     return text.replace("null", "").split(",") if text else []
 
 
+def csv_cell(value: Any) -> str:
+    """One CSV cell: empty for no value, text and numbers as they are, anything else
+    (lists, objects, booleans) as compact JSON."""
+    if value is None:
+        return ""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return str(value)
+    return orjson.dumps(value, option=JSON_OPTIONS).decode()
+
+
+def write_csv(header: Sequence[str], rows: Iterable[Sequence[str]]) -> str:
+    """Every CSV the project writes goes through here: the ``csv`` module quotes cells that
+    hold commas, quotes or newlines, so every row has the header's column count."""
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows(rows)
+    return out.getvalue()
+
+
 def series_csv(kind: str, arrays: dict[str, np.ndarray]) -> str:
     """One row per frame and marker: ``frame,marker,<values>``; empty cell = no value."""
     spec = SERIES[kind]
@@ -110,15 +134,15 @@ def series_csv(kind: str, arrays: dict[str, np.ndarray]) -> str:
     named = [("frame", np.repeat(np.arange(frames, dtype=np.int32), markers)),
              ("marker", np.tile(np.arange(1, markers + 1, dtype=np.int32), frames)),
              *spec.csv_columns(arrays)]
-    header = ",".join(name for name, _ in named)
-    rows = map(",".join, zip(*(_cells(column) for _, column in named), strict=True))
-    return header + "\n" + "\n".join(rows) + "\n"
+    rows = zip(*(_cells(column) for _, column in named), strict=True)
+    return write_csv([name for name, _ in named], rows)
 
 
 def table_csv(rows: list[dict[str, Any]]) -> str:
-    """A batch's aggregated table, one row per sweep point, markers as column groups."""
+    """A batch's aggregated table, one row per sweep point, markers as column groups; a swept
+    value that is a list or an object is one cell of compact JSON."""
     if not rows:
-        return "point\n"
+        return write_csv(["point"], [])
     params = list(rows[0]["params"])
     marker_fields: list[str] = []
     for row in rows:
@@ -130,15 +154,12 @@ def table_csv(rows: list[dict[str, Any]]) -> str:
     header = ["point", *params, "jobs", "succeeded", "runtime_s_mean", "runtime_s_std"]
     header += [f"marker_{m + 1}_{f}" for m in range(markers) for f in marker_fields]
 
-    def cell(value: Any) -> str:
-        return "" if value is None else str(value)
-
-    lines = [",".join(header)]
-    for row in rows:
+    def line(row: dict[str, Any]) -> list[str]:
         values = [row["point"], *(row["params"][p] for p in params), row["jobs"],
                   row["succeeded"], row["runtime_s_mean"], row["runtime_s_std"]]
         for m in range(markers):
             entry = row["markers"][m] if m < len(row["markers"]) else {}
             values += [entry.get(f) for f in marker_fields]
-        lines.append(",".join(cell(v) for v in values))
-    return "\n".join(lines) + "\n"
+        return [csv_cell(v) for v in values]
+
+    return write_csv(header, map(line, rows))
