@@ -26,7 +26,7 @@ def _rows(text: str) -> tuple[list[str], list[dict[str, str]]]:
     header = list(reader.fieldnames or [])
     assert len(set(header)) == len(header), header
     for row in rows:
-        assert None not in row, ("extra cells", row[None])  # type: ignore[index]
+        assert None not in row, ("extra cells", row)
         assert None not in row.values(), ("missing cells", row)
         assert len(row) == len(header)
     raw = list(csv.reader(io.StringIO(text)))
