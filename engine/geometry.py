@@ -94,3 +94,20 @@ def in_field_of_view(
     """
     offset = np.abs(wrap_angle(bearings_rad - heading_rad))
     return (offset <= fov_rad / 2.0) | (fov_rad >= 2.0 * np.pi)
+
+
+def crossing_angle_rad(
+    points_m: FloatArray, camera_a_m: FloatArray, camera_b_m: FloatArray
+) -> FloatArray:
+    """Angle in [0, pi/2] at which the lines of sight camera a -> point and camera b -> point
+    cross at the point (lines, not rays: opposite directions cross at 0, like equal ones).
+
+    Arguments broadcast, each ``(..., 2)``. NaN where the point is on either camera (no line).
+    """
+    u = np.asarray(points_m, dtype=float) - camera_a_m
+    v = np.asarray(points_m, dtype=float) - camera_b_m
+    cross = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+    dot = u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1]
+    angle = np.arctan2(np.abs(cross), np.abs(dot))
+    on_camera = (u == 0.0).all(axis=-1) | (v == 0.0).all(axis=-1)
+    return np.asarray(np.where(on_camera, np.nan, angle))

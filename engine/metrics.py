@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from engine.compiled import kernel
-from engine.geometry import BoolArray, FloatArray
+from engine.geometry import BoolArray, FloatArray, crossing_angle_rad
 from engine.resampling import inverse_cdf
 
 
@@ -110,9 +110,37 @@ def cameras_not_seeing(visible: BoolArray) -> FloatArray:
 def hypothesis_violations(
     visible: BoolArray, evaluated: BoolArray, min_cameras: int = 2
 ) -> list[int]:
-    """Frames in which some evaluated marker is seen by fewer than ``min_cameras`` cameras."""
+    """The thesis' count check ("every marker seen by >= 2 cameras"): frames in which some
+    evaluated marker is seen by fewer than ``min_cameras`` cameras. It counts cameras, not
+    geometry: ``observable_markers`` is the check that the cameras can place the marker."""
     broken = (visible.sum(axis=-1) < min_cameras) & evaluated
     return [int(k) for k in np.flatnonzero(broken.any(axis=1))]
+
+
+def observable_markers(
+    points_m: FloatArray,
+    cameras_m: FloatArray,
+    visible: BoolArray,
+    min_crossing_angle_deg: float,
+) -> BoolArray:
+    """The geometric 2-camera check, ``(T, M)``: marker m is observable at frame k when two
+    cameras that see it have lines of sight to it (from ``points_m``, ``(T, M, 2)``) crossing
+    at ``min_crossing_angle_deg`` or more. Co-located cameras, or cameras on one line with the
+    marker, see it but cannot place it along that line: not observable. NaN points: not
+    observable. Loops over the C cameras, vectorised over frames, markers and partners."""
+    min_angle_rad = np.deg2rad(min_crossing_angle_deg)
+    observable = np.zeros(visible.shape[:2], dtype=bool)
+    pairs_from = points_m[..., None, :]  # (T, M, 1, 2) against (C - a - 1, 2) partners
+    for a in range(cameras_m.shape[0] - 1):
+        angle = crossing_angle_rad(pairs_from, cameras_m[a], cameras_m[a + 1 :])
+        seen_by_both = visible[..., a, None] & visible[..., a + 1 :]
+        observable |= np.any(seen_by_both & (angle >= min_angle_rad), axis=-1)
+    return observable
+
+
+def observability_violations(observable: BoolArray, evaluated: BoolArray) -> list[int]:
+    """Frames in which some evaluated marker is not observable (``observable_markers``)."""
+    return [int(k) for k in np.flatnonzero((~observable & evaluated).any(axis=1))]
 
 
 @kernel

@@ -19,6 +19,8 @@ ARRAY_AXES: dict[str, str] = {
     "visible": "(T, M, C) camera c measured marker m",
     "occluded": "(T, M, C) the sight line crosses an obstacle",
     "cameras_not_seeing": "(T, M) occlusion chronogram",
+    "observable": "(T, M) two cameras that see the marker have lines of sight crossing at "
+    "min_crossing_angle_deg or more (geometry from the truth where known, else the estimates)",
     "ess": "(T, M) effective sample size",
     "resampled": "(T, M) the marker's filter resampled",
     "degenerate": "(T, M) degenerate update (likelihood underflow or singular innovation)",

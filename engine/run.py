@@ -22,6 +22,8 @@ from engine.metrics import (
     error_series_mm,
     hypothesis_violations,
     marker_statistics,
+    observability_violations,
+    observable_markers,
     radius_key,
 )
 from engine.motion_models import MOTION_MODELS
@@ -272,6 +274,11 @@ def assemble_result(
         else np.ones((frames, markers), dtype=bool)
     )
     not_seeing = cameras_not_seeing(capture.visible)
+    # Geometry of the observability check: the truth where known, else the estimates.
+    geometry_m = np.where(np.isnan(truth), output.estimates_m, truth)
+    observable = observable_markers(
+        geometry_m, scene.cameras_m, capture.visible, spec.min_crossing_angle_deg
+    )
     rows = marker_statistics(errors, spec.radii_mm)
     smoothed_errors = None
     if smoothed is not None:
@@ -290,6 +297,7 @@ def assemble_result(
             value = None if mass_means is None else finite_or_none(mass_means[r, m])
             row[f"posterior_mass_within_{radius_key(radius)}"] = value
         row["max_occluded_cameras"] = int(not_seeing[evaluated[:, m], m].max(initial=0))
+        row["unobservable_frames"] = int((evaluated[:, m] & ~observable[:, m]).sum())
         row["degenerate_frames"] = int(output.degenerate[:, m].sum())
         row["mean_ess"] = float(output.ess[:, m].mean())
     pcrb, pcrb_smoothed, pcrb_info = None, None, None
@@ -300,6 +308,7 @@ def assemble_result(
         row["pcrb_rmse_mm"] = None if pcrb is None else finite_or_none(filtered_bound[m])
         row["smoothed_pcrb_rmse_mm"] = None if pcrb is None else finite_or_none(smoothed_bound[m])
     violations = hypothesis_violations(capture.visible, evaluated)
+    unobservable = observability_violations(observable, evaluated)
     undefined = np.argwhere(capture.undefined)
     summary: dict[str, Any] = {
         "method": spec.filter.method,
@@ -314,6 +323,9 @@ def assemble_result(
         "markers": rows,
         "hypothesis_holds": not violations,
         "hypothesis_violations": violations,
+        "observable_holds": not unobservable,
+        "observability_violations": unobservable,
+        "min_crossing_angle_deg": spec.min_crossing_angle_deg,
         "degenerate_frames": [int(k) for k in np.flatnonzero(output.degenerate.any(axis=1))],
         "undefined_bearings": [
             {"frame": int(k), "marker": int(m) + 1, "camera": int(c) + 1} for k, m, c in undefined
@@ -335,6 +347,7 @@ def assemble_result(
         "visible": capture.visible,
         "occluded": capture.occluded,
         "cameras_not_seeing": not_seeing,
+        "observable": observable,
         "ess": output.ess,
         "resampled": output.resampled,
         "degenerate": output.degenerate,
