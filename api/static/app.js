@@ -22,17 +22,88 @@ const colour = (m) => COLOURS[m % COLOURS.length];
 function later(fn, ms) { const t = setTimeout(fn, ms); timers.push(t); return t; }
 function clearTimers() { timers.forEach(clearTimeout); timers = []; }
 
-async function api(path, options = {}) {
+/* ---------------- token ----------------
+   With MOCAP_READ_TOKEN / MOCAP_API_TOKEN set, every call needs `Authorization: Bearer`. The
+   token typed in the header is kept in this browser's localStorage and sent on every call
+   (downloads included); a 401 shows a message asking for it. */
+const TOKEN_KEY = "mocap-pf.token";
+const authMessage = document.getElementById("auth-message");
+let authFailed = null;  // "read" or "write": what the last 401 refused
+
+function token() { return localStorage.getItem(TOKEN_KEY) || ""; }
+
+function authHeaders() {
+  const t = token();
+  return t ? { Authorization: `Bearer ${t}` } : {};
+}
+
+function askForToken(detail, kind) {
+  authFailed = kind;
+  const refused = token() ? "The token given was refused: " : "";
+  const text = `${refused}${detail}. Enter the token in the Token field above.`;
+  authMessage.textContent = text.charAt(0).toUpperCase() + text.slice(1);
+  authMessage.hidden = false;
+}
+
+function authWorked(kind) {
+  if (authFailed && (kind === "write" || authFailed === kind)) {
+    authFailed = null; authMessage.hidden = true;
+  }
+}
+
+async function authFetch(path, options = {}) {
+  const kind = (options.method || "GET") === "GET" ? "read" : "write";
   const response = await fetch(path, {
-    headers: { "Content-Type": "application/json", Accept: "application/json" }, ...options,
+    ...options, headers: { ...(options.headers || {}), ...authHeaders() },
+  });
+  if (response.status === 401) {
+    let detail = "This server needs a bearer token";
+    try { detail = (await response.clone().json()).detail || detail; } catch (error) { /* not JSON */ }
+    askForToken(detail, kind);
+  } else if (response.ok) authWorked(kind);
+  return response;
+}
+
+async function api(path, options = {}) {
+  const response = await authFetch(path, {
+    ...options, headers: { "Content-Type": "application/json", Accept: "application/json" },
   });
   const text = await response.text();
   const body = text ? JSON.parse(text) : null;
   if (!response.ok) {
     const detail = body && (body.detail || body.title) ? (body.detail || body.title) : response.status;
-    throw new Error(String(detail));
+    throw Object.assign(new Error(String(detail)), { status: response.status });
   }
   return body;
+}
+
+/* A link whose target is fetched with the token, then saved (download) or shown (new tab). */
+function authLink(a, filename) {
+  a.addEventListener("click", async (event) => {
+    event.preventDefault();
+    const response = await authFetch(a.href);
+    if (!response.ok) return;
+    const url = URL.createObjectURL(await response.blob());
+    const save = document.createElement("a");
+    save.href = url;
+    if (filename) save.download = filename; else save.target = "_blank";
+    document.body.append(save); save.click(); save.remove();
+    later(() => URL.revokeObjectURL(url), 60000);
+  });
+  return a;
+}
+
+function setupToken() {
+  const form = document.getElementById("token-form");
+  const input = form.querySelector("[name=token]");
+  input.value = token();
+  form.addEventListener("submit", (event) => {
+    event.preventDefault();
+    const value = input.value.trim();
+    if (value) localStorage.setItem(TOKEN_KEY, value); else localStorage.removeItem(TOKEN_KEY);
+    authFailed = null; authMessage.hidden = true;
+    route();
+  });
 }
 
 function mount(id) {
@@ -83,7 +154,10 @@ function showJobs() {
   }
   form.addEventListener("change", () => load(false));
   more.addEventListener("click", () => load(true));
-  const poll = () => load(false).catch(() => {}).finally(() => later(poll, 2000));
+  const problem = root.querySelector(".error");
+  const poll = () => load(false).then(() => { problem.textContent = ""; })
+    .catch((error) => { problem.textContent = error.status === 401 ? "" : error.message; })
+    .finally(() => later(poll, 2000));
   poll();
 }
 
@@ -194,8 +268,8 @@ function downloads(root, id) {
   }
   for (const [label, href] of links) {
     const a = document.createElement("a");
-    a.href = href; a.textContent = label; a.target = "_blank";
-    if (href.includes("format=csv")) a.download = `job-${id}-${label.split(" ")[0]}.csv`;
+    a.href = href; a.textContent = label;
+    authLink(a, href.includes("format=csv") ? `job-${id}-${label.split(" ")[0]}.csv` : null);
     const li = document.createElement("li"); li.append(a); list.append(li);
   }
 }
@@ -389,8 +463,9 @@ class SceneView {
 function showBatch(id) {
   const root = mount("batch-template");
   root.querySelector(".batch-title").textContent = `Batch ${id}`;
-  root.querySelector(".csv-link").href = `/batches/${id}?format=csv`;
-  root.querySelector(".png-link").href = `/batches/${id}/figures/study.png`;
+  authLink(root.querySelector(".csv-link"), `batch-${id}.csv`).href = `/batches/${id}?format=csv`;
+  const png = authLink(root.querySelector(".png-link"), null);
+  png.href = `/batches/${id}/figures/study.png`;
   const metric = root.querySelector("#study-metric");
   let last = null;
   metric.addEventListener("change", () => last && studyPlot(root, last, metric.value));
@@ -404,7 +479,7 @@ function showBatch(id) {
     root.querySelector(".counts").textContent = `${batch.job_count} jobs: ${counts}`;
     if (batch.table && batch.table.length) {
       last = batch; batchTable(root, batch); studyPlot(root, batch, metric.value);
-      root.querySelector("#study-plot").png = `/batches/${id}/figures/study.png?metric=${metric.value}`;
+      png.href = `/batches/${id}/figures/study.png?metric=${metric.value}`;
     }
     if (!batch.done) later(poll, 1500);
   }
@@ -479,4 +554,5 @@ function route() {
   else showJobs();
 }
 window.addEventListener("hashchange", route);
+setupToken();
 route();
