@@ -256,6 +256,12 @@ class FilterSpec(_Spec):
     prior_angular_velocity_std_rad_s: PositiveFloat = Field(
         2.0, description="Rigid filter: prior std of the body's angular velocity."
     )
+    rigid_noise: Literal["adaptive", "fixed"] = Field(
+        "fixed", description="Rigid filter: 'fixed' uses accel_noise_m_s2, "
+        "angular_accel_noise_rad_s2 and prior_angular_velocity_std_rad_s as given; 'adaptive' "
+        "makes them base levels that every particle scales by its own self-tuning multiplier "
+        "(engine.filters.adaptive_noise)."
+    )
     rigid_markers: list[Annotated[int, Field(ge=1)]] | None = Field(
         None,
         min_length=2,

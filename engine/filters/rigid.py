@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from engine.errors import SpecError
+from engine.filters.adaptive_noise import AdaptiveNoise, prior_spread_multipliers
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.likelihood import bearing_log_likelihood
 from engine.filters.particle import (
@@ -75,6 +76,11 @@ class PoseCloud:
             (self.n, POSE_DIM)
         )
         self.jitter = np.zeros((self.n, markers.size, 2)) if spec.layout_jitter_m > 0 else None
+        self.noise: AdaptiveNoise | None = None
+        if spec.rigid_noise == "adaptive":  # draws after the fixed path's, which stays identical
+            self.noise = AdaptiveNoise(self.n, 2, rng)
+            self.poses[:, 5] *= prior_spread_multipliers(self.n, rng)
+        self.noise_scales = np.ones((problem.shape[0], 2))  # posterior RMS multipliers per frame
         self.log_weights = np.full(self.n, -np.log(self.n))
         self.history: CloudHistory | None = None  # set by a smoother before the first step
 
@@ -113,6 +119,11 @@ class PoseCloud:
         accel = self.rng.standard_normal((self.n, 3))
         accel[:, :2] *= spec.accel_noise_m_s2
         accel[:, 2] *= spec.angular_accel_noise_rad_s2
+        if self.noise is not None:
+            self.noise.propagate()
+            scales = self.noise.scales()
+            accel[:, :2] *= scales[:, :1]
+            accel[:, 2] *= scales[:, 1]
         self.poses[:, 0:3] += dt * self.poses[:, 3:6] + (dt * dt / 2) * accel
         self.poses[:, 3:6] += dt * accel
         if self.jitter is not None:
@@ -141,6 +152,8 @@ class PoseCloud:
             if self.jitter is not None:
                 self.history.states[frame, :, 0, POSE_DIM:] = self.jitter.reshape(self.n, -1)
             self.history.log_weights[frame, :, 0] = self.log_weights
+        if self.noise is not None:
+            self.noise_scales[frame] = self.noise.posterior_scales(weights[:, 0])
         ess = 1.0 / float(weights[:, 0] @ weights[:, 0])
         out.ess[frame, cols] = ess
         marker_weights = np.broadcast_to(weights, (self.n, cols.size))
@@ -154,6 +167,8 @@ class PoseCloud:
             if self.history is not None:
                 self.history.parents[frame, :, 0] = ancestors
             self.poses = self.poses[ancestors]
+            if self.noise is not None:
+                self.noise.resample(ancestors)
             if self.jitter is not None:
                 self.jitter = gather_rows(
                     self.jitter, np.broadcast_to(ancestors[:, None], self.jitter.shape[:2])
