@@ -69,6 +69,12 @@ def scene(job_id: JobId, db: DbDep) -> Response:
 
 
 OVERVIEW_ARRAYS = ["truth_m", "estimates_m", "errors_mm", "ess", "cameras_not_seeing", "visible"]
+# Served when the result has them (null otherwise): with a smoother, the smoothed errors; with
+# truth, the posterior Cramer-Rao bounds; from the geometric check, per frame and marker
+# whether the marker's position is determined (two lines of sight crossing widely enough).
+OPTIONAL_OVERVIEW_ARRAYS = [
+    "smoothed_errors_mm", "pcrb_rmse_mm", "pcrb_smoothed_rmse_mm", "observable",
+]
 
 
 def frame_bins(frames: int, max_frames: int) -> np.ndarray:
@@ -100,7 +106,7 @@ def overview(
     The series endpoints and their CSV keep every frame."""
     services.require_succeeded(db, job_id)
     summary = load_summary(db, job_id) or {}
-    arrays = load_arrays(db, job_id, OVERVIEW_ARRAYS)
+    arrays = load_arrays(db, job_id, OVERVIEW_ARRAYS + OPTIONAL_OVERVIEW_ARRAYS)
     built = build_scene(_run_spec(db, job_id).scene)
     frames = int(arrays["errors_mm"].shape[0])
     starts = frame_bins(frames, max_frames)
@@ -118,8 +124,20 @@ def overview(
             "visible": arrays["visible"][starts],
             "errors_mm": bin_max(arrays["errors_mm"], starts),
             "cameras_not_seeing": bin_max(arrays["cameras_not_seeing"], starts),
+            **{name: _binned_optional(arrays.get(name), name, starts)
+               for name in OPTIONAL_OVERVIEW_ARRAYS},
         }
     )
+
+
+def _binned_optional(array: np.ndarray | None, name: str, starts: np.ndarray) -> Any:
+    """Errors and bounds: the bin's maximum; ``observable``: false when any frame of the bin
+    is not (so a short unobservable stretch stays visible); None when the result lacks it."""
+    if array is None:
+        return None
+    if name == "observable":
+        return ~bin_max(~array.astype(bool), starts)
+    return bin_max(array.astype(np.float64), starts)
 
 
 @router.get("/jobs/{job_id}/cloud", dependencies=[Read], responses=problems(401, 404, 409, 422))

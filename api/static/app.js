@@ -15,6 +15,9 @@ const STUDIES = {
     "corridor-5-cams", "corridor-6-cams", "corridor-7-cams"] },
 };
 
+const DEFAULT_PRESET = "seed-cube";  // the thesis' scene
+const PARTICLE_METHODS = new Set(["bootstrap", "sis", "regularized", "rigid"]);
+
 let timers = [];
 const view = document.getElementById("view");
 const colour = (m) => COLOURS[m % COLOURS.length];
@@ -115,6 +118,54 @@ function cell(row, text) { const td = row.insertCell(); td.textContent = text; r
 function fmt(value, digits = 1) {
   return value === null || value === undefined ? "–" : Number(value).toFixed(digits);
 }
+function pct(value) {
+  return value === null || value === undefined ? "–" : `${(100 * value).toFixed(1)} %`;
+}
+
+/* Angles as the engine CLI writes them: a number of radians, or [k][*]pi[/N]. */
+const PI_FRACTION = /^\s*(?:(\d*\.?\d+)\s*\*?\s*)?pi\s*(?:\/\s*(\d*\.?\d+))?\s*$/i;
+
+function parseAngle(text, field) {
+  const match = String(text).match(PI_FRACTION);
+  let value;
+  if (match) {
+    const k = match[1] === undefined ? 1 : Number(match[1]);
+    const n = match[2] === undefined ? 1 : Number(match[2]);
+    value = n > 0 ? (k * Math.PI) / n : NaN;
+  } else if (/^\s*[+-]?(\d+\.?\d*|\.\d+)(e[+-]?\d+)?\s*$/i.test(text)) value = Number(text);
+  if (value === undefined || !Number.isFinite(value) || value <= 0) {
+    throw new Error(`${field}: expected a positive angle in radians, a number or an ` +
+      `expression such as pi/180 or 2pi/540, got "${text}"`);
+  }
+  return value;
+}
+
+/* pi/180 for 0.01745..., else the number; the radians always follow: "pi/180 (0.0175 rad)". */
+function piForm(rad) {
+  const n = Math.PI / rad;
+  for (const k of [1, 2, 3, 4, 5]) {
+    const d = Math.round(k * n);
+    if (d >= 1 && Math.abs(k * n - d) < 1e-9 * d) return `${k === 1 ? "" : k}pi${d === 1 ? "" : `/${d}`}`;
+  }
+  return null;
+}
+function angleText(rad) {
+  if (rad === null || rad === undefined) return "–";
+  const form = piForm(rad);
+  const radians = `${Number(rad.toPrecision(3))} rad`;
+  return form ? `${form} (${radians})` : `${radians} (${Number((rad * 180 / Math.PI).toPrecision(3))}°)`;
+}
+
+/* [3, 4, 5, 9] -> "3–5, 9" (at most `most` runs, then "…") */
+function frameRuns(frames, most = 6) {
+  const runs = [];
+  for (const k of frames) {
+    const last = runs[runs.length - 1];
+    if (last && k === last[1] + 1) last[1] = k; else runs.push([k, k]);
+  }
+  const text = runs.slice(0, most).map(([a, b]) => (a === b ? `${a}` : `${a}–${b}`)).join(", ");
+  return runs.length > most ? `${text}, …` : text;
+}
 
 /* ---------------- jobs list ---------------- */
 function showJobs() {
@@ -169,11 +220,29 @@ async function showSubmit() {
   const presets = await api("/presets");
   const select = jobForm.querySelector("[name=preset]");
   for (const preset of presets.presets) select.add(new Option(preset.name, preset.name));
+  select.value = DEFAULT_PRESET;
+  const noise = jobForm.querySelector("[name=noise_std_rad]");
+  const noiseValue = jobForm.querySelector(".noise-value");
+  const showNoise = () => {
+    try { noiseValue.textContent = `= ${angleText(parseAngle(noise.value, "noise"))}`; }
+    catch (error) { noiseValue.textContent = "not an angle"; }
+  };
+  select.addEventListener("change", () => {
+    const chosen = presets.presets.find((p) => p.name === select.value);
+    if (chosen) noise.value = piForm(chosen.scene.noise_std_rad) || String(chosen.scene.noise_std_rad);
+    showNoise();
+  });
+  noise.addEventListener("input", showNoise);
+  showNoise();
   jobForm.addEventListener("submit", async (event) => {
     event.preventDefault();
     const f = new FormData(jobForm);
+    let noiseRad;
+    try { noiseRad = parseAngle(f.get("noise_std_rad"), "scene.noise_std_rad"); } catch (error) {
+      jobForm.querySelector(".error").textContent = error.message; return;
+    }
     const body = {
-      scene: { preset: f.get("preset"), noise_std_rad: Number(f.get("noise_std_rad")) },
+      scene: { preset: f.get("preset"), noise_std_rad: noiseRad },
       filter: { method: f.get("method"), particles: Number(f.get("particles")),
         resampling: f.get("resampling") },
       seed: Number(f.get("seed")),
@@ -220,10 +289,43 @@ function showJob(id) {
     detail.textContent = job.error ? `— ${job.error}` : `attempt ${job.attempts}`;
     cancel.hidden = TERMINAL.has(job.status);
     if (job.name) root.querySelector(".job-title").textContent = `Job ${id}: ${job.name}`;
+    if (!root.querySelector(".run-table tbody").rows.length) runTable(root, job.spec);
     if (job.status === "succeeded") await drawResult(id, root);
     else if (!TERMINAL.has(job.status)) later(poll, 800);
   }
   poll();
+}
+
+/* What was run, from the job's validated spec. */
+function runTable(root, spec) {
+  const tbody = root.querySelector(".run-table tbody");
+  if (!spec) return;
+  const f = spec.filter, scene = spec.scene;
+  const rows = [["method", f.method]];
+  if (PARTICLE_METHODS.has(f.method)) {
+    rows.push(["particles", f.particles], ["resampling", f.resampling]);
+  }
+  rows.push(["motion model", f.motion_model === "random_walk"
+    ? `random_walk (step ${f.process_noise_m} m)` : `${f.motion_model} (accel ${f.accel_noise_m_s2} m/s²)`]);
+  let smoother = f.smoother || "none";
+  if (smoother === "ffbsi" && f.smoother_trajectories) smoother += ` (${f.smoother_trajectories} trajectories)`;
+  if (smoother === "fixed_lag") smoother += ` (lag ${f.smoother_lag_frames} frames)`;
+  rows.push(["smoother", smoother], ["seed", spec.seed]);
+  const own = scene.cameras.filter((c) => c.noise_std_rad !== null && c.noise_std_rad !== undefined);
+  rows.push(["noise", angleText(scene.noise_std_rad) +
+    (own.length ? ` (${own.length} camera(s) have their own)` : "")]);
+  const markers = scene.recording ? scene.recording.bearings_rad[0].length
+    : scene.body && scene.body.kind === "markers" ? scene.body.offsets_m.length : 8;
+  rows.push(["scene", `${scene.cameras.length} cameras, ${scene.obstacles.length} obstacles, ` +
+    `${scene.recording ? "a recording" : `${markers} markers`}, ${scene.frames} frames`]);
+  if (spec.min_crossing_angle_deg !== undefined) {
+    rows.push(["min crossing angle", `${spec.min_crossing_angle_deg}°`]);
+  }
+  tbody.replaceChildren();
+  for (const [name, value] of rows) {
+    const row = tbody.insertRow(); row.dataset.field = name;
+    cell(row, name); cell(row, String(value));
+  }
 }
 
 async function drawResult(id, root) {
@@ -232,31 +334,67 @@ async function drawResult(id, root) {
   const result = ov.summary;
   root.querySelector(".result").hidden = false;
   summaryTable(root, result);
+  checks(root, result);
   downloads(root, id);
   const sceneView = new SceneView(root, id, ov);
   sceneView.draw();
-  const radius = result.radii_mm ? result.radii_mm[0] : 100;
-  seriesPlot(root.querySelector("#errors-plot"), ov.frames, ov.errors_mm, "error (mm)",
-    { extra: { label: `${radius} mm`, value: radius } });
-  chronogram(root.querySelector("#chronogram-canvas"), ov, result.hypothesis_violations || []);
+  errorPlot(root, ov, result);
+  chronogram(root.querySelector("#chronogram-canvas"), ov, result.hypothesis_violations || [],
+    result.observability_violations || []);
   seriesPlot(root.querySelector("#ess-plot"), ov.frames, ov.ess, "ESS", { log: true });
 }
 
+function smootherRan(result) { return Boolean(result.smoother) && result.smoother !== "none"; }
+
 function summaryTable(root, result) {
-  const tbody = root.querySelector("#summary-table tbody");
+  const smoothed = smootherRan(result);
+  const bound = result.markers.some((m) => m.pcrb_rmse_mm !== undefined && m.pcrb_rmse_mm !== null);
+  const observability = result.markers.some((m) => m.unobservable_frames !== undefined);
+  const columns = [["marker", (m) => `M${m.marker}`], ["ERM (mm)", (m) => fmt(m.mean_error_mm)]];
+  if (smoothed) columns.push(["ERM smoothed (mm)", (m) => fmt(m.smoothed_mean_error_mm)]);
+  columns.push(["std (mm)", (m) => fmt(m.std_error_mm)], ["P(≤100 mm)", (m) => pct(m.p_within_100mm)]);
+  if (smoothed) columns.push(["P smoothed", (m) => pct(m.smoothed_p_within_100mm)]);
+  if (bound) {
+    columns.push(["RMSE (mm)", (m) => fmt(m.rmse_mm)], ["PCRB (mm)", (m) => fmt(m.pcrb_rmse_mm)]);
+  }
+  columns.push(["max occluded", (m) => m.max_occluded_cameras ?? "–"]);
+  if (observability) columns.push(["unobservable frames", (m) => m.unobservable_frames ?? "–"]);
+  const table = root.querySelector("#summary-table");
+  const head = table.tHead.rows[0] || table.tHead.insertRow();
+  head.replaceChildren();
+  for (const [title] of columns) {
+    const th = document.createElement("th"); th.textContent = title; head.append(th);
+  }
+  const tbody = table.tBodies[0];
+  tbody.replaceChildren();
   for (const m of result.markers) {
     const row = tbody.insertRow();
-    cell(row, `M${m.marker}`); cell(row, fmt(m.mean_error_mm)); cell(row, fmt(m.std_error_mm));
-    cell(row, m.p_within_100mm === null || m.p_within_100mm === undefined ? "–"
-      : `${(100 * m.p_within_100mm).toFixed(1)} %`);
-    cell(row, m.max_occluded_cameras ?? "–");
+    for (const [, value] of columns) cell(row, value(m));
   }
-  const v = result.hypothesis_violations || [];
-  root.querySelector(".hypothesis").textContent = result.hypothesis_holds
-    ? "Every marker is seen by at least 2 cameras in every frame."
-    : `The 2-camera hypothesis breaks in ${v.length} frames (${v[0]}–${v[v.length - 1]}).`;
+  table.dataset.smoothed = String(smoothed);
 }
 
+/* Both checks: the thesis' count check, and whether the geometry determines the position. */
+function checks(root, result) {
+  const v = result.hypothesis_violations || [];
+  const count = root.querySelector(".hypothesis");
+  count.classList.toggle("broken", !result.hypothesis_holds);
+  count.textContent = "Thesis' count check (every marker seen by at least 2 cameras): " +
+    (result.hypothesis_holds ? "holds in every frame."
+      : `breaks in ${v.length} frames (${frameRuns(v)}).`);
+  const geometric = root.querySelector(".observability");
+  if (result.observable_holds === undefined) {
+    geometric.textContent = "Geometric observability: not computed for this result.";
+    return;
+  }
+  const u = result.observability_violations || [];
+  const angle = result.min_crossing_angle_deg;
+  geometric.classList.toggle("broken", !result.observable_holds);
+  geometric.textContent = `Geometric observability (two seeing cameras' lines of sight ` +
+    `crossing at ${angle}° or more): ` + (result.observable_holds
+    ? "every marker's position is determined in every frame."
+    : `some marker's position is undetermined in ${u.length} frames (${frameRuns(u)}).`);
+}
 function downloads(root, id) {
   const list = root.querySelector(".downloads");
   const links = [["result (JSON)", `/jobs/${id}/result`]];
@@ -274,6 +412,64 @@ function downloads(root, id) {
   }
 }
 
+function meanOverMarkers(values) {
+  return values.map((row) => {
+    const ok = row.filter((v) => v !== null && v !== undefined && Number.isFinite(v));
+    return ok.length ? ok.reduce((x, y) => x + y, 0) / ok.length : null;
+  });
+}
+
+/* Filtered errors per marker, the radius line, and when the result has them the smoothed
+   errors (toggle) and the PCRB (mean over markers, toggle). */
+function errorPlot(root, ov, result) {
+  const target = root.querySelector("#errors-plot");
+  const radius = result.radii_mm ? result.radii_mm[0] : 100;
+  const markers = ov.errors_mm.length ? ov.errors_mm[0].length : 0;
+  const smoothed = smootherRan(result) && ov.smoothed_errors_mm;
+  const groups = { filtered: [], smoothed: [], pcrb: [] };
+  const extras = [{ label: `${radius} mm`, values: ov.frames.map(() => radius), stroke: "#000",
+    dash: [4, 4], width: 1 }];
+  for (let m = 0; m < markers; m++) groups.filtered.push(1 + m);
+  if (smoothed) {
+    for (let m = 0; m < markers; m++) {
+      groups.smoothed.push(1 + markers + extras.length);
+      extras.push({ label: `M${m + 1} smoothed`, values: ov.smoothed_errors_mm.map((r) => r[m]),
+        stroke: colour(m), dash: [6, 3], width: 1.5, group: "smoothed" });
+    }
+  }
+  const strict = result.pcrb && result.pcrb.strict_bound;
+  if (ov.pcrb_rmse_mm) {
+    groups.pcrb.push(1 + markers + extras.length);
+    extras.push({ label: strict ? "PCRB (mean over markers)" : "PCRB reference (mean over markers)",
+      values: meanOverMarkers(ov.pcrb_rmse_mm), stroke: "#444", dash: [10, 3, 2, 3], width: 2.5,
+      group: "pcrb" });
+    if (smoothed && ov.pcrb_smoothed_rmse_mm) {
+      groups.smoothed.push(1 + markers + extras.length);
+      extras.push({ label: "PCRB smoothing (mean)", values: meanOverMarkers(ov.pcrb_smoothed_rmse_mm),
+        stroke: "#888", dash: [10, 3, 2, 3], width: 2.5, group: "smoothed" });
+    }
+  }
+  const toggles = { smoothed: root.querySelector("#show-smoothed"), pcrb: root.querySelector("#show-pcrb") };
+  const plot = seriesPlot(target, ov.frames, ov.errors_mm, "error (mm)", {
+    extras: extras.map((e) => ({ ...e, show: !e.group || toggles[e.group].checked })),
+  });
+  const note = root.querySelector(".pcrb-note");
+  note.textContent = result.pcrb && result.pcrb.note ? `PCRB: ${result.pcrb.note}.` : "";
+  for (const [name, box] of Object.entries(toggles)) {
+    box.closest("label").hidden = groups[name].length === 0;
+    box.onchange = () => {
+      for (const i of groups[name]) plot.setSeries(i, { show: box.checked });
+      mark();
+    };
+  }
+  function mark() {
+    target.dataset.series = String(plot.series.slice(1).filter((s) => s.show).length);
+    target.dataset.smoothed = groups.smoothed.length ? String(toggles.smoothed.checked) : "none";
+    target.dataset.pcrb = groups.pcrb.length ? String(toggles.pcrb.checked) : "none";
+  }
+  mark();
+}
+
 /* values: frame-major [bin][marker]; frames: the bins' first frames */
 function seriesPlot(target, frames, values, label, options = {}) {
   const markers = values.length ? values[0].length : 0;
@@ -286,9 +482,10 @@ function seriesPlot(target, frames, values, label, options = {}) {
     }));
     lines.push({ label: `M${m + 1}`, stroke: colour(m), width: 1 });
   }
-  if (options.extra) {
-    data.push(frames.map(() => options.extra.value));
-    lines.push({ label: options.extra.label, stroke: "#000", dash: [4, 4], width: 1 });
+  for (const extra of options.extras || []) {
+    data.push(extra.values);
+    lines.push({ label: extra.label, stroke: extra.stroke, dash: extra.dash, width: extra.width,
+      show: extra.show !== false });
   }
   const width = Math.max(400, target.clientWidth || 900);
   target.replaceChildren();
@@ -297,28 +494,37 @@ function seriesPlot(target, frames, values, label, options = {}) {
     scales: { x: { time: false }, y: options.log ? { distr: 3 } : {} },
     axes: [{ label: "frame" }, { label }],
   }, data, target);
-  target.dataset.series = String(lines.length - 1);
+  target.dataset.series = String(lines.slice(1).filter((l) => l.show !== false).length);
   target.dataset.points = String(frames.length);
   return plot;
 }
 
-function chronogram(canvas, ov, broken) {
+/* Cameras not seeing each marker (shade), the frames breaking the thesis' count check (red
+   ticks, top row), the frames where some marker is not observable (purple ticks, second row)
+   and, per cell, a purple stripe where that marker's position is not determined. */
+function chronogram(canvas, ov, broken, unobservableFrames) {
   const ctx = canvas.getContext("2d");
   const bins = ov.frames.length, frames = ov.frame_count;
   const markers = ov.cameras_not_seeing.length ? ov.cameras_not_seeing[0].length : 0;
   const cameras = ov.cameras_m.length;
-  const left = 40, top = 14, width = canvas.width - left - 10;
+  const left = 40, top = 26, width = canvas.width - left - 10;
   const rowHeight = Math.max(2, Math.floor((canvas.height - top - 24) / Math.max(1, markers)));
   ctx.clearRect(0, 0, canvas.width, canvas.height);
-  let cells = 0;
+  let cells = 0, unobservable = 0;
   for (let b = 0; b < bins; b++) {
     const x0 = left + (ov.frames[b] * width) / frames;
     const x1 = left + ((b + 1 < bins ? ov.frames[b + 1] : frames) * width) / frames;
     for (let m = 0; m < markers; m++) {
       const shade = Math.round(255 * (1 - ov.cameras_not_seeing[b][m] / cameras));
+      const y = top + m * rowHeight, h = rowHeight - (rowHeight > 4 ? 1 : 0);
       ctx.fillStyle = `rgb(${shade}, ${Math.round(shade * 0.85)}, ${Math.round(shade * 0.6)})`;
-      ctx.fillRect(x0, top + m * rowHeight, Math.max(1, x1 - x0), rowHeight - (rowHeight > 4 ? 1 : 0));
+      ctx.fillRect(x0, y, Math.max(1, x1 - x0), h);
       cells++;
+      if (ov.observable && ov.observable[b][m] === false) {
+        ctx.fillStyle = "#7b1fa2";
+        ctx.fillRect(x0, y + h * 0.55, Math.max(1, x1 - x0), Math.max(1, h * 0.45));
+        unobservable++;
+      }
     }
   }
   ctx.fillStyle = "#333"; ctx.font = "11px sans-serif";
@@ -326,13 +532,20 @@ function chronogram(canvas, ov, broken) {
   for (let m = 0; m < markers; m += labelEvery) {
     ctx.fillText(`M${m + 1}`, 4, top + m * rowHeight + Math.min(rowHeight, 12) * 0.8);
   }
+  ctx.font = "9px sans-serif";
+  ctx.fillText("count", 4, 9); ctx.fillText("geom.", 4, 20);
+  const tick = Math.max(1, width / frames);
   ctx.fillStyle = "#c62828";
-  for (const k of broken) ctx.fillRect(left + (k * width) / frames, 2, Math.max(1, width / frames), 8);
-  ctx.fillStyle = "#333";
+  for (const k of broken) ctx.fillRect(left + (k * width) / frames, 2, tick, 8);
+  ctx.fillStyle = "#7b1fa2";
+  for (const k of unobservableFrames) ctx.fillRect(left + (k * width) / frames, 13, tick, 8);
+  ctx.fillStyle = "#333"; ctx.font = "11px sans-serif";
   ctx.fillText("frame 0", left, top + markers * rowHeight + 14);
   ctx.fillText(`${frames - 1}`, left + width - 30, top + markers * rowHeight + 14);
   canvas.dataset.cells = String(cells);
   canvas.dataset.broken = String(broken.length);
+  canvas.dataset.unobservableFrames = String(unobservableFrames.length);
+  canvas.dataset.unobservableCells = String(unobservable);
 }
 
 class SceneView {

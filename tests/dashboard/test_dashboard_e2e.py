@@ -61,7 +61,7 @@ def test_submit_watch_inspect_and_download(service: str, page: object, tmp_path:
 
     # The plots rendered with data: 8 markers (+ the 100 mm line) over 201 frames.
     errors_plot = pg.locator("#errors-plot")  # type: ignore[attr-defined]
-    assert errors_plot.get_attribute("data-series") == "9"
+    assert errors_plot.get_attribute("data-series") == "10"  # + the 100 mm line and the PCRB
     assert errors_plot.get_attribute("data-points") == "201"
     assert errors_plot.locator("canvas").count() == 1
     assert pg.locator("#ess-plot").get_attribute("data-series") == "8"  # type: ignore[attr-defined]
