@@ -5,7 +5,7 @@ from __future__ import annotations
 import httpx
 import numpy as np
 
-from api.routers.dashboard import bin_max, frame_bins
+from api.routers.dashboard import _binned_optional, bin_max, frame_bins
 from tests.service.fixtures import Backend, Processes, wait_for
 
 
@@ -26,6 +26,16 @@ def test_bin_max_keeps_spikes_and_nan():
     assert np.isnan(pooled[:, 1]).all()
     counts = np.array([[0], [3], [1], [0]])
     assert bin_max(counts, np.array([0, 2])).ravel().tolist() == [3, 1]
+
+
+def test_optional_arrays_keep_unobservable_frames_and_missing_ones_are_null():
+    observable = np.ones((10, 2), dtype=bool)
+    observable[7, 1] = False
+    binned = _binned_optional(observable, "observable", np.array([0, 5]))
+    assert binned.tolist() == [[True, True], [True, False]]
+    bound = np.arange(20, dtype=np.float32).reshape(10, 2)
+    assert _binned_optional(bound, "pcrb_rmse_mm", np.array([0, 5]))[:, 0].tolist() == [8.0, 18.0]
+    assert _binned_optional(None, "smoothed_errors_mm", np.array([0])) is None
 
 
 def test_overview_endpoint_is_bounded(sqlite_backend: Backend, procs: Processes) -> None:
@@ -52,6 +62,9 @@ def test_overview_endpoint_is_bounded(sqlite_backend: Backend, procs: Processes)
     pooled = np.array(ov["errors_mm"])
     np.testing.assert_allclose(pooled[:, 0], errors.reshape(100, 6, 8).max(axis=1)[:, 0], rtol=1e-6)
     assert ov["summary"]["markers"][0]["marker"] == 1 and len(ov["cameras_m"]) == 5
+    assert np.array(ov["pcrb_rmse_mm"], dtype=float).shape == (100, 8)
+    assert np.array(ov["observable"]).shape == (100, 8) and np.array(ov["observable"]).all()
+    assert ov["smoothed_errors_mm"] is None  # no smoother ran
     missing = httpx.get(f"{url}/jobs/999/overview", timeout=30)
     assert missing.status_code == 404
     assert missing.headers["content-type"].startswith("application/problem+json")

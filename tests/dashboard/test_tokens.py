@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -70,5 +71,5 @@ def test_token_field_unlocks_the_jobs_list_and_submission(
     with page.expect_download() as download_info:
         page.get_by_text("errors (CSV)").click()
     assert download_info.value.suggested_filename == f"job-{new_id}-errors.csv"
-    assert "frame" in open(download_info.value.path()).readline()
+    assert Path(download_info.value.path()).read_text().startswith("frame,marker,error_mm")
     page.screenshot(path=str(ARTIFACTS / "token-job.png"), full_page=True)
