@@ -108,7 +108,10 @@ def service(tmp_path: Path) -> Iterator[Service]:
 
     try:
         wait_for(up, 90, 0.1)
-        yield Service(url, port, log_path.read_text().splitlines()[0])
+        banner = [line for line in log_path.read_text().splitlines()
+                  if line.startswith("mocap-pf API on")]
+        assert banner, log_path.read_text()
+        yield Service(url, port, banner[0])
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(process.pid, signal.SIGINT)  # Ctrl-C: the API stops, the worker drains
