@@ -20,6 +20,7 @@ from typing import Any
 from pydantic import ValidationError
 from tqdm import tqdm
 
+from engine.consistency import inconsistency_message
 from engine.errors import SpecError
 from engine.filters import FILTERS
 from engine.presets import PRESETS
@@ -157,6 +158,9 @@ def _print_run(summary: dict[str, Any]) -> None:
             f"degenerate updates (likelihood underflow) in {len(summary['degenerate_frames'])} "
             "frames"
         )
+    inconsistent = inconsistency_message(summary)
+    if inconsistent is not None:
+        print(inconsistent)
     smoother_s = summary.get("smoother_runtime_s")
     print(
         f"simulation {summary['simulation_runtime_s']:.3f} s, "

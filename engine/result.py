@@ -24,6 +24,8 @@ ARRAY_AXES: dict[str, str] = {
     "ess": "(T, M) effective sample size",
     "resampled": "(T, M) the marker's filter resampled",
     "degenerate": "(T, M) degenerate update (likelihood underflow or singular innovation)",
+    "inconsistent": "(T,) the filter failed its consistency test (engine.consistency: the NIS "
+    "of the frame's bearings against the prediction, chi-square tail < alpha)",
     "pcrb_rmse_mm": "(T, M) posterior Cramer-Rao bound on the RMS position error (filtering), "
     "under the filter's per-marker motion model; a strict bound only when the truth follows "
     "that model (summary.pcrb.strict_bound), otherwise a reference curve; NaN without truth",

@@ -45,8 +45,10 @@ def _layout(rng: np.random.Generator, markers: int) -> FloatArray:
     radius_m = rng.uniform(0.15, 0.6)
     points: list[FloatArray] = []
     while len(points) < markers:
-        p = radius_m * math.sqrt(rng.uniform()) * np.array(
-            [math.cos(a := rng.uniform(0, 2 * math.pi)), math.sin(a)]
+        p = (
+            radius_m
+            * math.sqrt(rng.uniform())
+            * np.array([math.cos(a := rng.uniform(0, 2 * math.pi)), math.sin(a)])
         )
         if all(np.hypot(*(p - q)) > radius_m / (1 + markers / 4) for q in points):
             points.append(p)
@@ -72,9 +74,7 @@ def _figure_eight(
     return centre, theta, float(np.max(accel)), abs(rate)
 
 
-def _spin(
-    rng: np.random.Generator, t_s: FloatArray
-) -> tuple[FloatArray, FloatArray, float, float]:
+def _spin(rng: np.random.Generator, t_s: FloatArray) -> tuple[FloatArray, FloatArray, float, float]:
     """A slow drift (constant velocity up to 3 m/s) while spinning at 5 to 15 rad/s."""
     start = rng.uniform(-1.5, 1.5, 2)
     velocity = rng.uniform(-3.0, 3.0, 2)

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from engine.consistency import ConsistencyTrace, posterior_predictive_consistency
 from engine.errors import SpecError
 from engine.filters import FILTERS, FilterHooks, TrackingProblem
 from engine.filters.grid import reject_grid_on_mocap
@@ -252,6 +253,29 @@ def warm_up() -> None:
     run(RunSpec.model_validate(WARM_UP_SPEC))
 
 
+def consistency_of(
+    spec: RunSpec, scene: Scene, capture: Capture, output: Any
+) -> ConsistencyTrace:
+    """The filter's own consistency test (the rigid filter's, from its predicted cloud), else
+    the posterior-predictive one (``engine.consistency``)."""
+    own = getattr(output, "consistency", None)
+    if isinstance(own, ConsistencyTrace):
+        return own
+    filt = spec.filter
+    model = MOTION_MODELS[filt.motion_model](filt, scene.frame_period_s)
+    return posterior_predictive_consistency(
+        output.estimates_m,
+        output.covariances_m2,
+        capture.bearings_rad,
+        scene.cameras_m,
+        scene.noise_std_rad,
+        prior_mean(scene, capture, filt),
+        filt.prior_std_m,
+        np.asarray(model.process_covariance(), dtype=float)[:2, :2],
+        filt.motion_model == "constant_velocity",
+    )
+
+
 def assemble_result(
     spec: RunSpec,
     scene: Scene,
@@ -338,6 +362,8 @@ def assemble_result(
         "smoother_info": None if smoothed is None else smoothed.info,
         "smoother_runtime_s": smoother_runtime_s,
     }
+    consistency = consistency_of(spec, scene, capture, output)
+    summary |= consistency.summary()
     arrays: dict[str, np.ndarray] = {
         "truth_m": truth,
         "estimates_m": output.estimates_m,
@@ -351,6 +377,7 @@ def assemble_result(
         "ess": output.ess,
         "resampled": output.resampled,
         "degenerate": output.degenerate,
+        "inconsistent": consistency.inconsistent,
     }
     if smoothed is not None and smoothed_errors is not None:
         arrays["smoothed_estimates_m"] = smoothed.estimates_m

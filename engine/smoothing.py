@@ -60,7 +60,7 @@ from engine.filters.particle import (
     run_clouds,
     weighted_moments,
 )
-from engine.filters.rigid import POSE_DIM, PoseCloud, rigid_clouds
+from engine.filters.rigid import POSE_DIM, PoseCloud, rigid_clouds, rigid_output
 from engine.geometry import BoolArray, FloatArray
 from engine.motion_models import MOTION_MODELS
 from engine.resampling import exponential_spacings, inverse_cdf
@@ -150,7 +150,10 @@ def forward_with_history(
     for cloud in clouds:
         assert isinstance(cloud, MarkerClouds | PoseCloud)
         recorded.append((cloud, cloud.record_history(frames)))
-    return run_clouds(clouds, problem, hooks), recorded
+    output = run_clouds(clouds, problem, hooks)
+    if spec.method == "rigid":
+        output = rigid_output(output, clouds)
+    return output, recorded
 
 
 def continuous_white_acceleration(variances: FloatArray, dt: float) -> FloatArray:
@@ -167,7 +170,10 @@ def backward_kernel(cloud: Cloud, spec: FilterSpec, dt: float) -> tuple[FloatArr
         F = np.eye(d)
         F[0:3, 3:6] = dt * np.eye(3)
         Q = np.zeros((d, d))
-        sa, sw = spec.accel_noise_m_s2**2, spec.angular_accel_noise_rad_s2**2
+        # Self-tuning noise: the levels the filter's posterior used, averaged over the run.
+        scale = np.sqrt(np.mean(cloud.noise_scales**2, axis=0))
+        sa = (spec.accel_noise_m_s2 * scale[0]) ** 2
+        sw = (spec.angular_accel_noise_rad_s2 * scale[1]) ** 2
         Q[:6, :6] = continuous_white_acceleration(np.array([sa, sa, sw]), dt)
         if d > POSE_DIM:
             Q[POSE_DIM:, POSE_DIM:] = spec.layout_jitter_m**2 * np.eye(d - POSE_DIM)

@@ -18,12 +18,23 @@ per-marker filter (``MarkerClouds``) in the same frame loop.
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
+from engine.consistency import (
+    CONSISTENCY_ALPHA,
+    LOST_AFTER_FRAMES,
+    ConsistencyTrace,
+    bearing_nis,
+    nis_tail_probability,
+)
 from engine.errors import SpecError
 from engine.filters.adaptive_noise import AdaptiveNoise, prior_spread_multipliers
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
+from engine.filters.layout import fit_pose
 from engine.filters.likelihood import bearing_log_likelihood
 from engine.filters.particle import (
     LOG_UNDERFLOW,
@@ -80,7 +91,13 @@ class PoseCloud:
         if spec.rigid_noise == "adaptive":  # draws after the fixed path's, which stays identical
             self.noise = AdaptiveNoise(self.n, 2, rng)
             self.poses[:, 5] *= prior_spread_multipliers(self.n, rng)
-        self.noise_scales = np.ones((problem.shape[0], 2))  # posterior RMS multipliers per frame
+        frames = problem.shape[0]
+        self.noise_scales = np.ones((frames, 2))  # posterior RMS multipliers per frame
+        self.radius_m = radius_m
+        self.nis, self.dof = np.zeros(frames), np.zeros(frames)
+        self.lost_frames = 0  # consecutive inconsistent frames
+        self.reinitialise_when_lost = self.noise is not None
+        self.reinitialised_frames: list[int] = []
         self.log_weights = np.full(self.n, -np.log(self.n))
         self.history: CloudHistory | None = None  # set by a smoother before the first step
 
@@ -109,8 +126,8 @@ class PoseCloud:
 
     def positions_of_states(self, states: FloatArray) -> FloatArray:
         """Marker positions ``(S, M_r, 2)`` of recorded states ``(S, D)``."""
-        jitter = None if self.jitter is None else states[:, POSE_DIM:].reshape(
-            states.shape[0], -1, 2
+        jitter = (
+            None if self.jitter is None else states[:, POSE_DIM:].reshape(states.shape[0], -1, 2)
         )
         return self.positions_of(states[:, :POSE_DIM], jitter)
 
@@ -129,11 +146,75 @@ class PoseCloud:
         if self.jitter is not None:
             self.jitter += spec.layout_jitter_m * self.rng.standard_normal(self.jitter.shape)
 
+    def consistency_check(self, frame: int, positions: FloatArray) -> bool:
+        """Record the frame's NIS of the predicted cloud (``engine.consistency``); True when
+        the filter is lost (LOST_AFTER_FRAMES inconsistent frames in a row)."""
+        weights = np.exp(self.log_weights)
+        mean, cov = weighted_moments(
+            positions, np.broadcast_to(weights[:, None], (self.n, self.markers.size))
+        )
+        nis, dof = bearing_nis(
+            mean,
+            cov,
+            self.problem.bearings_rad[frame, self.markers],
+            self.problem.cameras_m,
+            self.problem.noise_std_rad,
+        )
+        self.nis[frame], self.dof[frame] = nis, dof
+        inconsistent = bool(nis_tail_probability(np.array(nis), np.array(dof)) < CONSISTENCY_ALPHA)
+        self.lost_frames = self.lost_frames + 1 if inconsistent else 0
+        return self.lost_frames >= LOST_AFTER_FRAMES
+
+    def reinitialise(self, frame: int) -> bool:
+        """Redraw the pose cloud around the pose fitted to this frame's triangulated markers
+        (``fit_pose``), velocities around the cloud's mean with the prior spreads, the noise
+        levels afresh; False (nothing done) unless re-initialisation is on and >= 2 markers
+        are triangulated."""
+        from engine.run import triangulate  # engine.run imports the filters
+
+        if not self.reinitialise_when_lost:
+            return False
+        points = triangulate(
+            self.problem.bearings_rad[frame : frame + 1, self.markers], self.problem.cameras_m
+        )[0]
+        seen = ~np.isnan(points[:, 0])
+        if seen.sum() < 2:
+            return False
+        centre, theta, residual_m = fit_pose(self.offsets_m[seen], points[seen])
+        spec, rng = self.spec, self.rng
+        weights = np.exp(self.log_weights)
+        velocity = weights @ self.poses[:, 3:6]
+        std_m = max(spec.prior_std_m, residual_m)
+        std = np.array(
+            [
+                std_m,
+                std_m,
+                std_m / self.radius_m,
+                spec.prior_velocity_std_m_s,
+                spec.prior_velocity_std_m_s,
+                spec.prior_angular_velocity_std_rad_s,
+            ]
+        )
+        draws = rng.standard_normal((self.n, POSE_DIM))
+        draws[:, 5] *= prior_spread_multipliers(self.n, rng)
+        self.poses = np.concatenate([centre, [theta], velocity]) + std * draws
+        self.noise = AdaptiveNoise(self.n, 2, rng)
+        self.log_weights = np.full(self.n, -math.log(self.n))
+        self.lost_frames = 0
+        self.reinitialised_frames.append(frame)
+        return True
+
+    def consistency(self) -> ConsistencyTrace:
+        """The run's per-frame consistency test."""
+        return ConsistencyTrace.from_nis(self.nis, self.dof, self.reinitialised_frames)
+
     def step(self, frame: int, out: OutputBuffers) -> tuple[FloatArray, FloatArray]:
         cols = self.markers
         if frame > 0:
             self.propagate()
         positions = self.marker_positions()
+        if self.consistency_check(frame, positions) and self.reinitialise(frame):
+            positions = self.marker_positions()
         log_lik = bearing_log_likelihood(
             positions,
             self.problem.bearings_rad[frame, cols],
@@ -198,7 +279,22 @@ def rigid(
 ) -> FilterOutput:
     """Rigid-body particle filter (pose under constant velocity) + per-marker filters for the
     markers outside the body. The pose cloud resamples when ESS < ess_threshold * N."""
-    return run_clouds(rigid_clouds(problem, spec, rng), problem, hooks)
+    clouds = rigid_clouds(problem, spec, rng)
+    return rigid_output(run_clouds(clouds, problem, hooks), clouds)
+
+
+@dataclass(frozen=True)
+class RigidOutput(FilterOutput):
+    """The filter's output and the pose cloud's consistency test (``engine.consistency``)."""
+
+    consistency: ConsistencyTrace | None = None
+
+
+def rigid_output(output: FilterOutput, clouds: list[Cloud]) -> RigidOutput:
+    """``output`` with the consistency trace of the pose cloud ``clouds[0]``."""
+    pose = clouds[0]
+    assert isinstance(pose, PoseCloud)
+    return RigidOutput(**vars(output), consistency=pose.consistency())
 
 
 def rigid_clouds(
