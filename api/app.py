@@ -13,7 +13,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api import docs, problems
 from api.problems import PROBLEM_MEDIA_TYPE, Problem
-from api.routers import batches, dashboard, jobs, meta
+from api.routers import batches, dashboard, jobs, meta, studies
 from store.db import Database
 from store.migrate import upgrade
 from store.settings import Settings, get_settings
@@ -104,6 +104,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(jobs.router)
     app.include_router(batches.router)
     app.include_router(meta.router)
+    app.include_router(studies.router)
     dashboard.install(app)
     docs.install(app)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)

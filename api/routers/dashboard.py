@@ -25,7 +25,9 @@ from api.responses import problems
 from api.routers.jobs import JobId
 from engine.scene import build_scene
 from engine.spec import RunSpec
+from engine.thesis_reference import reference_values
 from figures import FORMATS, RUN_FIGURES, render, study_figure
+from figures.study_figure import Reference
 from store.models import MAX_ID
 from store.results import load_arrays, load_summary
 
@@ -256,6 +258,9 @@ async def batch_figure(
                 for m in range(count)
             }
         title = f"Batch {batch_id}: {label} against {parameter}"
-        return render(study_figure(parameter, values, lines, label, title), fmt)
+        thesis = reference_values(parameter, field, values)
+        reference = None if thesis is None else Reference(
+            f"thesis table {thesis[0].table} ({thesis[0].conditions})", thesis[1])
+        return render(study_figure(parameter, values, lines, label, title, reference), fmt)
 
     return _figure_response(await run_in_threadpool(draw), fmt, f"batch-{batch_id}-study")

@@ -7,8 +7,10 @@ import pytest
 from matplotlib.image import imread
 
 from engine import RunSpec, run
+from engine.thesis_reference import reference_values
 from figures import FORMATS, RUN_FIGURES, render, study_figure
 from figures.render import DPI
+from figures.study_figure import Reference
 
 
 @pytest.fixture(scope="module")
@@ -59,15 +61,37 @@ def test_chronogram_marks_broken_frames(stored):
     assert len(marks) == len(stored[2]["hypothesis_violations"]) > 0
 
 
-def test_study_figure_log_axis_and_labels():
+def test_study_figure_log_axis_mean_band_and_thesis_reference():
+    counts = [100, 1000, 10000]
     lines = {
-        f"M{m}": ([100 / n**0.5 for n in (100, 1000, 10000)], [1.0, 1.0, None]) for m in (1, 2, 3)
+        f"M{m}": ([m * 100 / n**0.5 for n in counts], [1.0, 1.0, None]) for m in (1, 2, 3)
     }
-    figure = study_figure("filter.particles", [100, 1000, 10000], lines, "ERM (mm)")
+    thesis = reference_values("filter.particles", "mean_error_mm", counts)
+    assert thesis is not None
+    reference = Reference(f"thesis table {thesis[0].table}", thesis[1])
+    figure = study_figure("filter.particles", counts, lines, "ERM (mm)", reference=reference)
     ax = figure.axes[0]
     assert ax.get_xscale() == "log" and ax.get_xlabel() == "filter.particles"
-    assert ax.get_ylabel() == "ERM (mm)" and len(ax.get_legend().get_texts()) == 3
-    assert render(figure, "png")[:4] == b"\x89PNG"
+    assert ax.get_ylabel() == "ERM (mm)"
+    legend = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert legend == ["spread over 3 markers (min-max)", "mean over markers", "thesis table 3"]
+    mean = next(line for line in ax.lines if line.get_label() == "mean over markers")
+    np.testing.assert_allclose(mean.get_ydata(), [20.0, 2 * 100 / 1000**0.5, 2.0])
+    band = ax.collections[0].get_paths()[0].vertices[:, 1]
+    assert band.min() == pytest.approx(1.0) and band.max() == pytest.approx(30.0)
+    squares = next(c for c in ax.containers if c.get_label() == "thesis table 3").lines[0]
+    np.testing.assert_allclose(squares.get_xdata(), counts)
+    np.testing.assert_allclose(
+        squares.get_ydata(), [np.mean(v) for v in thesis[1]], rtol=1e-12
+    )
+    svg = render(figure, "svg").decode()
+    assert "thesis table 3" in svg and render(figure, "png")[:4] == b"\x89PNG"
+
+
+def test_study_figure_linear_axis_for_a_narrow_span():
+    figure = study_figure("scene.noise_std_rad", [0.0035, 0.0058, 0.0175, 0.035],
+                          {"M1": ([1.0, 2.0, 3.0, 4.0], [0.1] * 4)}, "ERM (mm)")
+    assert figure.axes[0].get_xscale() == "linear"
 
 
 def test_study_figure_categorical_parameter():
