@@ -2,14 +2,35 @@
 
 from __future__ import annotations
 
+import unicodedata
 from datetime import UTC, datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstraints
+from pydantic_core import PydanticCustomError
 
-from engine.spec import MAX_SEED
+from engine.limits import WORK_UNITS_FORMULA
+from engine.spec import MAX_SEED, Integer
 
 JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+MAX_LABEL_CHARS = 200
+
+
+def no_control_characters(value: str) -> str:
+    """Free text (names, keys) is one line of printable text: a control character (NUL,
+    newline, U+0000-U+001F, U+007F-U+009F) is an error, the same on every database."""
+    for index, char in enumerate(value):
+        if unicodedata.category(char) == "Cc":
+            raise PydanticCustomError(
+                "control_characters",
+                "control characters are not allowed (U+{code} at position {index})",
+                {"code": f"{ord(char):04X}", "index": index},
+            )
+    return value
+
+
+Label = Annotated[
+    str, StringConstraints(max_length=MAX_LABEL_CHARS), AfterValidator(no_control_characters)]
 
 
 class JobBody(BaseModel):
@@ -24,7 +45,7 @@ class JobBody(BaseModel):
         }]},
     )
 
-    name: str | None = Field(None, max_length=200, description="A label for people.")
+    name: Label | None = Field(None, description="A label for people (no control characters).")
     scene: dict[str, Any] = Field(description=(
         "A full scene (engine SceneSpec: cameras, obstacles, body, motion, frames, "
         "noise_std_rad, ... or a recording), or {\"preset\": NAME, ...overrides} with a name "
@@ -32,11 +53,11 @@ class JobBody(BaseModel):
     filter: dict[str, Any] = Field(default_factory=dict, description=(
         "engine FilterSpec: method, particles, resampling, ess_threshold, motion_model, "
         "process_noise_m, prior_std_m, prior_offset_m, prior_mean_m."))
-    seed: int = Field(0, ge=0, le=MAX_SEED, description="Seed of every random draw of the run.")
+    seed: Integer = Field(0, ge=0, le=MAX_SEED, description="Seed of every random draw of the run.")
     radii_mm: list[float] | None = Field(
         None, description="Radii of the P(error <= r) metrics; default [100].")
-    cloud_every_frames: int | None = Field(None, description="Particle-cloud sample period.")
-    cloud_particles: int | None = Field(None, description="Particles per cloud sample.")
+    cloud_every_frames: Integer | None = Field(None, description="Particle-cloud sample period.")
+    cloud_particles: Integer | None = Field(None, description="Particles per cloud sample.")
 
     def run_spec_input(self) -> dict[str, Any]:
         """The part ``engine.RunSpec`` validates."""
@@ -56,12 +77,12 @@ class BatchBody(BaseModel):
         }]},
     )
 
-    name: str | None = Field(None, max_length=200)
+    name: Label | None = Field(None, description="A label for people (no control characters).")
     base: JobBody
     sweep: dict[str, list[Any]] = Field(default_factory=dict, description=(
         "Dotted paths into the job body (e.g. 'filter.particles', 'scene.noise_std_rad') and "
         "the values to try."))
-    repeats: int = Field(1, ge=1, le=1000, description="Runs per point, seeds base.seed + r.")
+    repeats: Integer = Field(1, ge=1, le=1000, description="Runs per point, seeds base.seed + r.")
 
 
 def iso(epoch_s: float | None) -> datetime | None:
@@ -91,7 +112,7 @@ class JobSummary(BaseModel):
     batch_id: int | None
     sweep_point: int | None
     repeat: int | None
-    work_units: int = Field(description="particles x markers x frames.")
+    work_units: int = Field(description=WORK_UNITS_FORMULA)
     created_at: datetime
     started_at: datetime | None
     finished_at: datetime | None
@@ -194,11 +215,25 @@ class PresetList(BaseModel):
     presets: list[Preset]
 
 
-class Health(BaseModel):
-    """Service health."""
+class WriteErrorOut(BaseModel):
+    """A database write that failed: ``api`` (the health probe's own write) or a worker id."""
 
-    status: Literal["ok", "unavailable"]
+    source: str
+    message: str
+    at: datetime
+
+
+class Health(BaseModel):
+    """Service health: ``degraded`` (still 200) while the database can be read but refuses
+    writes; ``unavailable`` (503) when it cannot be read."""
+
+    status: Literal["ok", "degraded", "unavailable"]
     database: bool
+    writable: bool | None = Field(
+        None, description="The database took this request's probe write (null: unreachable).")
+    write_errors: list[WriteErrorOut] = Field(
+        default_factory=list,
+        description="The probe's failure, then live workers' latest failed writes.")
     queue_depth: int | None = Field(description="Queued jobs.")
     running: int | None
     workers_seen_last_minute: int | None

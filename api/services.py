@@ -12,7 +12,8 @@ from pydantic import ValidationError
 from api.problems import FieldError, ProblemError, field_errors
 from api.schemas import BatchBody, JobBody, JobOut, JobSummary, iso
 from engine import RunSpec, SpecError
-from engine.run import check_budget, check_runnable, work_units
+from engine.run import check_budget, check_runnable
+from engine.spec import MAX_SEED
 from store import batches, queue
 from store.db import Database
 from store.models import BATCHES, JOBS, TERMINAL_STATUSES
@@ -48,17 +49,17 @@ def validate_job(
                                rule=rule, message=error.message)],
         )
 
-    try:
-        check_budget(spec, settings.max_work_units)
+    try:  # once per submission; the units it counts are the job's work_units
+        units = check_budget(spec, settings.max_work_units)
     except SpecError as error:
         raise spec_problem(error, 413, "/problems/over-work-budget", "Over the work budget",
                            "work_budget") from None
     try:  # what validates field by field but cannot run fails here, not in a worker
-        check_runnable(spec, settings.max_work_units)
+        check_runnable(spec)
     except SpecError as error:
         raise spec_problem(error, 422, "/problems/invalid-request", "Invalid request",
                            "runnable") from None
-    return spec.model_dump(mode="json"), work_units(spec)
+    return spec.model_dump(mode="json"), units
 
 
 def submit_job(
@@ -156,18 +157,55 @@ def list_jobs(
     return items, next_cursor
 
 
-def create_batch(db: Database, settings: Settings, body: BatchBody) -> tuple[int, int]:
-    """Validate every job of the sweep, then insert the batch and its jobs in one
-    transaction: ``(batch id, job count)``."""
+def _invalid(errors: list[FieldError]) -> ProblemError:
+    return ProblemError(422, "; ".join(f"{e.field}: {e.message}" for e in errors[:5]),
+                        type_="/problems/invalid-request", title="Invalid request", errors=errors)
+
+
+def _sweep_key_field(key: str) -> tuple[str, str]:
+    """``(field, pointer)`` naming a sweep key itself: ``sweep["KEY"]``."""
+    return (f"sweep[{orjson.dumps(key).decode()}]",
+            "#/sweep/" + key.replace("~", "~0").replace("/", "~1"))
+
+
+def _check_sweep(body: BatchBody) -> int:
+    """Every sweep key is a path into the job body and has values; the number of points."""
+    errors = []
     points = 1
     for key, values in body.sweep.items():
-        if not values:
-            raise ProblemError(422, f"sweep.{key}: needs at least one value",
-                               type_="/problems/invalid-request", title="Invalid request",
-                               errors=[FieldError(field=f"sweep.{key}", pointer=f"#/sweep/{key}",
-                                                  rule="too_short", message="needs a value")])
+        problem = batches.sweep_key_problem(key, list(body.sweep))
+        if problem is not None:
+            field, pointer = _sweep_key_field(key)
+            errors.append(FieldError(field=field, pointer=pointer, rule=problem[0],
+                                     message=problem[1]))
+        elif not values:
+            errors.append(FieldError(field=f"sweep.{key}", pointer=_sweep_key_field(key)[1],
+                                     rule="too_short", message="needs at least one value"))
         points *= len(values)
-    count = points * body.repeats
+    if errors:
+        raise _invalid(errors)
+    return points
+
+
+def _check_seeds(seed: int, repeats: int, seed_field: str, seed_pointer: str) -> None:
+    """Repeat r runs with seed + r: the last repeat's seed must be a valid seed too."""
+    last = seed + repeats - 1
+    if last <= MAX_SEED:
+        return
+    message = (f"repeat {repeats - 1} would run with seed {seed} + {repeats - 1} = {last}, "
+               f"over the seed maximum {MAX_SEED}: lower the seed or the repeats")
+    raise _invalid([
+        FieldError(field="repeats", pointer="#/repeats", rule="seed_range", message=message),
+        FieldError(field=seed_field, pointer=seed_pointer, rule="seed_range",
+                   message=f"at most {MAX_SEED - repeats + 1} with {repeats} repeats"),
+    ])
+
+
+def create_batch(db: Database, settings: Settings, body: BatchBody) -> tuple[int, int]:
+    """Validate every job of the sweep (each point in full; its repeats differ only by seed,
+    so the last repeat's seed bounds them), then insert the batch and its jobs in one
+    transaction: ``(batch id, job count)``."""
+    count = _check_sweep(body) * body.repeats
     if count > settings.max_batch_jobs:
         raise ProblemError(413, f"the batch would create {count} jobs; the limit is "
                            f"{settings.max_batch_jobs} (MOCAP_MAX_BATCH_JOBS)",
@@ -181,7 +219,13 @@ def create_batch(db: Database, settings: Settings, body: BatchBody) -> tuple[int
     for job in expanded:
         if job.repeat == 0:  # repeats differ only by seed
             spec, units = _validate_point(job, body, settings)
-        validated.append((job, {**spec, "seed": job.body.get("seed", spec["seed"])}, units))
+            if "seed" in body.sweep:
+                index = batches.point_indices(body.sweep, job.point)["seed"]
+                _check_seeds(spec["seed"], body.repeats, f"sweep.seed[{index}]",
+                             f"#/sweep/seed/{index}")
+            else:
+                _check_seeds(spec["seed"], body.repeats, "base.seed", "#/base/seed")
+        validated.append((job, {**spec, "seed": spec["seed"] + job.repeat}, units))
     at = queue.now()
     with db.writing() as connection:
         batch_id = int(connection.execute(
@@ -197,19 +241,28 @@ def create_batch(db: Database, settings: Settings, body: BatchBody) -> tuple[int
     return batch_id, count
 
 
+def _within(field: str, key: str) -> bool:
+    """Whether an error on ``field`` is about sweep key ``key``: the field is the key, lies
+    inside it, or contains it (a swept value replaced the object the key reaches into)."""
+    return field == key or field.startswith((key + ".", key + "[")) or key.startswith(
+        field + ".")
+
+
 def _validate_point(
     job: batches.SweepJob, body: BatchBody, settings: Settings
 ) -> tuple[dict[str, Any], int]:
-    """Validate one sweep point; an error caused by a swept value names ``sweep.KEY[i]``."""
+    """Validate one sweep point; an error caused by a swept value names ``sweep.KEY[i]``,
+    one of the base ``base.FIELD``."""
     try:
         return validate_job(job.body, settings)
     except ProblemError as problem:
+        indices = batches.point_indices(body.sweep, job.point)
         for error in problem.errors or []:
-            for key, value in job.params.items():
-                if error.field == key or error.field.startswith((key + ".", key + "[")):
-                    index = body.sweep[key].index(value)
+            for key in job.params:
+                if _within(error.field, key):
+                    index = indices[key]
                     error.field = f"sweep.{key}[{index}]"
-                    error.pointer = f"#/sweep/{key.replace('/', '~1')}/{index}"
+                    error.pointer = f"{_sweep_key_field(key)[1]}/{index}"
                     break
             else:
                 error.field = f"base.{error.field}"

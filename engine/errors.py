@@ -12,3 +12,8 @@ class SpecError(ValueError):
 
 class Cancelled(Exception):  # noqa: N818 - reads as "the run was cancelled"
     """A run was stopped between frames by its ``should_stop`` check."""
+
+
+class NonFiniteResult(ArithmeticError):  # noqa: N818 - reads as "the result is not finite"
+    """A run produced a non-finite truth or estimate where it must be a number; the message
+    names what went non-finite (a run with truth never "succeeds" with null metrics)."""

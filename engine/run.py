@@ -10,11 +10,12 @@ from typing import Any
 import numpy as np
 
 from engine.consistency import ConsistencyTrace, posterior_predictive_consistency
-from engine.errors import SpecError
+from engine.errors import NonFiniteResult, SpecError
 from engine.filters import FILTERS, FilterHooks, TrackingProblem
 from engine.filters.grid import reject_grid_on_mocap
 from engine.filters.rigid import rigid_marker_indices
 from engine.geometry import FloatArray
+from engine.limits import DEFAULT_MAX_WORK_UNITS, WORK_UNITS_FORMULA
 from engine.measurement import Capture, recorded_capture, simulate_capture
 from engine.metrics import (
     CloudSampler,
@@ -39,7 +40,7 @@ from engine.smoothing import (
     filter_and_smooth,
     history_bytes,
 )
-from engine.spec import DEFAULT_MAX_WORK_UNITS, FilterSpec, RunSpec
+from engine.spec import FilterSpec, RunSpec
 
 MEASUREMENT_STREAM, FILTER_STREAM = 0, 1
 
@@ -66,22 +67,37 @@ def scene_size(spec: RunSpec) -> tuple[int, int]:
     return scene.frames, markers
 
 
-def work_units(spec: RunSpec) -> int:
-    """particles x markers x frames: the quantity the work budget bounds."""
+def work_terms(spec: RunSpec) -> tuple[int, int]:
+    """(likelihood, occlusion) work of a run: particles x markers x cameras x frames, and
+    markers x cameras x obstacles x frames (0 for a recording: nothing is simulated)."""
     frames, markers = scene_size(spec)
-    return spec.filter.particles * markers * frames
+    cameras = len(spec.scene.cameras)
+    obstacles = 0 if spec.scene.recording is not None else len(spec.scene.obstacles)
+    likelihood = spec.filter.particles * markers * cameras * frames
+    return likelihood, markers * cameras * obstacles * frames
 
 
-def check_budget(spec: RunSpec, max_work_units: int) -> None:
-    """Raise SpecError when the run exceeds the work budget."""
-    units = work_units(spec)
+def work_units(spec: RunSpec) -> int:
+    """The quantity the work budget bounds (``engine.limits.WORK_UNITS_FORMULA``)."""
+    return sum(work_terms(spec))
+
+
+def check_budget(spec: RunSpec, max_work_units: int) -> int:
+    """The run's work units; SpecError when they exceed ``max_work_units``, naming
+    ``filter.particles`` (or ``scene.obstacles`` when occlusion is the larger term)."""
+    likelihood, occlusion = work_terms(spec)
+    units = likelihood + occlusion
     if units > max_work_units:
         frames, markers = scene_size(spec)
+        cameras = len(spec.scene.cameras)
+        obstacles = 0 if spec.scene.recording is not None else len(spec.scene.obstacles)
         raise SpecError(
-            "filter.particles",
-            f"particles x markers x frames = {spec.filter.particles} x {markers} x {frames} = "
-            f"{units} exceeds the work budget of {max_work_units}",
+            "filter.particles" if likelihood >= occlusion else "scene.obstacles",
+            f"{WORK_UNITS_FORMULA} = {spec.filter.particles} x {markers} x {cameras} x "
+            f"{frames} + {markers} x {cameras} x {obstacles} x {frames} = {units} exceeds the "
+            f"work budget of {max_work_units}",
         )
+    return units
 
 
 def check_smoother_spec(spec: RunSpec) -> None:
@@ -102,12 +118,11 @@ def check_smoother_spec(spec: RunSpec) -> None:
             )
 
 
-def check_runnable(spec: RunSpec, max_work_units: int = DEFAULT_MAX_WORK_UNITS) -> None:
-    """SpecError for a spec that validates field by field but cannot run: over the work
-    budget, a smoother its method does not support (or too much history), rigid markers or
-    prior means that do not fit the scene's markers, a method that does not model the scene.
-    Cheap (no simulation): the API calls it before accepting a job."""
-    check_budget(spec, max_work_units)
+def check_runnable(spec: RunSpec) -> None:
+    """SpecError for a spec that validates field by field but cannot run: a smoother its
+    method does not support (or too much history), rigid markers or prior means that do not
+    fit the scene's markers, a method that does not model the scene. Cheap (no simulation):
+    the API calls it, after ``check_budget``, before accepting a job."""
     check_smoother_spec(spec)
     filt = spec.filter
     _, markers = scene_size(spec)
@@ -185,10 +200,13 @@ def run(
 
     ``progress(frames_done, frames)`` is called after every frame; ``should_stop()`` is
     checked between frames and raises ``engine.Cancelled`` when true. Raises ``SpecError``
-    for a spec that validates field by field but cannot run (``check_runnable``, or a prior
-    that cannot be triangulated).
+    for a spec that validates field by field but cannot run (``check_budget``,
+    ``check_runnable``, or a prior that cannot be triangulated), ``NonFiniteResult`` when an
+    estimate, an error or a metric goes non-finite where the truth is known
+    (``require_finite``, ``require_finite_metrics``).
     """
-    check_runnable(spec, max_work_units)
+    check_budget(spec, max_work_units)
+    check_runnable(spec)
     measurement_rng, filter_rng = random_streams(spec.seed)
 
     started = time.perf_counter()
@@ -226,7 +244,10 @@ def run(
         output, smoothed, filter_runtime_s, smoother_runtime_s = filter_and_smooth(
             problem, spec.filter, filter_rng, hooks
         )
-    return assemble_result(
+    require_finite(scene, output.estimates_m, f"filter.method '{spec.filter.method}'")
+    if smoothed is not None:
+        require_finite(scene, smoothed.estimates_m, f"filter.smoother '{spec.filter.smoother}'")
+    result = assemble_result(
         spec,
         scene,
         capture,
@@ -238,6 +259,51 @@ def run(
         smoothed,
         smoother_runtime_s,
     )
+    if scene.truth_m is not None:
+        require_finite_metrics(result.summary)
+    return result
+
+
+def require_finite(scene: Scene, estimates_m: FloatArray, source: str) -> None:
+    """``NonFiniteResult`` naming the first marker and frame where ``source``'s estimate, or
+    its error against the truth, is not finite although the marker has a truth there (the
+    marker's metrics would be null): a run with truth never "succeeds" with null metrics."""
+    if scene.truth_m is None:
+        return
+    known = ~np.isnan(scene.truth_m).any(axis=-1)  # (T, M)
+    with np.errstate(over="ignore", invalid="ignore"):
+        errors = error_series_mm(estimates_m, scene.truth_m)
+    bad = known & ~(np.isfinite(errors) & np.isfinite(estimates_m).all(axis=-1))
+    if bad.any():
+        frame, marker = (int(i) for i in np.argwhere(bad)[0])
+        estimate = tuple(float(v) for v in estimates_m[frame, marker])
+        truth = tuple(float(v) for v in scene.truth_m[frame, marker])
+        what = "estimate" if not np.isfinite(estimate).all() else "error against the truth"
+        raise NonFiniteResult(
+            f"the {what} of {source} is not finite: marker {marker + 1} at frame {frame} "
+            f"(estimate {estimate}, truth {truth}), and {int(bad.sum())} (frame, marker) cells "
+            "with a truth in all; the scene's magnitudes overflow, no metric can be computed"
+        )
+
+
+FINITE_METRICS = ("mean_error_mm", "std_error_mm", "max_error_mm", "rmse_mm")
+"""Per-marker metrics that a marker with evaluated frames must have as finite numbers."""
+
+
+def require_finite_metrics(summary: dict[str, Any]) -> None:
+    """``NonFiniteResult`` naming the marker and metric that is not a finite number although
+    the marker was evaluated (its squares or sums overflowed)."""
+    for row in summary["markers"]:
+        if not row.get("frames_evaluated"):
+            continue
+        for key in FINITE_METRICS:
+            value = row.get(key)
+            if value is None or not math.isfinite(value):
+                raise NonFiniteResult(
+                    f"{key} of marker {row['marker']} is {value} over its "
+                    f"{row['frames_evaluated']} evaluated frames: the errors overflow double "
+                    "precision, no metric can be computed"
+                )
 
 
 WARM_UP_SPEC: dict[str, Any] = {

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine.body_motion import marker_truth
+from engine.errors import NonFiniteResult
 from engine.geometry import FloatArray
 from engine.spec import SceneSpec
 
@@ -69,6 +70,11 @@ def build_scene(spec: SceneSpec) -> Scene:
             truth = _nullable(spec.motion.positions_m)
         else:
             truth = marker_truth(spec.body, spec.motion, spec.frames, spec.frame_period_s)
+            if not np.isfinite(truth).all():
+                raise NonFiniteResult(
+                    f"the truth generated from scene.body and scene.motion ('{spec.motion.kind}')"
+                    " is not finite: the scene's magnitudes overflow"
+                )
     return Scene(
         cameras_m=np.array([c.position_m for c in cams], dtype=float),
         heading_rad=np.array([c.heading_rad for c in cams], dtype=float),

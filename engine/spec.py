@@ -11,12 +11,76 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    Strict,
+    ValidatorFunctionWrapHandler,
+    WrapValidator,
+    field_validator,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
 
-Point = tuple[float, float]
+from engine.errors import SpecError
+from engine.limits import (
+    FULL_TURN_RAD,
+    MAX_ACCELERATION_M_S2,
+    MAX_ANGLE_RAD,
+    MAX_ANGULAR_ACCELERATION_RAD_S2,
+    MAX_ANGULAR_RATE_RAD_S,
+    MAX_BEARING_NOISE_STD_RAD,
+    MAX_CAMERAS,
+    MAX_DISTANCE_M,
+    MAX_FACTOR,
+    MAX_FRAME_PERIOD_S,
+    MAX_FRAMES,
+    MAX_MARKERS,
+    MAX_OBSTACLES,
+    MAX_RADII,
+    MAX_RADIUS_MM,
+    MAX_SPEED_M_S,
+    MAX_WAYPOINTS,
+    MIN_FRAME_PERIOD_S,
+    MIN_FRAMES,
+)
+
 MAX_SEED = 2**63 - 1
 """Seeds are 63-bit: every JSON stack (and the API's) carries them exactly."""
+
+
+def _exactly(kind: type, name: str) -> WrapValidator:
+    """Accept only a value of exactly ``kind`` (no "5000", True or 1000.0 for an integer, no 1
+    or "true" for a boolean), with the message "integer expected, got str"."""
+
+    def check(value: Any, handler: ValidatorFunctionWrapHandler) -> Any:
+        if type(value) is not kind:
+            raise PydanticCustomError(
+                f"{kind.__name__}_type", f"{name} expected, got {{got}}",
+                {"got": type(value).__name__},
+            )
+        return handler(value)
+
+    return WrapValidator(check)
+
+
+INTEGER_EXPECTED = _exactly(int, "integer")
+BOOLEAN_EXPECTED = _exactly(bool, "boolean")
+Integer = Annotated[int, Strict(), INTEGER_EXPECTED]
+"""Every integer of a spec: strict (a JSON integer; floats, booleans and strings are errors).
+Bounds go inside the ``Annotated`` when the field is nullable or a list item (``Annotated[int,
+Strict(), Field(ge=1), INTEGER_EXPECTED]``) so that the JSON schema keeps them."""
+Boolean = Annotated[bool, Strict(), BOOLEAN_EXPECTED]
+"""Every boolean of a spec: strict (true or false; 1 and "true" are errors)."""
+Coordinate = Annotated[float, Field(ge=-MAX_DISTANCE_M, le=MAX_DISTANCE_M)]
+Point = tuple[Coordinate, Coordinate]
 PositiveFloat = Annotated[float, Field(gt=0)]
+Length = Annotated[float, Field(gt=0, le=MAX_DISTANCE_M)]
+"""A length or a per-frame std in metres: positive, at most ``MAX_DISTANCE_M``."""
+Angle = Annotated[float, Field(ge=-MAX_ANGLE_RAD, le=MAX_ANGLE_RAD)]
+Factor = Annotated[float, Field(ge=-MAX_FACTOR, le=MAX_FACTOR)]
+BearingNoise = Annotated[float, Field(gt=0, le=MAX_BEARING_NOISE_STD_RAD)]
 
 
 class _Spec(BaseModel):
@@ -27,12 +91,13 @@ class CameraSpec(_Spec):
     """A camera measuring bearings in the plane."""
 
     position_m: Point
-    heading_rad: float = Field(0.0, description="Direction the camera looks at.")
+    heading_rad: Angle = Field(0.0, description="Direction the camera looks at.")
     fov_rad: float = Field(
-        2 * math.pi, gt=0, description="Full field of view; 2 pi (default) sees all around."
+        FULL_TURN_RAD, gt=0, le=FULL_TURN_RAD,
+        description="Full field of view; 2 pi (default) sees all around.",
     )
-    max_range_m: PositiveFloat | None = None
-    noise_std_rad: PositiveFloat | None = Field(
+    max_range_m: Length | None = None
+    noise_std_rad: BearingNoise | None = Field(
         None, description="This camera's bearing noise; default: the scene's noise_std_rad."
     )
 
@@ -54,24 +119,29 @@ class CubeBody(_Spec):
     """The thesis' cube: 8 vertices of an axis-aligned cube drawn in oblique projection."""
 
     kind: Literal["cube"] = "cube"
-    edge_m: PositiveFloat = 2.1
-    projection_scale: float = Field(0.5, ge=0, description="Depth scale of the projection.")
-    projection_angle_rad: float = math.pi / 6
+    edge_m: Length = 2.1
+    projection_scale: float = Field(
+        0.5, ge=0, le=MAX_FACTOR, description="Depth scale of the projection."
+    )
+    projection_angle_rad: Angle = math.pi / 6
 
 
 class MarkersBody(_Spec):
     """Any rigid marker layout, as offsets from the body centre in the body frame."""
 
     kind: Literal["markers"] = "markers"
-    offsets_m: list[Point] = Field(min_length=1)
+    offsets_m: list[Point] = Field(min_length=1, max_length=MAX_MARKERS)
 
 
 BodySpec = Annotated[CubeBody | MarkersBody, Field(discriminator="kind")]
 
 
 class _Rotating(_Spec):
-    rotation_rad: float = Field(0.0, description="Body rotation at t = 0.")
-    rotation_rate_rad_s: float = Field(0.0, description="Body rotation speed.")
+    rotation_rad: Angle = Field(0.0, description="Body rotation at t = 0.")
+    rotation_rate_rad_s: float = Field(
+        0.0, ge=-MAX_ANGULAR_RATE_RAD_S, le=MAX_ANGULAR_RATE_RAD_S,
+        description="Body rotation speed.",
+    )
 
 
 class ReferenceMotion(_Spec):
@@ -93,16 +163,16 @@ class CircleMotion(_Rotating):
 
     kind: Literal["circle"] = "circle"
     centre_m: Point = (0.0, 0.0)
-    radius_m: PositiveFloat
-    revolutions: float = Field(1.0, description="Turns over the whole run.")
-    start_angle_rad: float = 0.0
+    radius_m: Length
+    revolutions: Factor = Field(1.0, description="Turns over the whole run.")
+    start_angle_rad: Angle = 0.0
 
 
 class WaypointsMotion(_Rotating):
     """Smooth (cubic spline) interpolation through waypoints reached at evenly spaced times."""
 
     kind: Literal["waypoints"] = "waypoints"
-    points_m: list[Point] = Field(min_length=2)
+    points_m: list[Point] = Field(min_length=2, max_length=MAX_WAYPOINTS)
 
 
 class RandomWalkMotion(_Spec):
@@ -117,15 +187,17 @@ class RandomWalkMotion(_Spec):
 
     kind: Literal["random_walk"] = "random_walk"
     start_m: Point = (0.0, 0.0)
-    step_std_m: PositiveFloat = Field(0.1, description="Step std per frame of every marker.")
-    seed: int = Field(0, ge=0, le=MAX_SEED, description="Seed of the walk's Generator.")
+    step_std_m: Length = Field(0.1, description="Step std per frame of every marker.")
+    seed: Integer = Field(0, ge=0, le=MAX_SEED, description="Seed of the walk's Generator.")
 
 
 class ExplicitMotion(_Spec):
     """Uploaded truth: per-frame marker positions ``(T, M, 2)``; null where not recorded."""
 
     kind: Literal["explicit"] = "explicit"
-    positions_m: list[list[tuple[float | None, float | None]]] = Field(min_length=1)
+    positions_m: list[
+        Annotated[list[tuple[Coordinate | None, Coordinate | None]], Field(max_length=MAX_MARKERS)]
+    ] = Field(min_length=MIN_FRAMES, max_length=MAX_FRAMES)
 
     @field_validator("positions_m")
     @classmethod
@@ -133,13 +205,15 @@ class ExplicitMotion(_Spec):
         cls, value: list[list[tuple[float | None, float | None]]]
     ) -> list[list[tuple[float | None, float | None]]]:
         markers = len(value[0])
+        path = "scene.motion.positions_m"
         if markers == 0:
-            raise ValueError("expected (T, M, 2) positions with M >= 1 markers")
+            raise SpecError(f"{path}.0", "expected (T, M, 2) positions with M >= 1 markers")
         for k, frame in enumerate(value):
             if len(frame) != markers:
-                raise ValueError(
+                raise SpecError(
+                    f"{path}.{k}",
                     f"expected (T, M, 2) positions: frame {k} has {len(frame)} markers, "
-                    f"frame 0 has {markers}"
+                    f"frame 0 has {markers}",
                 )
         return value
 
@@ -158,61 +232,177 @@ MotionSpec = Annotated[
 class RecordingSpec(_Spec):
     """Measured bearings ``(T, M, C)`` in radians (null = not observed) and optional truth."""
 
-    bearings_rad: list[list[list[float | None]]] = Field(min_length=1)
-    truth_m: list[list[tuple[float | None, float | None]]] | None = None
+    bearings_rad: list[
+        Annotated[
+            list[Annotated[list[Angle | None], Field(max_length=MAX_CAMERAS)]],
+            Field(max_length=MAX_MARKERS),
+        ]
+    ] = Field(min_length=MIN_FRAMES, max_length=MAX_FRAMES)
+    truth_m: (
+        list[
+            Annotated[
+                list[tuple[Coordinate | None, Coordinate | None]], Field(max_length=MAX_MARKERS)
+            ]
+        ]
+        | None
+    ) = Field(None, max_length=MAX_FRAMES)
+
+
+SIMULATION_ONLY_FIELDS = ("body", "motion", "frames", "obstacles", "dropout_p")
+"""Scene fields a recording replaces (its bearings are the capture, its length the frames)."""
+EXPLICIT_MOTION_REPLACES = ("body", "frames")
+"""Scene fields an explicit motion replaces (its positions are the truth, its length the
+frames)."""
 
 
 class SceneSpec(_Spec):
-    """A 2D capture scene: ``body`` + ``motion`` to simulate, or ``recording`` to filter data."""
+    """A 2D capture scene: ``body`` + ``motion`` to simulate, or ``recording`` to filter data.
 
-    cameras: list[CameraSpec] = Field(min_length=1)
-    obstacles: list[ObstacleSpec] = Field(default_factory=list)
+    With a recording or an explicit motion, ``frames`` comes from the data (given, it must be
+    equal), and the fields the data replaces (``SIMULATION_ONLY_FIELDS``,
+    ``EXPLICIT_MOTION_REPLACES``) are errors rather than silently ignored; a preset's values of
+    those fields simply do not apply.
+    """
+
+    cameras: list[CameraSpec] = Field(min_length=1, max_length=MAX_CAMERAS)
+    obstacles: list[ObstacleSpec] = Field(default_factory=list, max_length=MAX_OBSTACLES)
     body: BodySpec | None = None
     motion: MotionSpec | None = None
-    frames: int = Field(201, ge=2, description="Number of frames T.")
-    frame_period_s: PositiveFloat = 1 / 200
-    noise_std_rad: PositiveFloat = math.pi / 180
+    frames: Integer = Field(
+        201, ge=MIN_FRAMES, le=MAX_FRAMES,
+        description="Number of frames T (a recording or an explicit motion: its length).",
+    )
+    frame_period_s: float = Field(1 / 200, ge=MIN_FRAME_PERIOD_S, le=MAX_FRAME_PERIOD_S)
+    noise_std_rad: BearingNoise = math.pi / 180
     dropout_p: float = Field(0.0, ge=0, lt=1, description="Chance a visible marker is missed.")
     recording: RecordingSpec | None = None
 
     @model_validator(mode="before")
     @classmethod
     def _apply_preset(cls, data: Any) -> Any:
-        if isinstance(data, dict) and "preset" in data:
+        if not isinstance(data, dict):
+            return data
+        if "preset" in data:
             from engine.presets import preset_scene
 
             overrides = {k: v for k, v in data.items() if k != "preset"}
-            data = _deep_merge(preset_scene(data["preset"]), overrides)
-        return data
+            base = preset_scene(data["preset"])
+            for key in _replaced_by_data(overrides):
+                base.pop(key, None)
+            data = _deep_merge(base, overrides)
+        return _frames_from_data(data)
 
     @model_validator(mode="after")
     def _consistent(self) -> SceneSpec:
         if self.recording is not None:
+            self._nothing_simulated()
             _check_recording(self.recording, len(self.cameras))
         elif self.motion is None:
             raise ValueError("a scene needs a motion (with a body) or a recording")
-        elif self.motion.kind != "explicit" and self.body is None:
+        elif self.motion.kind == "explicit":
+            if self.body is not None:
+                raise SpecError(
+                    "scene.body",
+                    "a body is not used with an explicit motion (scene.motion.positions_m are "
+                    "the markers' positions): leave scene.body out",
+                )
+        elif self.body is None:
             raise ValueError(f"motion '{self.motion.kind}' needs a body (cube or markers)")
         return self
 
+    def _nothing_simulated(self) -> None:
+        """SpecError for a field that only shapes a simulated capture, beside a recording."""
+        why = "scene.recording's bearings are the capture"
+        for name in ("body", "motion"):
+            if getattr(self, name) is not None:
+                raise SpecError(f"scene.{name}", f"not used with a recording ({why}): leave "
+                                f"scene.{name} out")
+        if self.obstacles:
+            raise SpecError("scene.obstacles", f"not used with a recording ({why}: its "
+                            "occlusions are already in it): leave scene.obstacles out")
+        if self.dropout_p:
+            raise SpecError("scene.dropout_p", f"not used with a recording ({why}: missing "
+                            "bearings are null): leave scene.dropout_p out")
+        for c, camera in enumerate(self.cameras):
+            if camera.fov_rad != FULL_TURN_RAD or camera.max_range_m is not None:
+                field = "fov_rad" if camera.fov_rad != FULL_TURN_RAD else "max_range_m"
+                raise SpecError(f"scene.cameras.{c}.{field}", f"not used with a recording "
+                                f"({why}: what a camera did not see is null): leave it out")
+
+
+def _data_rows(value: Any, field: str) -> list[Any] | None:
+    rows = value.get(field) if isinstance(value, dict) else getattr(value, field, None)
+    return rows if isinstance(rows, list) else None
+
+
+def _kind(value: Any) -> Any:
+    return value.get("kind") if isinstance(value, dict) else getattr(value, "kind", None)
+
+
+def _replaced_by_data(scene: dict[str, Any]) -> tuple[str, ...]:
+    """The scene fields that the data given in ``scene`` replaces (a recording or an explicit
+    motion): a preset's values of those do not apply."""
+    if scene.get("recording") is not None:
+        return SIMULATION_ONLY_FIELDS
+    if _kind(scene.get("motion")) == "explicit":
+        return EXPLICIT_MOTION_REPLACES
+    return ()
+
+
+def _frames_from_data(scene: dict[str, Any]) -> dict[str, Any]:
+    """``frames`` of a scene with data: the data's length when not given; a SpecError naming
+    both fields when given and different."""
+    rows, source = None, ""
+    if scene.get("recording") is not None:
+        source = "scene.recording.bearings_rad"
+        rows = _data_rows(scene["recording"], "bearings_rad")
+    elif _kind(scene.get("motion")) == "explicit":
+        rows, source = _data_rows(scene["motion"], "positions_m"), "scene.motion.positions_m"
+    if rows is None:
+        return scene
+    if "frames" not in scene:
+        if MIN_FRAMES <= len(rows) <= MAX_FRAMES:  # else the data's own length rule reports
+            return {**scene, "frames": len(rows)}
+        return scene
+    given = scene["frames"]
+    if type(given) is int and given != len(rows):
+        raise SpecError(
+            "scene.frames",
+            f"{given} contradicts {source}, which has {len(rows)} frames: leave scene.frames "
+            "out (it is the data's length) or make them equal",
+        )
+    return scene
+
 
 def _check_recording(recording: RecordingSpec, cameras: int) -> None:
-    frames = len(recording.bearings_rad)
-    markers = len(recording.bearings_rad[0])
+    """SpecError naming the first row of the recording whose shape is wrong."""
+    bearings = recording.bearings_rad
+    frames, markers = len(bearings), len(bearings[0])
+    path = "scene.recording.bearings_rad"
+    expected = f"expected shape (T, M, C) = ({frames}, {markers}, {cameras}) (C = the cameras)"
     if markers == 0:
-        raise ValueError("recording.bearings_rad: expected (T, M, C) with M >= 1 markers")
-    for k, frame in enumerate(recording.bearings_rad):
-        if len(frame) != markers or any(len(row) != cameras for row in frame):
-            raise ValueError(
-                f"recording.bearings_rad: expected shape (T, M, C) = ({frames}, {markers}, "
-                f"{cameras}) (C = number of cameras); frame {k} does not match"
-            )
+        raise SpecError(f"{path}.0", "expected (T, M, C) bearings with M >= 1 markers")
+    for k, frame in enumerate(bearings):
+        if len(frame) != markers:
+            raise SpecError(f"{path}.{k}", f"{expected}: frame {k} has {len(frame)} markers, "
+                            f"frame 0 has {markers}")
+        for m, row in enumerate(frame):
+            if len(row) != cameras:
+                raise SpecError(f"{path}.{k}.{m}", f"{expected}: frame {k}, marker {m + 1} has "
+                                f"{len(row)} bearings for {cameras} cameras")
     truth = recording.truth_m
-    if truth is not None and (len(truth) != frames or any(len(f) != markers for f in truth)):
-        raise ValueError(
-            f"recording.truth_m: expected shape (T, M, 2) = ({frames}, {markers}, 2) "
-            "to match recording.bearings_rad"
-        )
+    if truth is None:
+        return
+    path = "scene.recording.truth_m"
+    expected = (
+        f"expected shape (T, M, 2) = ({frames}, {markers}, 2) to match "
+        "scene.recording.bearings_rad"
+    )
+    if len(truth) != frames:
+        raise SpecError(path, f"{expected}: it has {len(truth)} frames")
+    for k, positions in enumerate(truth):
+        if len(positions) != markers:
+            raise SpecError(f"{path}.{k}", f"{expected}: frame {k} has {len(positions)} markers")
 
 
 def _deep_merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
@@ -232,29 +422,34 @@ class FilterSpec(_Spec):
     """The estimator and its parameters (fields unused by the chosen method are ignored)."""
 
     method: str = Field("bootstrap", description="A name in engine.filters.FILTERS.")
-    particles: int = Field(5000, gt=0, description="Number of particles N.")
+    particles: Integer = Field(5000, gt=0, description="Number of particles N.")
     resampling: str = Field("multinomial", description="A name in engine.resampling.RESAMPLERS.")
     ess_threshold: float = Field(
         0.5, gt=0, le=1, description="SIS resamples when ESS < ess_threshold * N."
     )
     motion_model: str = Field("random_walk", description="A name in engine.motion_models.")
-    process_noise_m: PositiveFloat = Field(0.1, description="Random-walk step std per frame.")
-    prior_std_m: PositiveFloat = 0.05
+    process_noise_m: Length = Field(0.1, description="Random-walk step std per frame.")
+    prior_std_m: Length = 0.05
     prior_offset_m: Point = (0.0, 0.0)
     prior_mean_m: list[Point] | None = Field(
-        None, description="Per-marker prior mean when no truth is known at frame 0."
+        None, max_length=MAX_MARKERS,
+        description="Per-marker prior mean when no truth is known at frame 0.",
     )
     accel_noise_m_s2: PositiveFloat = Field(
-        150.0, description="Constant-velocity models: white-noise acceleration std."
+        150.0, le=MAX_ACCELERATION_M_S2,
+        description="Constant-velocity models: white-noise acceleration std.",
     )
     prior_velocity_std_m_s: PositiveFloat = Field(
-        10.0, description="Constant-velocity models: prior std of each velocity component."
+        10.0, le=MAX_SPEED_M_S,
+        description="Constant-velocity models: prior std of each velocity component.",
     )
     angular_accel_noise_rad_s2: PositiveFloat = Field(
-        20.0, description="Rigid filter: white-noise angular acceleration std of the body."
+        20.0, le=MAX_ANGULAR_ACCELERATION_RAD_S2,
+        description="Rigid filter: white-noise angular acceleration std of the body.",
     )
     prior_angular_velocity_std_rad_s: PositiveFloat = Field(
-        2.0, description="Rigid filter: prior std of the body's angular velocity."
+        2.0, le=MAX_ANGULAR_RATE_RAD_S,
+        description="Rigid filter: prior std of the body's angular velocity.",
     )
     rigid_noise: Literal["adaptive", "fixed"] = Field(
         "fixed", description="Rigid filter: 'fixed' uses accel_noise_m_s2, "
@@ -262,39 +457,44 @@ class FilterSpec(_Spec):
         "makes them base levels that every particle scales by its own self-tuning multiplier "
         "(engine.filters.adaptive_noise)."
     )
-    rigid_markers: list[Annotated[int, Field(ge=1)]] | None = Field(
+    rigid_markers: list[Annotated[int, Strict(), Field(ge=1), INTEGER_EXPECTED]] | None = Field(
         None,
         min_length=2,
+        max_length=MAX_MARKERS,
         description="Rigid filter: 1-based markers on the rigid body (default all); the "
         "others are tracked one by one.",
     )
     layout_jitter_m: float = Field(
-        0.0, ge=0, description="Rigid filter: per-frame random-walk std of each marker's "
+        0.0, ge=0, le=MAX_DISTANCE_M,
+        description="Rigid filter: per-frame random-walk std of each marker's "
         "offset in the body frame (markers slipping on skin); 0 = exactly rigid."
     )
     bandwidth_scale: PositiveFloat = Field(
-        1.0, description="Regularised filter: multiplier of the optimal Gaussian-kernel bandwidth."
+        1.0, le=MAX_FACTOR,
+        description="Regularised filter: multiplier of the optimal Gaussian-kernel bandwidth."
     )
     ukf_alpha: PositiveFloat = Field(
         1e-3, le=1, description="UKF sigma-point spread alpha (dimensionless; Wan & van der "
         "Merwe's default 1e-3)."
     )
     ukf_beta: float = Field(
-        2.0, ge=0, description="UKF prior-distribution parameter beta (dimensionless; 2 is "
+        2.0, ge=0, le=MAX_FACTOR,
+        description="UKF prior-distribution parameter beta (dimensionless; 2 is "
         "optimal for a Gaussian prior)."
     )
     ukf_kappa: float = Field(
-        0.0, gt=-1, description="UKF secondary scaling kappa (dimensionless; default 0; "
+        0.0, gt=-1, le=MAX_FACTOR,
+        description="UKF secondary scaling kappa (dimensionless; default 0; "
         "alpha^2 (D + kappa) must stay > 0)."
     )
-    iekf_iterations: int = Field(
+    iekf_iterations: Integer = Field(
         10, ge=1, le=100, description="Most Gauss-Newton iterations of one iterated-EKF update "
         "(1 = the EKF)."
     )
-    iekf_tolerance_m: PositiveFloat = Field(
+    iekf_tolerance_m: Length = Field(
         1e-9, description="The iterated EKF stops once no marker's iterate moves more than this."
     )
-    gaussian_samples: int = Field(
+    gaussian_samples: Integer = Field(
         1000, gt=0, le=100_000, description="Kalman-family methods: draws from each posterior "
         "handed to observers per frame (posterior mass, clouds); reported as their ESS."
     )
@@ -303,11 +503,12 @@ class FilterSpec(_Spec):
         "(forward filtering, backward simulation) or 'fixed_lag' for the particle methods, "
         "'rts' (Rauch-Tung-Striebel) for the Kalman family; results then carry both."
     )
-    smoother_trajectories: int | None = Field(
-        None, gt=0, le=100_000, description="FFBSi: backward trajectories drawn (default "
-        "max(1, particles // 10))."
+    smoother_trajectories: (
+        Annotated[int, Strict(), Field(gt=0, le=100_000), INTEGER_EXPECTED] | None
+    ) = Field(
+        None, description="FFBSi: backward trajectories drawn (default max(1, particles // 10))."
     )
-    smoother_lag_frames: int = Field(
+    smoother_lag_frames: Integer = Field(
         20, ge=1, le=10_000, description="Fixed-lag smoother: frames of lag L."
     )
     ffbsi_algorithm: Literal["auto", "exact", "rejection"] = Field(
@@ -315,7 +516,7 @@ class FilterSpec(_Spec):
         "'rejection' (O(M) proposals, falling back on Metropolis-Hastings from the particle's "
         "ancestor), 'auto' exact while N M K <= 5e4."
     )
-    ffbsi_tries: int = Field(
+    ffbsi_tries: Integer = Field(
         10, ge=1, le=1000, description="FFBSi rejection: proposals per trajectory and frame "
         "before the Metropolis-Hastings fallback (which takes as many steps)."
     )
@@ -353,20 +554,21 @@ class RunSpec(_Spec):
 
     scene: SceneSpec
     filter: FilterSpec = Field(default_factory=FilterSpec)
-    seed: int = Field(0, ge=0, le=MAX_SEED, description="Seed of every random draw of the run.")
-    radii_mm: list[PositiveFloat] = Field(default_factory=lambda: [100.0], min_length=1)
+    seed: Integer = Field(
+        0, ge=0, le=MAX_SEED, description="Seed of every random draw of the run."
+    )
+    radii_mm: list[Annotated[float, Field(gt=0, le=MAX_RADIUS_MM)]] = Field(
+        default_factory=lambda: [100.0], min_length=1, max_length=MAX_RADII
+    )
     min_crossing_angle_deg: float = Field(
         5.0, gt=0, le=90, strict=True, description="Observability check: a marker is observable "
         "in a frame when the lines of sight of two cameras that see it cross at this angle or "
         "more (degrees, in (0, 90])."
     )
-    cloud_every_frames: int = Field(
+    cloud_every_frames: Integer = Field(
         10, ge=1, description="Keep a particle-cloud sample every this many frames."
     )
-    cloud_particles: int = Field(
+    cloud_particles: Integer = Field(
         200, ge=0, le=2000, description="Particles kept per marker per sampled frame (0: none)."
     )
 
-
-DEFAULT_MAX_WORK_UNITS = 5_000_000_000
-"""Default budget on particles x markers x frames for one run."""

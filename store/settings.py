@@ -8,7 +8,14 @@ from pathlib import Path
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from engine.limits import DEFAULT_MAX_WORK_UNITS, WORK_UNITS_FORMULA
+
 DEFAULT_DATA_DIR = Path("data")
+SECRET_VARIABLES = {"api_token": "MOCAP_API_TOKEN", "read_token": "MOCAP_READ_TOKEN"}
+
+
+class ConfigurationError(ValueError):
+    """The environment configures the service in a way it refuses to run with."""
 
 
 class Settings(BaseSettings):
@@ -26,7 +33,7 @@ class Settings(BaseSettings):
     )
     max_body_bytes: int = Field(16 * 1024 * 1024, gt=0, description="Largest request body.")
     max_work_units: int = Field(
-        5_000_000_000, gt=0, description="Budget on particles x markers x frames per job."
+        DEFAULT_MAX_WORK_UNITS, gt=0, description=f"Budget per job on {WORK_UNITS_FORMULA}."
     )
     max_batch_jobs: int = Field(10_000, gt=0, description="Most jobs one batch may create.")
     max_attempts: int = Field(3, ge=1, description="Runs of a job before it is failed.")
@@ -45,6 +52,23 @@ class Settings(BaseSettings):
     auto_migrate: bool = Field(
         True, description="Apply migrations when the API starts on SQLite (the embedded default)."
     )
+
+    def check_secrets(self) -> None:
+        """An empty token is a configuration error, not "authentication off" (unset the
+        variable for that); nor can a token start or end with whitespace, which an HTTP
+        header cannot carry."""
+        for field, variable in SECRET_VARIABLES.items():
+            value: str | None = getattr(self, field)
+            if value is None:
+                continue
+            if not value.strip():
+                raise ConfigurationError(
+                    f"{variable} is set but empty: set it to a secret, or unset it to run "
+                    "without that token")
+            if value != value.strip():
+                raise ConfigurationError(
+                    f"{variable} starts or ends with whitespace, which an Authorization "
+                    "header cannot carry: remove it")
 
 
 @lru_cache(maxsize=1)

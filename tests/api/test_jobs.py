@@ -42,7 +42,7 @@ def test_submit_answers_202_with_location_and_the_job_is_queued(api: httpx.Clien
     assert job["attempts"] == 0 and job["progress"] == 0.0 and job["error"] is None
     assert job["created_at"].endswith("Z") or job["created_at"].endswith("+00:00")
     assert job["spec"]["scene"]["frames"] == 20 and len(job["spec"]["scene"]["cameras"]) == 5
-    assert job["work_units"] == 200 * 8 * 20
+    assert job["work_units"] == 200 * 8 * 5 * 20 + 8 * 5 * 3 * 20  # likelihood + occlusion
     for path in ("result", "errors", "occlusions", "trajectories", "ess"):
         assert "queued" in _problem(api.get(f"/jobs/{body['id']}/{path}"), 409)["detail"]
 
@@ -151,8 +151,8 @@ def test_invalid_specs_are_422_problems_naming_the_field(api: httpx.Client) -> N
         assert (field, rule) in fields, (body, problem)
         assert field in problem["detail"]
     problem = _problem(api.post("/jobs", content=b"{not json",
-                                headers={"content-type": "application/json"}), 422)
-    assert problem["errors"][0]["rule"] == "json_invalid"
+                                headers={"content-type": "application/json"}), 400)
+    assert problem["detail"].startswith("request body is not valid JSON")
     assert api.get("/jobs").json()["items"] == []
 
 

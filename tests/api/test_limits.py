@@ -30,7 +30,7 @@ def limited(
     if clean.name not in urls:
         urls[clean.name] = processes.server(
             clean, MOCAP_API_TOKEN="write-secret", MOCAP_MAX_BODY_BYTES="20000",
-            MOCAP_MAX_WORK_UNITS="100000", MOCAP_MAX_BATCH_JOBS="10")
+            MOCAP_MAX_WORK_UNITS="500000", MOCAP_MAX_BATCH_JOBS="10")
     with httpx.Client(base_url=urls[clean.name], timeout=30) as client:
         yield client
 
@@ -70,13 +70,13 @@ def test_huge_body_is_413(limited: httpx.Client) -> None:
 
 def test_jobs_over_the_work_budget_are_413_naming_the_field(limited: httpx.Client) -> None:
     auth = {"Authorization": "Bearer write-secret"}
-    big = {**TINY_JOB, "filter": {"particles": 1000}}  # 1000 x 8 x 20 = 160 000 > 100 000
+    big = {**TINY_JOB, "filter": {"particles": 1000}}  # 1000 x 8 x 5 x 20 + ... > 500 000
     response = limited.post("/jobs", json=big, headers=auth)
     assert response.status_code == 413
     problem = response.json()
     assert problem["errors"][0]["field"] == "filter.particles"
     assert problem["errors"][0]["rule"] == "work_budget"
-    assert "100000" in problem["detail"]
+    assert "500000" in problem["detail"]
     batch = limited.post("/batches", headers=auth, json={
         "base": TINY_JOB, "sweep": {"filter.particles": [100, 1000]}})
     assert batch.status_code == 413

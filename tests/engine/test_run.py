@@ -196,7 +196,7 @@ def test_work_budget():
     with pytest.raises(SpecError) as error:
         check_budget(spec, max_work_units=10_000_000)
     assert error.value.field == "filter.particles"
-    assert "100000 x 8 x 40" in error.value.message
+    assert "100000 x 8 x 5 x 40" in error.value.message  # particles x markers x cameras x T
     with pytest.raises(SpecError):
         run(spec, max_work_units=10_000_000)
 
