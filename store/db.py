@@ -57,6 +57,31 @@ def _sqlite_engine(url: str, busy_timeout_s: float, begin: str) -> Engine:
     return engine
 
 
+TRANSIENT_ERRORS: tuple[type[sa.exc.SQLAlchemyError], ...] = (
+    sa.exc.OperationalError,  # locked, disk full, read-only file, connection refused or dropped
+    sa.exc.InterfaceError,  # a connection closed under us
+    sa.exc.InternalError,  # PostgreSQL: a read-only transaction (standby), admin shutdown
+    sa.exc.TimeoutError,  # no pooled connection in time
+    sa.exc.DisconnectionError,
+)
+"""Database errors that say nothing about the statement: the same write may succeed later."""
+
+
+def is_transient(error: sa.exc.SQLAlchemyError) -> bool:
+    """Whether retrying the same write later can succeed (storage or connection trouble), as
+    opposed to a write the database will always refuse (a constraint, a value it cannot hold)."""
+    if isinstance(error, sa.exc.DBAPIError) and error.connection_invalidated:
+        return True
+    return isinstance(error, TRANSIENT_ERRORS)
+
+
+def error_message(error: BaseException) -> str:
+    """A database error's own message, one line, without SQLAlchemy's statement dump."""
+    original = getattr(error, "orig", None)
+    text = str(original if original is not None else error).strip()
+    return text.splitlines()[0] if text else type(error).__name__
+
+
 class Database:
     """The write and read engines of one database URL."""
 

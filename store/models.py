@@ -117,6 +117,20 @@ class Worker(SQLModel, table=True):
     pid: int
     started_at: float
     seen_at: float = Field(index=True)
+    write_error: str | None = Field(
+        default=None, description="The worker's latest failed database write, cleared once its "
+        "writes succeed again (what /health reports as degraded).")
+    write_error_at: float | None = None
+
+
+class WriteProbe(SQLModel, table=True):
+    """The API's probe write (one row per API host): /health commits it to see whether the
+    database takes writes."""
+
+    __tablename__ = "write_probes"
+
+    source: str = Field(primary_key=True, max_length=200)
+    written_at: float
 
 
 # Typed handles on the tables, for SQLAlchemy Core statements (``JOBS.c.status == ...``).
@@ -126,3 +140,4 @@ RESULTS: sa.Table = Result.__table__  # type: ignore[attr-defined]
 ARRAYS: sa.Table = ResultArray.__table__  # type: ignore[attr-defined]
 BATCHES: sa.Table = Batch.__table__  # type: ignore[attr-defined]
 WORKERS: sa.Table = Worker.__table__  # type: ignore[attr-defined]
+WRITE_PROBES: sa.Table = WriteProbe.__table__  # type: ignore[attr-defined]

@@ -336,16 +336,31 @@ def retry_or_fail(db: Database, lease: Lease, message: str) -> bool:
     return _end(db, lease, values, "crashed")
 
 
-def worker_seen(db: Database, worker_id: str, hostname: str, pid: int, started_at: float) -> None:
-    """Record that a worker is alive (upsert)."""
+@dataclass(frozen=True)
+class WriteError:
+    """A database write that failed (what /health reports): who saw it, the message, when."""
+
+    source: str
+    message: str
+    at: float
+
+
+def worker_seen(
+    db: Database, worker_id: str, hostname: str, pid: int, started_at: float,
+    write_error: WriteError | None = None,
+) -> None:
+    """Record that a worker is alive (upsert), with its latest failed write, if any
+    (None: its writes work)."""
     at = now()
+    values = {"seen_at": at, "write_error": None if write_error is None else write_error.message,
+              "write_error_at": None if write_error is None else write_error.at}
     with db.writing() as connection:
         updated = connection.execute(
-            sa.update(WORKERS).where(WORKERS.c.id == worker_id).values(seen_at=at)
+            sa.update(WORKERS).where(WORKERS.c.id == worker_id).values(**values)
         ).rowcount
         if not updated:
             connection.execute(sa.insert(WORKERS).values(
-                id=worker_id, hostname=hostname, pid=pid, started_at=started_at, seen_at=at
+                id=worker_id, hostname=hostname, pid=pid, started_at=started_at, **values
             ))
 
 

@@ -21,11 +21,12 @@ from typing import Any
 import sqlalchemy as sa
 
 from store import queue
-from store.db import Database
+from store.db import Database, error_message, is_transient
 from store.migrate import upgrade
 from store.models import JOBS
 from store.settings import Settings
 from worker.runner import runner_main
+from worker.storage import WriteHealth
 
 log = logging.getLogger("worker")
 
@@ -34,7 +35,14 @@ STARTUP_S = 300.0
 compile) its kernels and say it is ready."""
 STOP_GRACE_S = 30.0
 """How long a runner asked to stop may take to reach its next frame before it is killed."""
-SEEN_EVERY_S = 10.0
+SEEN_EVERY_S = 5.0
+"""An idle worker writes its row (seen, write error) and requeues expired leases this often
+(at most every half lease)."""
+RETRY_FIRST_S = 0.05
+RETRY_MAX_S = 2.0
+"""Backoff between retries of a run's end that the database did not take (doubling)."""
+REPORT_EVERY_S = 1.0
+"""How often a worker tries to write its latest write error into its row while writes fail."""
 
 
 @dataclass
@@ -128,7 +136,8 @@ class Worker:
         self.runner = Runner()
         self.state: RunState | None = None
         self._last_requeue = 0.0
-        self._last_seen = 0.0
+        self._last_report = 0.0
+        self.storage = WriteHealth(self.id)
 
     # -- signals --------------------------------------------------------------------------
     def install_signal_handlers(self) -> None:
@@ -157,11 +166,15 @@ class Worker:
                     self._housekeeping()
                     lease = self._claim()
                     failures = 0
-                except sa.exc.SQLAlchemyError:
+                except sa.exc.SQLAlchemyError as error:
                     failures += 1
-                    log.exception("database error; retrying")
-                    self.draining.wait(min(30.0, self.settings.poll_s * 2**failures))
+                    self.storage.failed(error)
+                    log.warning("database error (%s); retrying", error_message(error),
+                                exc_info=not is_transient(error))
+                    self._report_storage()
+                    self.draining.wait(min(30.0, self.settings.poll_s * 2 ** min(failures, 16)))
                     continue
+                self._report_storage()
                 if lease is None:
                     self.draining.wait(self.settings.poll_s * random.uniform(0.5, 1.5))
                     continue
@@ -181,11 +194,17 @@ class Worker:
 
     def _housekeeping(self) -> None:
         at = time.monotonic()
-        if at - self._last_seen >= SEEN_EVERY_S:
-            self._last_seen = at
-            queue.worker_seen(self.db, self.id, self.hostname, os.getpid(), self.started_at)
-        if at - self._last_requeue >= min(5.0, self.settings.lease_s / 2):
-            self._last_requeue = at
+        if at - self._last_requeue < min(SEEN_EVERY_S, self.settings.lease_s / 2):
+            return
+        self._last_requeue = at
+        # A real row write (an UPDATE that matches nothing commits even on a full disk), so
+        # it also tells whether writes work; it clears the row's write error, if any.
+        queue.worker_seen(self.db, self.id, self.hostname, os.getpid(), self.started_at)
+        self.storage.succeeded(clears_error=True)
+        self.storage.reported = None
+        # Leases that expired while nobody could write are left to their owners for a lease
+        # after writes work again (see worker.storage).
+        if self.storage.working_for_s() >= self.settings.lease_s:
             touched = queue.requeue_expired(self.db)
             if touched:
                 log.info("requeued or failed %d job(s) with expired leases", touched)
@@ -198,7 +217,29 @@ class Worker:
             ).first()
         if waiting is None:
             return None
-        return queue.claim(self.db, self.id, self.settings.lease_s)
+        lease = queue.claim(self.db, self.id, self.settings.lease_s)
+        if lease is not None:
+            self.storage.succeeded(clears_error=True)
+        return lease
+
+    def _report_storage(self) -> None:
+        """Write this worker's latest write error (or its end) into its row, when that differs
+        from what the row holds; best effort (while nothing can be written, /health sees the
+        outage through its own probe write)."""
+        error = self.storage.error
+        if error == self.storage.reported:
+            return
+        at = time.monotonic()
+        if error is not None and at - self._last_report < REPORT_EVERY_S:
+            return
+        self._last_report = at
+        try:
+            queue.worker_seen(self.db, self.id, self.hostname, os.getpid(), self.started_at,
+                              error)
+        except sa.exc.SQLAlchemyError as failure:
+            log.debug("could not report the write error: %s", error_message(failure))
+            return
+        self.storage.reported = error
 
     # -- one job --------------------------------------------------------------------------
     def execute(self, lease: queue.Lease) -> None:
@@ -210,34 +251,57 @@ class Worker:
         beat.start()
         try:
             outcome, payload = self._run(lease, state)
+            # The heartbeat keeps renewing the lease until the run's end is stored.
+            self._finish_with_retries(lease, state, outcome, payload)
         finally:
             state.done.set()
             beat.join()
             self.state = None
-        self._finish_with_retries(lease, state, outcome, payload)
 
     def _finish_with_retries(
         self, lease: queue.Lease, state: RunState, outcome: str, payload: Any
     ) -> None:
-        """Record the run's end, retrying database errors (a locked SQLite, a dropped
-        PostgreSQL connection) with backoff while the lease could still be ours; past that the
-        lease expires and the job is re-run elsewhere. Every write is guarded by the lease, so
-        a retry after a commit whose answer was lost cannot store anything twice."""
-        deadline = time.monotonic() + self.settings.lease_s
-        delay_s = 0.05
+        """Record the run's end. A transient database error (a full disk, a read-only or
+        locked SQLite file, PostgreSQL unreachable) is retried with backoff for as long as it
+        lasts: the outcome, a finished result included, stays in this process's memory, and
+        the heartbeat thread renews the lease whenever a write gets through, so a storage
+        outage costs the job neither its result nor an attempt. Every write is guarded by the
+        lease owner and claim number: a retry after a commit whose answer was lost stores
+        nothing twice, and once another worker has put the job back in the queue the write is
+        rejected (the run ends as ``rejected`` or ``lost``). A write the database will always
+        refuse (a value it cannot hold) fails the job with the reason instead."""
+        delay_s = RETRY_FIRST_S
+        failures = 0
         while True:
             try:
                 self._finish(lease, state, outcome, payload)
-                return
-            except sa.exc.SQLAlchemyError:
-                if time.monotonic() + delay_s > deadline:
-                    log.exception("job %d: could not record its end; its lease will expire and "
-                                  "it will run again", lease.job_id)
-                    return
-                log.warning("job %d: database error recording its end; retrying",
-                            lease.job_id, exc_info=True)
+            except sa.exc.SQLAlchemyError as error:
+                failures += 1
+                self.storage.failed(error)
+                if not is_transient(error):
+                    if outcome == "failed":
+                        log.exception("job %d: the database refused to record its end; its "
+                                      "lease will expire", lease.job_id)
+                        return
+                    log.error("job %d: the database refused to store the run's end (%s): %s",
+                              lease.job_id, outcome, error_message(error))
+                    outcome = "failed"
+                    payload = f"the run's end could not be stored: {error_message(error)}"
+                    continue
+                if failures == 1:
+                    log.warning("job %d: the run's end (%s) could not be stored (%s); kept in "
+                                "memory, retrying while the heartbeat holds the lease",
+                                lease.job_id, outcome, error_message(error))
+                self._report_storage()
                 time.sleep(delay_s)
-                delay_s = min(2 * delay_s, 2.0)
+                delay_s = min(2 * delay_s, RETRY_MAX_S)
+                continue
+            if failures:
+                log.info("job %d: its end was stored after %d failed writes", lease.job_id,
+                         failures)
+            self.storage.succeeded(clears_error=True)
+            self._report_storage()
+            return
 
     def _run(self, lease: queue.Lease, state: RunState) -> tuple[str, Any]:
         """Drive the runner; returns ``(outcome, payload)``."""
@@ -319,14 +383,24 @@ class Worker:
         heartbeats are switched off); notice cancellation and a lost lease."""
         settings = self.settings
         next_renewal = time.monotonic() + settings.heartbeat_s
+        failures = 0
         while not state.done.wait(settings.progress_s):
             renew = settings.heartbeats_enabled and time.monotonic() >= next_renewal
             try:
                 answer = queue.touch(self.heartbeat_db, lease, progress=state.progress,
                                      lease_s=settings.lease_s if renew else None)
-            except sa.exc.SQLAlchemyError:
-                log.exception("job %d: heartbeat failed; retrying", lease.job_id)
+            except sa.exc.SQLAlchemyError as error:
+                self.storage.failed(error)
+                if not failures:
+                    log.warning("job %d: heartbeat failed (%s); retrying every %g s",
+                                lease.job_id, error_message(error), settings.progress_s)
+                failures += 1
                 continue
+            if failures:
+                log.info("job %d: heartbeat written again after %d failures", lease.job_id,
+                         failures)
+                failures = 0
+            self.storage.succeeded(clears_error=False)
             if renew:
                 next_renewal = time.monotonic() + settings.heartbeat_s
             if answer is None:

@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+import socket
+
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 
 from api.deps import DbDep, Read
-from api.schemas import Health, Preset, PresetList
+from api.schemas import Health, Preset, PresetList, WriteErrorOut, iso
 from engine.presets import PRESETS, preset_scene
 from store import health
 
 router = APIRouter(tags=["meta"])
+
+PROBE_SOURCE = f"api:{socket.gethostname()}"
+"""This host's row in ``write_probes``."""
 
 
 @router.get("/presets", response_model=PresetList, dependencies=[Read])
@@ -22,12 +27,16 @@ def presets() -> PresetList:
 @router.get("/health", response_model=Health,
             responses={503: {"model": Health, "description": "The database is unreachable."}})
 def get_health(db: DbDep) -> Health | JSONResponse:
-    """Database reachable, queue depth, workers seen in the last minute."""
-    state = health.check(db)
+    """Database reachable and writable, queue depth, workers seen in the last minute.
+    ``degraded`` (200: reads still work) while the probe write or a worker's writes fail."""
+    state = health.check(db, PROBE_SOURCE)
     if state is None:
-        body = Health(status="unavailable", database=False, queue_depth=None, running=None,
-                      workers_seen_last_minute=None)
-        return JSONResponse(body.model_dump(), status_code=503)
-    queued, running, workers = state
-    return Health(status="ok", database=True, queue_depth=queued, running=running,
-                  workers_seen_last_minute=workers)
+        body = Health(status="unavailable", database=False, writable=None, queue_depth=None,
+                      running=None, workers_seen_last_minute=None)
+        return JSONResponse(body.model_dump(mode="json"), status_code=503)
+    errors = [WriteErrorOut(source=e.source, message=e.message, at=iso(e.at))
+              for e in state.write_errors]
+    return Health(status="degraded" if errors else "ok", database=True,
+                  writable=state.probe_error is None,
+                  write_errors=errors, queue_depth=state.queued, running=state.running,
+                  workers_seen_last_minute=state.workers)

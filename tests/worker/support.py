@@ -6,10 +6,16 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from engine import RunSpec
+from engine.result import RunResult
 from engine.run import work_units
 from store import queue
+from store.results import load_arrays, load_summary
 from tests.service.fixtures import Backend
+
+RUNTIME_KEYS = {"simulation_runtime_s", "filter_runtime_s", "runtime_s"}
 
 
 def submit(backend: Backend, body: dict[str, Any], max_attempts: int = 3) -> int:
@@ -50,3 +56,17 @@ def runner_pid(pid: int) -> int:
                 found.append(child)
     (runner,) = found
     return runner
+
+
+def assert_stored_equals(backend: Backend, job_id: int, clean_run: RunResult) -> None:
+    """The job's stored summary (run times aside) and every array equal ``clean_run``'s (arrays
+    as stored: float32)."""
+    summary = load_summary(backend.db, job_id)
+    assert summary is not None
+    want = {k: v for k, v in clean_run.summary.items() if k not in RUNTIME_KEYS}
+    assert {k: v for k, v in summary.items() if k not in RUNTIME_KEYS} == want
+    stored = load_arrays(backend.db, job_id, clean_run.arrays)
+    assert set(stored) == set(clean_run.arrays)
+    for name, array in clean_run.arrays.items():
+        expected = array.astype(np.float32) if array.dtype.kind == "f" else array
+        np.testing.assert_array_equal(stored[name], expected, err_msg=name)

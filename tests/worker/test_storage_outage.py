@@ -1,0 +1,134 @@
+"""A storage outage while a job runs costs it neither its result nor an attempt: the worker
+keeps the finished result in memory and stores it once the database takes writes again,
+although its lease expired meanwhile and a second worker was there to requeue it; /health
+says so during the outage. On SQLite the disk fills up (a tmpfs); on PostgreSQL the database
+becomes unreachable (a TCP proxy between the service and PostgreSQL is stopped)."""
+
+from __future__ import annotations
+
+import contextlib
+import sqlite3
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+import sqlalchemy as sa
+
+from engine import RunSpec, run
+from store.db import Database
+from store.migrate import upgrade
+from tests.service.fixtures import FAST_QUEUE_ENV, Backend, Processes, long_job, wait_for
+from tests.service.storage import SmallDisk, TcpProxy, small_disk
+from tests.worker.support import assert_stored_equals, job, runs, submit
+
+LEASE_S = float(FAST_QUEUE_ENV["MOCAP_LEASE_S"])
+BODY = long_job(frames=1500)
+
+
+@pytest.fixture
+def disk(tmp_path: Path) -> Iterator[SmallDisk]:
+    """A small tmpfs (torn down after ``procs``, which the tests request after it)."""
+    with small_disk(tmp_path / "disk") as mounted:
+        yield mounted
+
+
+def _health(url: str) -> httpx.Response:
+    return httpx.get(url + "/health", timeout=30)
+
+
+def _logged(procs: Processes, text: str) -> bool:
+    assert procs.logs is not None
+    return any(text in path.read_text(errors="replace") for path in procs.logs.glob("*.log"))
+
+
+def _lease_expired(backend: Backend, job_id: int) -> bool:
+    (expires_at,), = backend.rows("SELECT lease_expires_at FROM jobs WHERE id = :j", j=job_id)
+    return expires_at is not None and expires_at < time.time()
+
+
+def _outage_mid_run(
+    backend: Backend, service: Backend, procs: Processes, begin: Callable[[], None],
+    end: Callable[[], None], during: Callable[[str, int], None],
+) -> None:
+    """Two workers and an API on ``service`` (``backend`` reads the same database directly);
+    the outage begins while the job runs and ends once the run has finished, its result could
+    not be stored and its lease has expired."""
+    url = procs.server(service)
+    workers = [procs.worker(service), procs.worker(service)]
+    wait_for(lambda: backend.rows("SELECT count(*) FROM workers")[0][0] == len(workers), 120)
+    job_id = submit(backend, BODY)
+    wait_for(lambda: job(backend, job_id)["progress"] >= 0.1, 120)
+    begin()
+    during(url, job_id)
+    clean_run = run(RunSpec.model_validate(BODY))  # meanwhile
+    wait_for(lambda: _logged(procs, f"job {job_id}: the run's end (done) could not be stored"),
+             120)
+    wait_for(lambda: _lease_expired(backend, job_id), 3 * LEASE_S)
+    time.sleep(LEASE_S)  # a second worker's requeue would be due by now
+    assert job(backend, job_id)["status"] == "running"
+    end()
+
+    wait_for(lambda: job(backend, job_id)["status"] == "succeeded", 120)
+    state = job(backend, job_id)
+    assert state["attempts"] == 1 and state["claims"] == 1 and state["error"] is None
+    assert [(r[0], r[1], r[3]) for r in runs(backend, job_id)] == [(1, 1, "succeeded")]
+    assert_stored_equals(backend, job_id, clean_run)
+
+    healthy: dict[str, Any] = wait_for(
+        lambda: (body := _health(url).json())["status"] == "ok" and body, 30)
+    assert healthy["writable"] is True and healthy["write_errors"] == []
+    assert all(w.poll() is None for w in workers)
+
+
+def test_sqlite_disk_full_mid_run(disk: SmallDisk, procs: Processes) -> None:
+    url = f"sqlite:///{disk.path / 'mocap.sqlite'}"
+    db = Database(url)
+    upgrade(db)
+    backend = Backend("sqlite", url, db)
+
+    def begin() -> None:
+        # Empty the WAL first, so that every commit from now on needs new space (a WAL
+        # rewound after a checkpoint could take small writes on a full disk).
+        with contextlib.closing(sqlite3.connect(disk.path / "mocap.sqlite", timeout=60)) as raw:
+            wait_for(lambda: raw.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchone()[0] == 0,
+                     30)
+        disk.fill()
+
+    def during(api: str, job_id: int) -> None:
+        degraded = wait_for(lambda: (r := _health(api)).json()["status"] == "degraded" and r, 30)
+        assert degraded.status_code == 200
+        body = degraded.json()
+        assert body["database"] is True and body["writable"] is False
+        assert body["write_errors"][0]["source"] == "api"
+        assert "full" in body["write_errors"][0]["message"]
+        refused = httpx.post(api + "/jobs", json=BODY, timeout=30)
+        assert refused.status_code == 503, refused.text  # not committed: never a 202
+        assert refused.headers["content-type"].startswith("application/problem+json")
+        reading = httpx.get(f"{api}/jobs/{job_id}", timeout=30)  # reads work
+        assert reading.status_code == 200 and reading.json()["status"] == "running"
+
+    try:
+        _outage_mid_run(backend, backend, procs, begin, disk.free, during)
+    finally:
+        db.dispose()
+
+
+@pytest.mark.parametrize("backend", ["postgresql"], indirect=True)
+def test_postgresql_unreachable_mid_run(clean: Backend, procs: Processes) -> None:
+    parsed = sa.engine.make_url(clean.url)
+    proxy = TcpProxy(parsed.host or "127.0.0.1", parsed.port or 5432)
+    proxy.start()
+    service = Backend(clean.name, parsed.set(host="127.0.0.1", port=proxy.port)
+                      .render_as_string(hide_password=False), clean.db)
+
+    def during(api: str, _job_id: int) -> None:
+        down = _health(api)
+        assert down.status_code == 503 and down.json()["status"] == "unavailable"
+
+    try:
+        _outage_mid_run(clean, service, procs, proxy.stop, proxy.start, during)
+    finally:
+        proxy.stop()
