@@ -680,19 +680,35 @@ function showBatch(id) {
   const png = authLink(root.querySelector(".png-link"), null);
   png.href = `/batches/${id}/figures/study.png`;
   const metric = root.querySelector("#study-metric");
-  let last = null;
-  metric.addEventListener("change", () => last && studyPlot(root, last, metric.value));
+  const cancel = root.querySelector(".cancel-batch");
+  const cancelled = root.querySelector(".cancel-result");
+  let last = null, reference = null;
+  metric.addEventListener("change", () => {
+    png.href = `/batches/${id}/figures/study.png?metric=${metric.value}`;
+    if (last) studyPlot(root, last, metric.value, reference);
+  });
+  cancel.addEventListener("click", async () => {
+    cancel.disabled = true;
+    try {
+      const answer = await api(`/batches/${id}/cancel`, { method: "POST" });
+      cancelled.textContent = answer && typeof answer === "object"
+        ? Object.entries(answer).filter(([k, v]) => typeof v === "number" && k !== "id")
+          .map(([k, v]) => `${v} ${k.replaceAll("_", " ")}`).join(", ") : "cancel requested";
+      clearTimers(); poll();
+    } catch (error) { cancelled.textContent = error.message; cancel.disabled = false; }
+  });
   async function poll() {
     let batch;
     try { batch = await api(`/batches/${id}`); } catch (error) {
       root.querySelector(".counts").textContent = error.message; return;
     }
+    reference = await loadReference();
+    cancel.hidden = batch.done;
     if (batch.name) root.querySelector(".batch-title").textContent = `Batch ${id}: ${batch.name}`;
     const counts = Object.entries(batch.counts).map(([s, n]) => `${n} ${s}`).join(", ");
     root.querySelector(".counts").textContent = `${batch.job_count} jobs: ${counts}`;
     if (batch.table && batch.table.length) {
-      last = batch; batchTable(root, batch); studyPlot(root, batch, metric.value);
-      png.href = `/batches/${id}/figures/study.png?metric=${metric.value}`;
+      last = batch; batchTable(root, batch); studyPlot(root, batch, metric.value, reference);
     }
     if (!batch.done) later(poll, 1500);
   }
@@ -721,39 +737,95 @@ function batchTable(root, batch) {
   }
 }
 
-function studyPlot(root, batch, metric) {
+/* The thesis' own numbers (GET /studies/reference, from engine.thesis_reference), read once. */
+let thesisReference = null;
+async function loadReference() {
+  if (!thesisReference) thesisReference = api("/studies/reference").catch(() => null);
+  return thesisReference;
+}
+
+const STUDY_FIELDS = { erm: "mean_error_mm", p100: "p_within_100mm", runtime: "runtime_s" };
+const LOG_AXIS_SPAN = 50;  // as figures.study_figure: values spanning decades get a log axis
+
+/* The thesis table for this sweep and metric, and its number(s) at each swept value. */
+function thesisPoints(reference, parameter, field, values) {
+  if (!reference) return null;
+  const table = reference.tables.find((t) => t.parameter === parameter && t.metrics.includes(field));
+  if (!table) return null;
+  const numbers = values.map((v) => {
+    const point = table.points.find((p) => (typeof p.value === "string" ? p.value === v
+      : typeof v === "number" && Math.abs(p.value - v) <= 1e-9 * Math.abs(p.value)));
+    return point ? point[field] : null;
+  });
+  return numbers.some((n) => n !== null) ? { table, numbers } : null;
+}
+
+const average = (xs) => xs.reduce((a, b) => a + b, 0) / xs.length;
+
+function studyPlot(root, batch, metric, reference) {
   const target = root.querySelector("#study-plot");
   const parameter = Object.keys(batch.sweep)[0];
   const values = batch.table.map((r) => r.params[parameter]);
   const numeric = values.every((v) => typeof v === "number");
   const x = numeric ? values : values.map((_, i) => i);
   const order = x.map((_, i) => i).sort((a, b) => x[a] - x[b]);
+  const field = STUDY_FIELDS[metric];
   const data = [order.map((i) => x[i])];
   const series = [{ label: parameter }];
+  const bands = [];
+  let markers = 0;
   if (metric === "runtime") {
     data.push(order.map((i) => batch.table[i].runtime_s_mean));
-    series.push({ label: "run time (s)", stroke: colour(0), width: 2 });
+    series.push({ label: "run time (s), mean over repeats", stroke: colour(0), width: 2 });
   } else {
-    const field = metric === "erm" ? "mean_error_mm_mean" : "p_within_100mm_mean";
-    const markers = Math.max(...batch.table.map((r) => r.markers.length));
+    markers = Math.max(...batch.table.map((r) => r.markers.length));
+    const perMarker = order.map((i) => batch.table[i].markers.map((m) => m[`${field}_mean`])
+      .filter((v) => v !== null && v !== undefined));
+    // The spread over markers (min to max) as a band, the mean over markers bold, each thin.
+    data.push(perMarker.map((v) => (v.length ? Math.max(...v) : null)));
+    series.push({ label: "max over markers", stroke: "rgba(31,119,180,0.35)", width: 1 });
+    data.push(perMarker.map((v) => (v.length ? Math.min(...v) : null)));
+    series.push({ label: "min over markers", stroke: "rgba(31,119,180,0.35)", width: 1 });
+    bands.push({ series: [1, 2], fill: "rgba(31,119,180,0.15)" });
+    data.push(perMarker.map((v) => (v.length ? average(v) : null)));
+    series.push({ label: "mean over markers", stroke: "#1f77b4", width: 3, points: { show: true } });
     for (let m = 0; m < markers; m++) {
       data.push(order.map((i) => {
         const entry = batch.table[i].markers[m];
-        return entry ? entry[field] : null;
+        return entry ? entry[`${field}_mean`] : null;
       }));
-      series.push({ label: `M${m + 1}`, stroke: colour(m), width: 2, points: { show: true } });
+      series.push({ label: `M${m + 1}`, stroke: colour(m), width: 1, alpha: 0.5, show: false });
     }
   }
+  const thesis = thesisPoints(reference, parameter, field, order.map((i) => values[i]));
+  if (thesis) {
+    data.push(thesis.numbers.map((n) => (n === null ? null : Array.isArray(n) ? average(n) : n)));
+    series.push({ label: `thesis table ${thesis.table.table} (${thesis.table.conditions})`,
+      stroke: "#000", width: 1.5, dash: [6, 4], spanGaps: true,
+      points: { show: true, size: 9, fill: "#000" } });
+  }
   target.replaceChildren();
-  const positive = numeric && Math.min(...x) > 0 && Math.max(...x) / Math.min(...x) > 50;
-  new uPlot({
-    width: Math.max(400, target.clientWidth || 900), height: 300, series,
-    scales: { x: { time: false, distr: positive ? 3 : 1 } },
+  const positive = numeric && x.length > 2 && Math.min(...x) > 0 &&
+    Math.max(...x) / Math.min(...x) > LOG_AXIS_SPAN;
+  const plot = new uPlot({
+    width: Math.max(400, target.clientWidth || 900), height: 320, series, bands,
+    scales: { x: { time: false, distr: positive ? 3 : 1, log: 10 } },
     axes: [{ label: parameter, values: numeric ? undefined : (u, ticks) =>
-      ticks.map((t) => values[t] ?? "") }, { label: metric }],
+      ticks.map((t) => (Number.isInteger(t) ? values[order[t]] ?? "" : "")) },
+    { label: root.querySelector("#study-metric").selectedOptions[0].textContent }],
   }, data, target);
   target.dataset.series = String(series.length - 1);
   target.dataset.points = String(x.length);
+  target.dataset.markers = String(markers);
+  target.dataset.band = String(bands.length > 0);
+  target.dataset.xlog = String(plot.scales.x.distr === 3);
+  target.dataset.reference = thesis ? `table ${thesis.table.table}` : "";
+  target.dataset.referencePoints = thesis ? String(thesis.numbers.filter((n) => n !== null).length) : "0";
+  root.querySelector(".thesis-note").textContent = thesis
+    ? `Black dashed line and points: the thesis' own numbers (${thesis.table.title}; mean ` +
+      `over its 8 markers, ${thesis.table.conditions}), ` +
+      `from engine/thesis_reference.py. Its scene is not exactly ours (it gives no coordinates).`
+    : "";
 }
 
 /* ---------------- routing ---------------- */

@@ -119,7 +119,7 @@ def test_study_batch_page_draws_the_curve(service: str, page: object) -> None:
     body = {
         "name": "particles study",
         "base": {"scene": {"preset": "seed-cube", "frames": 40}, "filter": {"particles": 100}},
-        "sweep": {"filter.particles": [100, 300, 1000]},
+        "sweep": {"filter.particles": [100, 1000, 10000]},
         "repeats": 2,
     }
     batch = httpx.post(f"{service}/batches", json=body, timeout=30).json()
@@ -129,11 +129,24 @@ def test_study_batch_page_draws_the_curve(service: str, page: object) -> None:
     counts = pg.locator(".counts")  # type: ignore[attr-defined]
     wait_for(lambda: "6 succeeded" in counts.inner_text(), timeout_s=90)
     plot = pg.locator("#study-plot")  # type: ignore[attr-defined]
-    wait_for(lambda: plot.get_attribute("data-series") == "8", timeout_s=30)
+    # max, min (the band), the mean over markers, 8 markers, the thesis' table 3
+    wait_for(lambda: plot.get_attribute("data-series") == str(3 + 8 + 1), timeout_s=30)
     assert plot.get_attribute("data-points") == "3"
+    assert plot.get_attribute("data-markers") == "8" and plot.get_attribute("data-band") == "true"
+    assert plot.get_attribute("data-xlog") == "true"  # 100 .. 10000 particles span decades
+    assert plot.get_attribute("data-reference") == "table 3"
+    assert plot.get_attribute("data-reference-points") == "3"
+    assert "thesis table 3" in plot.inner_text()  # in the legend, marked as the thesis'
+    assert "thesis" in pg.locator(".thesis-note").inner_text()  # type: ignore[attr-defined]
     assert "2/2" in pg.locator("#batch-table tbody tr").nth(0).inner_text()  # type: ignore[attr-defined]
-    pg.locator("#study-metric").select_option("runtime")  # type: ignore[attr-defined]
-    assert plot.get_attribute("data-series") == "1"
+    assert pg.locator(".cancel-batch").is_hidden()  # type: ignore[attr-defined]  # all done
     pg.screenshot(path=str(ARTIFACTS / "batch.png"), full_page=True)  # type: ignore[attr-defined]
+    pg.locator("#study-metric").select_option("runtime")  # type: ignore[attr-defined]
+    assert plot.get_attribute("data-series") == "2"  # run time and the thesis' table 4
+    assert plot.get_attribute("data-reference") == "table 4"
+    pg.locator("#study-metric").select_option("p100")  # type: ignore[attr-defined]
+    assert plot.get_attribute("data-reference") == ""  # table 3 gives no P(<= 100 mm)
+    assert plot.get_attribute("data-series") == str(3 + 8)
     figure = httpx.get(f"{service}/batches/{batch['id']}/figures/study.svg", timeout=60)
     assert figure.status_code == 200 and b"<svg" in figure.content
+    assert b"thesis table 3" in figure.content and b"mean over markers" in figure.content
