@@ -1,8 +1,9 @@
 """Command line: ``python -m engine run|study ...``.
 
 Prints tables on stdout, a progress bar on stderr; ``--json PATH`` writes the full result with
-the field names the API serves. Invalid input exits with status 2 and a message naming the
-field, never a traceback.
+the field names the API serves. Every error (a bad argument, an invalid spec, an unreadable
+file) exits with status 2 and ONE line on stderr naming the argument (and the spec field) and
+the rule, never a traceback.
 """
 
 from __future__ import annotations
@@ -10,12 +11,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import re
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from pydantic import ValidationError
 from tqdm import tqdm
@@ -25,40 +27,70 @@ from engine.errors import SpecError
 from engine.filters import FILTERS
 from engine.presets import PRESETS
 from engine.resampling import RESAMPLERS
-from engine.run import run
-from engine.spec import RunSpec
-from engine.studies import STUDIES, run_study
-from engine.ungm import add_ungm_parser
+from engine.run import check_runnable, run
+from engine.spec import FilterSpec, RunSpec
+from engine.studies import STUDIES, run_study, study_specs
+from engine.ungm import add_ungm_parser, int_at_least
 
 _PI_FRACTION = re.compile(r"^\s*(?:(\d*\.?\d+)\s*\*?\s*)?pi\s*(?:/\s*(\d*\.?\d+))?\s*$")
 
 
+class CliError(Exception):
+    """A bad argument found after parsing: one line on stderr, exit status 2."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse reporting a bad argument as one line (``prog: error: argument --x: ...``, no
+    usage block) with exit status 2; ``--help`` still prints the full usage."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {one_line(message)}\n")
+
+
+def one_line(text: str) -> str:
+    """``text`` with its line breaks folded into '; ' (a message must fit on one line)."""
+    return "; ".join(part.strip() for part in str(text).splitlines() if part.strip())
+
+
 def angle(text: str) -> float:
-    """An angle in radians: a number, or 'pi/180', '2pi/3', 'pi'."""
+    """An angle in radians: a number, or 'pi/180', '2pi/3', 'pi'; finite, N != 0."""
     match = _PI_FRACTION.match(text.lower())
     if match:
         numerator = float(match.group(1) or 1.0)
         denominator = float(match.group(2) or 1.0)
-        return numerator * math.pi / denominator
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected radians as a number or 'pi/N', got {text!r}"
-        ) from None
+        if denominator == 0:
+            raise argparse.ArgumentTypeError(
+                f"expected radians as a number or 'pi/N' with N > 0, got {text!r} "
+                "(division by zero)"
+            )
+        value = numerator * math.pi / denominator
+    else:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected radians as a number or 'pi/N', got {text!r}"
+            ) from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite angle in radians, got {text!r}")
+    return value
 
 
 @contextmanager
 def progress_bar(
     description: str, enabled: bool, unit: str = "frame"
 ) -> Iterator[Callable[[int, int], None] | None]:
-    """A tqdm bar on stderr fed by ``(done, total)`` callbacks."""
+    """A tqdm bar on stderr fed by ``(done, total)`` callbacks; it appears at the first
+    callback, so an error found before any progress leaves stderr to its one line."""
     if not enabled:
         yield None
         return
-    bar = tqdm(desc=description, unit=unit, file=sys.stderr, leave=False)
+    bars: list[Any] = []
 
     def update(done: int, total: int) -> None:
+        if not bars:
+            bars.append(tqdm(desc=description, unit=unit, file=sys.stderr, leave=False))
+        bar = bars[0]
         if bar.total != total:
             bar.total = total
         bar.update(done - bar.n)  # tqdm throttles redraws (mininterval)
@@ -66,35 +98,116 @@ def progress_bar(
     try:
         yield update
     finally:
-        bar.close()
+        for bar in bars:
+            bar.close()
+
+
+RUN_FLAGS: list[tuple[str, str]] = [
+    ("noise_std_rad", "scene.noise_std_rad"),
+    ("frames", "scene.frames"),
+    ("method", "filter.method"),
+    ("resampling", "filter.resampling"),
+    ("particles", "filter.particles"),
+    ("process_noise_m", "filter.process_noise_m"),
+    ("motion_model", "filter.motion_model"),
+    ("smoother", "filter.smoother"),
+    ("smoother_trajectories", "filter.smoother_trajectories"),
+    ("lag_frames", "filter.smoother_lag_frames"),
+    ("seed", "seed"),
+]
+"""``run``'s flags (argparse dest) and the spec field each one sets."""
+STUDY_FLAGS: list[tuple[str, str]] = [
+    ("particles", "filter.particles"),
+    ("seed", "seed"),
+    ("repeats", "repeats"),
+]
+UNGM_FLAGS: list[tuple[str, str]] = [
+    ("ukf_alpha", "ukf_alpha"),
+    ("ukf_beta", "ukf_beta"),
+    ("ukf_kappa", "ukf_kappa"),
+]
+"""``ungm``'s UKF parameters obey the FilterSpec fields of the same names."""
+
+
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def _json_kind(value: Any) -> str:
+    kinds = {dict: "an object", list: "an array", str: "a string", bool: "a boolean"}
+    if value is None:
+        return "null"
+    return kinds.get(type(value), "a number")
+
+
+def read_spec_file(path: str) -> dict[str, Any]:
+    """The JSON object in ``path``; a CliError naming ``--spec`` when it cannot be read,
+    is not UTF-8 JSON or is not an object."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        raise CliError(
+            f"--spec {path}: not UTF-8 text ({error.reason} at byte {error.start})"
+        ) from None
+    except OSError as error:
+        raise CliError(f"--spec {path}: cannot read the file: {error.strerror or error}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise CliError(
+            f"--spec {path}: not valid JSON: {error.msg} at line {error.lineno} column "
+            f"{error.colno}"
+        ) from None
+    except RecursionError:
+        raise CliError(f"--spec {path}: not valid JSON: nested too deeply") from None
+    if not isinstance(data, dict):
+        raise CliError(
+            f"--spec {path}: expected a JSON object {{scene, filter, seed, ...}}, got "
+            f"{_json_kind(data)}"
+        )
+    return data
 
 
 def _spec_from_args(args: argparse.Namespace) -> RunSpec:
-    if args.spec:
-        data: dict[str, Any] = json.loads(Path(args.spec).read_text())
-    else:
-        data = {"scene": {"preset": args.preset}}
-    scene = dict(data.get("scene", {}))
-    filt = dict(data.get("filter", {}))
-    for flag, target, key in [
-        ("noise_std_rad", scene, "noise_std_rad"),
-        ("frames", scene, "frames"),
-        ("method", filt, "method"),
-        ("resampling", filt, "resampling"),
-        ("particles", filt, "particles"),
-        ("process_noise_m", filt, "process_noise_m"),
-        ("motion_model", filt, "motion_model"),
-        ("smoother", filt, "smoother"),
-        ("smoother_trajectories", filt, "smoother_trajectories"),
-        ("lag_frames", filt, "smoother_lag_frames"),
-    ]:
-        value = getattr(args, flag, None)
-        if value is not None:
-            target[key] = value
-    data = {**data, "scene": scene, "filter": filt}
-    if args.seed is not None:
-        data["seed"] = args.seed
+    data = read_spec_file(args.spec) if args.spec else {"scene": {"preset": args.preset}}
+    data = {**data}
+    for dest, path in RUN_FLAGS:
+        value = getattr(args, dest, None)
+        if value is None:
+            continue
+        *parents, key = path.split(".")
+        node = data
+        for parent in parents:
+            child = node.get(parent, {})
+            if not isinstance(child, dict):  # left to the validation, which names it
+                break
+            node[parent] = node = dict(child)
+        else:
+            node[key] = value
     return RunSpec.model_validate(data)
+
+
+def check_writable(flag: str, path: str | None) -> None:
+    """Before a run: a CliError naming ``flag`` when ``path`` cannot be written (its folder
+    is missing, or it is a folder), so that a long run does not end in a failed write."""
+    if path is None:
+        return
+    target = Path(path)
+    if target.is_dir():
+        raise CliError(f"{flag} {path}: is a directory, expected a file path")
+    if not target.parent.is_dir():
+        raise CliError(f"{flag} {path}: the directory {str(target.parent)!r} does not exist")
+    writable = os.access(target, os.W_OK) if target.exists() else os.access(target.parent, os.W_OK)
+    if not writable:
+        raise CliError(f"{flag} {path}: not writable")
+
+
+def write_json(flag: str, path: str, payload: Any, indent: int | None = None) -> None:
+    """Write ``payload`` as JSON; a CliError naming ``flag`` when the write fails."""
+    try:
+        Path(path).write_text(json.dumps(payload, indent=indent))
+    except OSError as error:
+        raise CliError(f"{flag} {path}: cannot write the file: {error.strerror or error}") from None
 
 
 def _format(value: Any, digits: int = 1) -> str:
@@ -114,7 +227,10 @@ def print_table(rows: Sequence[dict[str, Any]], columns: Sequence[tuple[str, str
         print("  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True)))
 
 
-def _print_run(summary: dict[str, Any]) -> None:
+def print_run_summary(summary: dict[str, Any]) -> None:
+    """The per-marker table of a run's summary (ERM, std, max, P(<= r), occluded and
+    unobservable frames), the thesis' count check and the observability check, one line each,
+    and the runtimes (what ``python -m engine run`` prints)."""
     print(
         f"{summary['method']} ({summary['resampling']}), {summary['particles']} particles, "
         f"{summary['frames']} frames, {summary['marker_count']} markers, "
@@ -146,13 +262,12 @@ def _print_run(summary: dict[str, Any]) -> None:
         ]
     if summary.get("has_truth"):
         columns += [("rmse_mm", "RMSE mm", 1), ("pcrb_rmse_mm", "PCRB mm", 1)]
-    print_table(rows, [*columns, ("max_occluded_cameras", "max occluded", 0)])
-    violations = summary["hypothesis_violations"]
-    if summary["hypothesis_holds"]:
-        print("hypothesis (every marker seen by >= 2 cameras in every frame): holds")
-    else:
-        shown = ", ".join(map(str, violations[:20])) + (" ..." if len(violations) > 20 else "")
-        print(f"hypothesis (>= 2 cameras): BROKEN in {len(violations)} frames: {shown}")
+    columns.append(("max_occluded_cameras", "max occluded", 0))
+    if "observable_holds" in summary:
+        columns.append(("unobservable_frames", "unobservable frames", 0))
+    print_table(rows, columns)
+    for line in check_lines(summary):
+        print(line)
     if summary["degenerate_frames"]:
         print(
             f"degenerate updates (likelihood underflow) in {len(summary['degenerate_frames'])} "
@@ -172,13 +287,41 @@ def _print_run(summary: dict[str, Any]) -> None:
         print(f"PCRB ({pcrb['motion_model']}): {pcrb['note']}")
 
 
+def _frames(frames: list[int]) -> str:
+    return ", ".join(map(str, frames[:20])) + (" ..." if len(frames) > 20 else "")
+
+
+def check_lines(summary: dict[str, Any]) -> list[str]:
+    """The thesis' count check and the geometric observability check, one line each."""
+    violations = summary["hypothesis_violations"]
+    if summary["hypothesis_holds"]:
+        lines = ["hypothesis, the thesis' count check (every marker seen by >= 2 cameras in "
+                 "every frame): holds"]
+    else:
+        lines = [f"hypothesis, the thesis' count check (>= 2 cameras): BROKEN in "
+                 f"{len(violations)} frames: {_frames(violations)}"]
+    if "observable_holds" not in summary:  # a result from before the check existed
+        return lines
+    angle_deg = f"{summary['min_crossing_angle_deg']:g}"
+    unobservable = summary["observability_violations"]
+    if summary["observable_holds"]:
+        lines.append(f"observability (every marker seen by 2 cameras whose lines of sight "
+                     f"cross at >= {angle_deg} deg, in every frame): holds")
+    else:
+        lines.append(f"observability (2 lines of sight crossing at >= {angle_deg} deg): "
+                     f"NOT OBSERVABLE in {len(unobservable)} frames: {_frames(unobservable)}")
+    return lines
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     spec = _spec_from_args(args)
+    check_runnable(spec)
+    check_writable("--json", args.json)
     with progress_bar("filtering", not args.quiet) as update:
         result = run(spec, progress=update)
-    _print_run(result.summary)
+    print_run_summary(result.summary)
     if args.json:
-        Path(args.json).write_text(json.dumps(result.to_json(include_arrays=True)))
+        write_json("--json", args.json, result.to_json(include_arrays=True))
     return 0
 
 
@@ -189,6 +332,10 @@ def _print_compact_study(rows: list[dict[str, Any]], parameter: str) -> None:
             "min_p_percent": None
             if r["min_p_within_100mm"] is None
             else 100 * r["min_p_within_100mm"],
+            "hypothesis": _check_cell(r["hypothesis_holds"], r.get("hypothesis_violation_frames")),
+            "observability": _check_cell(
+                r.get("observable_holds"), r.get("observability_violation_frames")
+            ),
         }
         for r in rows
     ]
@@ -201,6 +348,8 @@ def _print_compact_study(rows: list[dict[str, Any]], parameter: str) -> None:
             ("max_error_mm", "max error mm", 1),
             ("min_p_percent", "min P(<=100mm) %", 1),
             ("max_rmse_pcrb_ratio", "RMSE/PCRB", 2),
+            ("hypothesis", "hypothesis (count)", 0),
+            ("observability", "observability", 0),
             ("filter_runtime_s", "filter s", 3),
         ],
     )
@@ -231,6 +380,14 @@ def _print_compact_study(rows: list[dict[str, Any]], parameter: str) -> None:
     )
 
 
+def _check_cell(holds: bool | None, frames: int | None) -> str | None:
+    """A study table's check column: 'holds', or 'broken (F)' with the most violating frames
+    of a repeat."""
+    if holds is None:
+        return None
+    return "holds" if holds else f"broken ({frames})"
+
+
 def _print_study(rows: list[dict[str, Any]], parameter: str) -> None:
     markers = len(rows[0]["markers"])
     flat = []
@@ -253,6 +410,8 @@ def _print_study(rows: list[dict[str, Any]], parameter: str) -> None:
 def _cmd_study(args: argparse.Namespace) -> int:
     study = STUDIES[args.name]
     repeats = study.default_repeats if args.repeats is None else args.repeats
+    check_writable("--json", args.json)
+    study_specs(study, repeats=repeats, particles=args.particles, seed=args.seed or 0)
     print(
         f"study {study.name}: {study.description}; {repeats} repeat(s), {args.particles} particles"
     )
@@ -268,14 +427,33 @@ def _cmd_study(args: argparse.Namespace) -> int:
     print()
     _print_compact_study(rows, study.parameter)
     if args.json:
-        Path(args.json).write_text(json.dumps({"study": study.name, "rows": rows}, indent=1))
+        write_json("--json", args.json, {"study": study.name, "rows": rows}, indent=1)
     return 0
+
+
+def _ungm_command(ungm_handler: Callable[[argparse.Namespace], int]) -> Any:
+    """``ungm``'s handler behind the checks: the UKF parameters obey FilterSpec's rules, the
+    ``--json`` path is writable."""
+
+    def handler(args: argparse.Namespace) -> int:
+        FilterSpec.model_validate(
+            {key: getattr(args, dest) for dest, key in UNGM_FLAGS}
+        )
+        check_writable("--json", args.json)
+        try:
+            return ungm_handler(args)
+        except OSError as error:
+            raise CliError(
+                f"--json {args.json}: cannot write the file: {error.strerror or error}"
+            ) from None
+
+    return handler
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argparse tree of ``python -m engine``."""
-    parser = argparse.ArgumentParser(prog="python -m engine", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = OneLineParser(prog="python -m engine", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)  # OneLineParser subparsers
 
     run_p = sub.add_parser("run", help="simulate a scene and run one filter")
     source = run_p.add_mutually_exclusive_group()
@@ -302,38 +480,81 @@ def build_parser() -> argparse.ArgumentParser:
 
     study_p = sub.add_parser("study", help="run one of the thesis' studies")
     study_p.add_argument("name", choices=sorted(STUDIES))
-    study_p.add_argument("--repeats", type=int, help="default: 1 (beyond: 5)")
+    study_p.add_argument("--repeats", type=int_at_least(1), help="default: 1 (beyond: 5)")
     study_p.add_argument("--particles", type=int, default=5000)
     study_p.add_argument("--seed", type=int, default=0)
     study_p.add_argument("--json", metavar="PATH")
     study_p.add_argument("--quiet", action="store_true")
     study_p.set_defaults(handler=_cmd_study)
 
-    add_ungm_parser(sub)
+    ungm_p = add_ungm_parser(sub)
+    ungm_p.set_defaults(handler=_ungm_command(ungm_p.get_default("handler")))
     return parser
 
 
-def describe_validation_error(error: ValidationError) -> str:
-    """One line per invalid field: 'scene.noise_std_rad: Input should be greater than 0'."""
-    lines = []
-    for item in error.errors():
-        path = ".".join(str(p) for p in item["loc"])
-        lines.append(f"{path or 'spec'}: {item['msg']}")
-    return "\n".join(lines)
+COMMAND_FLAGS = {"run": RUN_FLAGS, "study": STUDY_FLAGS, "ungm": UNGM_FLAGS}
+
+
+def _field_label(path: str, flags: dict[str, str]) -> str:
+    """'--particles (filter.particles)' when a given flag set the field, '--spec FILE:
+    scene.x' when the spec file did (``flags[""]``), else the field."""
+    for field, flag in flags.items():
+        if field and (path == field or path.startswith(field + ".")):
+            return f"{flag} ({path})"
+    source = flags.get("")
+    return f"{source}: {path or 'spec'}" if source else path or "spec"
+
+
+def describe_validation_error(error: ValidationError, flags: dict[str, str] | None = None) -> str:
+    """Every invalid field on one line: '--noise-std-rad (scene.noise_std_rad): Input should be
+    greater than 0; ...' (the flag named where one of ``flags``, field -> flag, set it)."""
+    return "; ".join(
+        f"{_field_label('.'.join(str(p) for p in item['loc']), flags or {})}: "
+        f"{one_line(item['msg'])}"
+        for item in error.errors()
+    )
+
+
+def _given_flags(args: argparse.Namespace) -> dict[str, str]:
+    """Spec field -> flag for the flags given on this command line ("" -> '--spec FILE' for
+    the fields a spec file gave)."""
+    flags = {
+        field: _flag(dest)
+        for dest, field in COMMAND_FLAGS.get(args.command, [])
+        if getattr(args, dest, None) is not None
+    }
+    if getattr(args, "spec", None):
+        flags[""] = f"--spec {args.spec}"
+    return flags
+
+
+def _report(message: str) -> int:
+    print(one_line(message), file=sys.stderr)
+    return 2
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns the exit status."""
+    """Entry point; returns the exit status (2 with one line on stderr for any error)."""
     args = build_parser().parse_args(argv)
+    flags = _given_flags(args)
     try:
         status: int = args.handler(args)
+        sys.stdout.flush()
     except ValidationError as error:
-        print(f"invalid spec:\n{describe_validation_error(error)}", file=sys.stderr)
-        return 2
+        return _report(f"invalid spec: {describe_validation_error(error, flags)}")
     except SpecError as error:
-        print(f"invalid spec: {error}", file=sys.stderr)
-        return 2
-    except (OSError, json.JSONDecodeError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+        return _report(f"invalid spec: {_field_label(error.field, flags)}: {error.message}")
+    except CliError as error:
+        return _report(f"error: {error}")
+    except BrokenPipeError:
+        # stdout closed early (`| head`): stop quietly, as cat does.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except MemoryError:
+        return _report("error: out of memory: ask for fewer particles, frames or repeats")
+    except Exception as error:  # a bug or an unforeseen input: still one line, no traceback
+        return _report(f"error: {type(error).__name__}: {error}")
     return status

@@ -4,8 +4,12 @@ A study is a list of sweep points (a label and the spec overrides it applies to 
 each run ``repeats`` times with seeds ``seed, seed + 1, ...``; a row gives, per marker, the
 mean and std across repeats of its ERM, max error, P(error <= 100 mm), RMSE, the PCRB on the
 RMSE and the ratio RMSE / PCRB (with the smoothed counterparts when the runs smoothed), and the
-filter's (and smoother's) wall time. The PCRB is computed under the filter's per-marker motion
-model: on the presets' smooth paths it is a reference curve, not a strict lower bound.
+filter's (and smoother's) wall time, and both 2-camera checks: the thesis' count check
+(``hypothesis_holds``, every marker seen by >= 2 cameras) and the geometric one
+(``observable_holds``, two lines of sight crossing at >= ``min_crossing_angle_deg``), each with
+the most violating frames of a repeat. The PCRB is computed under the filter's per-marker
+motion model: on the presets' smooth paths it is a reference curve, not a strict lower bound.
+Every run's spec is validated (and checked runnable) before the first run starts.
 """
 
 from __future__ import annotations
@@ -18,7 +22,8 @@ from typing import Any
 import numpy as np
 
 from engine.comparison import COMPARE_POINTS
-from engine.run import run
+from engine.errors import SpecError
+from engine.run import check_runnable, run
 from engine.spec import RunSpec
 
 Overrides = dict[str, Any]
@@ -49,6 +54,32 @@ def apply_overrides(base: dict[str, Any], overrides: Overrides) -> dict[str, Any
     return spec
 
 
+def study_specs(
+    study: Study,
+    *,
+    repeats: int | None = None,
+    particles: int = 5000,
+    seed: int = 0,
+    base: dict[str, Any] | None = None,
+) -> list[list[RunSpec]]:
+    """The validated, runnable (``check_runnable``) specs of every point and repeat; raises
+    ValidationError or SpecError for the first that is not."""
+    repeats = study.default_repeats if repeats is None else repeats
+    if repeats < 1:
+        raise SpecError("repeats", "expected an integer >= 1")
+    base = base or {"scene": {"preset": "seed-cube"}, "filter": {"particles": particles}}
+    specs = []
+    for _, overrides in study.points:
+        point = [
+            RunSpec.model_validate(apply_overrides(base, {**overrides, "seed": seed + r}))
+            for r in range(repeats)
+        ]
+        for spec in point:
+            check_runnable(spec)
+        specs.append(point)
+    return specs
+
+
 def run_study(
     study: Study,
     *,
@@ -58,18 +89,15 @@ def run_study(
     base: dict[str, Any] | None = None,
     progress: Progress | None = None,
 ) -> list[dict[str, Any]]:
-    """Run every point ``repeats`` times; one row per point with means and stds across repeats."""
-    repeats = study.default_repeats if repeats is None else repeats
-    if repeats < 1:
-        raise ValueError("repeats: expected an integer >= 1")
-    base = base or {"scene": {"preset": "seed-cube"}, "filter": {"particles": particles}}
+    """Run every point ``repeats`` times; one row per point with means and stds across repeats.
+    Every run's spec is validated before the first run starts (``study_specs``)."""
+    specs = study_specs(study, repeats=repeats, particles=particles, seed=seed, base=base)
     rows = []
-    total, done = len(study.points) * repeats, 0
-    for value, overrides in study.points:
+    total, done = sum(len(point) for point in specs), 0
+    for (value, _), point in zip(study.points, specs, strict=True):
         summaries = []
-        for r in range(repeats):
-            spec_dict = apply_overrides(base, {**overrides, "seed": seed + r})
-            summaries.append(run(RunSpec.model_validate(spec_dict)).summary)
+        for spec in point:
+            summaries.append(run(spec).summary)
             done += 1
             if progress is not None:
                 progress(done, total)
@@ -84,7 +112,14 @@ def _mean_std(values: list[float | None]) -> tuple[float | None, float | None]:
     return float(np.mean(finite)), float(np.std(finite))
 
 
-FILTERED_KEYS = ("mean_error_mm", "max_error_mm", "p_within_100mm", "rmse_mm", "pcrb_rmse_mm")
+FILTERED_KEYS = (
+    "mean_error_mm",
+    "max_error_mm",
+    "p_within_100mm",
+    "rmse_mm",
+    "pcrb_rmse_mm",
+    "unobservable_frames",
+)
 SMOOTHED_KEYS = (
     "smoothed_mean_error_mm",
     "smoothed_max_error_mm",
@@ -139,6 +174,11 @@ def _aggregate(study: Study, value: Any, summaries: list[dict[str, Any]]) -> dic
         "max_error_mm": max(maxima, default=None),
         "markers": markers,
         "hypothesis_holds": all(s["hypothesis_holds"] for s in summaries),
+        "hypothesis_violation_frames": max(len(s["hypothesis_violations"]) for s in summaries),
+        "observable_holds": all(s["observable_holds"] for s in summaries),
+        "observability_violation_frames": max(
+            len(s["observability_violations"]) for s in summaries
+        ),
         "filter_runtime_s": runtime,
         "filter_runtime_s_std": runtime_std,
         "max_rmse_pcrb_ratio": max(

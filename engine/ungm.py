@@ -262,11 +262,16 @@ def format_table(result: UngmResult) -> str:
     return "\n".join(lines)
 
 
-def _int_at_least(minimum: int) -> Any:
+def int_at_least(minimum: int) -> Any:
+    """An argparse ``type``: an integer >= ``minimum``, else a one-line message saying so."""
+
     def parse(text: str) -> int:
-        value = int(text)
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {value}")
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}")
         return value
 
     return parse
@@ -292,11 +297,11 @@ def add_ungm_parser(subparsers: Any) -> argparse.ArgumentParser:
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
     parser.add_argument("--params", choices=sorted(UNGM_PARAMS), default="classic")
-    parser.add_argument("--repeats", type=_int_at_least(1), default=100)
-    parser.add_argument("--seed", type=_int_at_least(0), default=0,
+    parser.add_argument("--repeats", type=int_at_least(1), default=100)
+    parser.add_argument("--seed", type=int_at_least(0), default=0,
                         help="first seed (repeat r: seed + r)")
-    parser.add_argument("--particles", type=_int_at_least(1), default=1000)
-    parser.add_argument("--grid-points", type=_int_at_least(2), default=None,
+    parser.add_argument("--particles", type=int_at_least(1), default=1000)
+    parser.add_argument("--grid-points", type=int_at_least(2), default=None,
                         help="grid filter cells (default: 2000 classic, 8000 thesis)")
     parser.add_argument("--ukf-alpha", type=float, default=1e-3)
     parser.add_argument("--ukf-beta", type=float, default=2.0)

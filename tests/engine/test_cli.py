@@ -3,7 +3,10 @@
 import json
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -35,7 +38,9 @@ def test_run_prints_the_table_and_writes_json(tmp_path):
         str(out),
     )
     assert "ERM mm" in done.stdout and "P(<=100mm) %" in done.stdout
-    assert "hypothesis (>= 2 cameras): BROKEN" in done.stdout
+    assert "hypothesis, the thesis' count check (>= 2 cameras): BROKEN" in done.stdout
+    assert "observability (2 lines of sight crossing at >= 5 deg): NOT OBSERVABLE" in done.stdout
+    assert "unobservable frames" in done.stdout
     result = json.loads(out.read_text())
     assert len(result["markers"]) == 8
     assert {"mean_error_mm", "std_error_mm", "p_within_100mm"} <= set(result["markers"][0])
@@ -84,7 +89,40 @@ def test_run_from_a_spec_file(tmp_path):
         )
     )
     done = _engine("run", "--spec", str(spec), "--quiet")
-    assert "7 cameras" in done.stdout and "holds" in done.stdout
+    assert "7 cameras" in done.stdout
+    assert "hypothesis, the thesis' count check (every marker seen by >= 2 cameras in every " \
+        "frame): holds" in done.stdout
+    assert "observability (every marker seen by 2 cameras whose lines of sight cross at >= 5 " \
+        "deg, in every frame): holds" in done.stdout
+
+
+def test_run_reports_co_located_cameras_as_not_observable(tmp_path):
+    spec = tmp_path / "co_located.json"
+    spec.write_text(
+        json.dumps(
+            {
+                "scene": {
+                    "preset": "seed-cube",
+                    "frames": 20,
+                    "obstacles": [],
+                    "cameras": [{"position_m": [0.0, -15.0]}] * 5,
+                },
+                "filter": {"particles": 100},
+                "min_crossing_angle_deg": 2.5,
+            }
+        )
+    )
+    out = tmp_path / "result.json"
+    done = _engine("run", "--spec", str(spec), "--quiet", "--json", str(out))
+    lines = done.stdout.splitlines()
+    assert any(line.startswith("hypothesis, the thesis' count check") and line.endswith("holds")
+               for line in lines)
+    assert "observability (2 lines of sight crossing at >= 2.5 deg): NOT OBSERVABLE in 20 " \
+        "frames: 0, 1, 2" in done.stdout
+    result = json.loads(out.read_text())
+    assert result["hypothesis_holds"] and not result["observable_holds"]
+    assert result["min_crossing_angle_deg"] == 2.5
+    assert result["arrays"]["observable"] == [[False] * 8] * 20
 
 
 def test_invalid_input_is_a_message_not_a_traceback(tmp_path):
@@ -115,3 +153,100 @@ def test_study_table(tmp_path):
     # Less noise, smaller error: the thesis' table 2 trend.
     erm = [sum(m["mean_error_mm"] for m in r["markers"]) for r in rows]
     assert erm[0] > erm[1] > erm[2] > erm[3]
+
+
+# Every subcommand and flag with a bad value; the argument the one line must name.
+BAD_ARGUMENTS = [
+    # The issue's three tracebacks.
+    (["run", "--preset", "seed-cube", "--noise-std-rad", "pi/0"], "--noise-std-rad"),
+    (["run", "--spec", "{dir}/list.json"], "--spec"),
+    (["study", "noise", "--repeats", "0"], "--repeats"),
+    # run
+    ([], "command"),
+    (["bogus"], "command"),
+    (["run", "--preset", "no-such-preset"], "--preset"),
+    (["run", "--preset", "seed-cube", "--spec", "{dir}/spec.json"], "--spec"),
+    (["run", "--spec", "{dir}/missing.json"], "--spec"),
+    (["run", "--spec", "{dir}"], "--spec"),
+    (["run", "--spec", "{dir}/broken.json"], "--spec"),
+    (["run", "--spec", "{dir}/latin1.json"], "--spec"),
+    (["run", "--spec", "{dir}/scene5.json"], "--spec"),
+    (["run", "--method", "nope"], "--method"),
+    (["run", "--resampling", "nope"], "--resampling"),
+    (["run", "--particles", "many"], "--particles"),
+    (["run", "--particles", "0"], "--particles"),
+    (["run", "--particles", "100000000000"], "--particles"),
+    (["run", "--noise-std-rad", "lots"], "--noise-std-rad"),
+    (["run", "--noise-std-rad", "nan"], "--noise-std-rad"),
+    (["run", "--noise-std-rad", "-0.01"], "--noise-std-rad"),
+    (["run", "--process-noise-m", "0"], "--process-noise-m"),
+    (["run", "--motion-model", "nope"], "--motion-model"),
+    (["run", "--frames", "1"], "--frames"),
+    (["run", "--smoother", "rts"], "--smoother"),
+    (["run", "--smoother", "ffbsi", "--smoother-trajectories", "0"], "--smoother-trajectories"),
+    (["run", "--smoother", "fixed_lag", "--lag-frames", "0"], "--lag-frames"),
+    (["run", "--seed", "-1"], "--seed"),
+    (["run", "--seed", "x"], "--seed"),
+    (["run", "--json", "{dir}/no-such-folder/out.json"], "--json"),
+    (["run", "--json", "{dir}"], "--json"),
+    (["run", "--no-such-flag"], "--no-such-flag"),
+    # study
+    (["study"], "name"),
+    (["study", "nope"], "name"),
+    (["study", "noise", "--repeats", "x"], "--repeats"),
+    (["study", "noise", "--particles", "0"], "--particles"),
+    (["study", "noise", "--seed", "-1"], "--seed"),
+    (["study", "noise", "--json", "{dir}/no-such-folder/rows.json"], "--json"),
+    # ungm
+    (["ungm", "--params", "nope"], "--params"),
+    (["ungm", "--repeats", "0"], "--repeats"),
+    (["ungm", "--repeats", "x"], "--repeats"),
+    (["ungm", "--seed", "-1"], "--seed"),
+    (["ungm", "--particles", "0"], "--particles"),
+    (["ungm", "--grid-points", "1"], "--grid-points"),
+    (["ungm", "--ukf-alpha", "nan"], "--ukf-alpha"),
+    (["ungm", "--ukf-alpha", "2"], "--ukf-alpha"),
+    (["ungm", "--ukf-beta", "-1"], "--ukf-beta"),
+    (["ungm", "--ukf-kappa", "-3"], "--ukf-kappa"),
+    (["ungm", "--json", "{dir}"], "--json"),
+]
+
+
+def _case_id(args):
+    return " ".join(args) or "no-command"
+
+
+@pytest.fixture(scope="module")
+def bad_argument_runs(tmp_path_factory):
+    """Every BAD_ARGUMENTS command line run once, as subprocesses four at a time (each
+    process imports the engine: about 2 s), keyed by its id."""
+    folder = tmp_path_factory.mktemp("cli")
+    files = {
+        "list.json": "[1, 2]",
+        "broken.json": '{"scene": ',
+        "scene5.json": '{"scene": 5}',
+        "spec.json": '{"scene": {"preset": "seed-cube", "frames": 10}}',
+    }
+    for name, text in files.items():
+        (folder / name).write_text(text)
+    (folder / "latin1.json").write_bytes(b'{"name": "caf\xe9"}')
+
+    def one(args):
+        return _engine(*(a.format(dir=folder) for a in args), check=False)
+
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        commands = [args for args, _ in BAD_ARGUMENTS]
+        return dict(zip(map(_case_id, commands), pool.map(one, commands), strict=True))
+
+
+@pytest.mark.parametrize(
+    ("args", "named"), BAD_ARGUMENTS, ids=[_case_id(a) for a, _ in BAD_ARGUMENTS]
+)
+def test_every_bad_argument_is_one_line_naming_it(bad_argument_runs, args, named):
+    done = bad_argument_runs[_case_id(args)]
+    assert done.returncode == 2, done.stderr
+    assert "Traceback" not in done.stderr
+    lines = done.stderr.splitlines()
+    assert len(lines) == 1, done.stderr
+    assert named in lines[0]
+    assert done.stdout == ""

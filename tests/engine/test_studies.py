@@ -1,4 +1,5 @@
 import pytest
+from pydantic import ValidationError
 
 from engine.studies import STUDIES, apply_overrides, run_study
 
@@ -40,3 +41,38 @@ def test_study_rows(name):
 def test_repeats_must_be_positive():
     with pytest.raises(ValueError, match="repeats"):
         run_study(STUDIES["noise"], repeats=0)
+
+
+def test_rows_carry_the_count_check_and_the_observability_check():
+    base = {"scene": {"preset": "seed-cube", "frames": 30}, "filter": {"particles": 100}}
+    co_located = {"preset": "seed-cube", "frames": 30, "obstacles": [],
+                  "cameras": [{"position_m": [0.0, -15.0]}] * 5}
+    corridor = {"preset": "corridor-5-cams", "frames": 120}
+    study = STUDIES["cameras"]
+    small = type(study)(
+        "cameras", "preset",
+        [("seed-cube", {}), ("co-located", {"scene": co_located}),
+         ("corridor-5-cams", {"scene": corridor})],
+        "both checks",
+    )
+    spread, co, broken = run_study(small, repeats=2, base=base)
+    assert spread["hypothesis_holds"] and spread["observable_holds"]
+    assert spread["hypothesis_violation_frames"] == spread["observability_violation_frames"] == 0
+    # Five cameras at one point: the thesis' count holds, the geometry does not.
+    assert co["hypothesis_holds"] and not co["observable_holds"]
+    assert co["hypothesis_violation_frames"] == 0 and co["observability_violation_frames"] == 30
+    assert all(m["unobservable_frames"] == 30 for m in co["markers"])
+    # Fewer than 2 cameras: neither holds (a marker seen once is not observable either).
+    assert not broken["hypothesis_holds"] and not broken["observable_holds"]
+    assert 0 < broken["hypothesis_violation_frames"] <= broken["observability_violation_frames"]
+
+
+def test_every_run_is_validated_before_the_first_starts():
+    study = STUDIES["particles"]
+    bad = type(study)("particles", "particles",
+                      [(10, {"filter.particles": 10}), (0, {"filter.particles": 0})], "bad")
+    calls: list[tuple[int, int]] = []
+    with pytest.raises(ValidationError) as error:
+        run_study(bad, repeats=1, progress=lambda done, total: calls.append((done, total)))
+    assert error.value.errors()[0]["loc"] == ("filter", "particles")
+    assert calls == []  # point 10 did not run before point 0 was rejected
