@@ -1,4 +1,5 @@
-"""A database error while a worker records a run's end is retried, not fatal."""
+"""Database errors while a worker records a run's end: a transient one is retried, a permanent
+one fails the job with the reason."""
 
 from __future__ import annotations
 
@@ -37,3 +38,27 @@ def test_a_failed_commit_of_the_result_is_retried(
     state = job(clean, job_id)
     assert state["status"] == "succeeded" and state["attempts"] == 1
     assert [r[3] for r in runs(clean, job_id)] == ["succeeded"]
+
+
+def test_a_result_the_database_always_refuses_fails_the_job_with_the_reason(
+    clean: Backend, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    job_id = submit(clean, TINY_JOB)
+    calls: list[int] = []
+
+    def refused(*_args: Any, **_kwargs: Any) -> bool:
+        calls.append(1)  # not transient: retrying the same write cannot help
+        raise sa.exc.DataError("INSERT", {}, Exception("value out of range for type integer"))
+
+    monkeypatch.setattr(loop.queue, "complete", refused)
+    worker = loop.Worker(Settings(database_url=clean.url, lease_s=10.0), max_jobs=1)
+    try:
+        assert worker.serve() == 1
+    finally:
+        worker.runner.kill()
+    assert len(calls) == 1
+    state = job(clean, job_id)
+    assert state["status"] == "failed" and state["attempts"] == 1
+    assert state["error"] == ("the run's end could not be stored: "
+                              "value out of range for type integer")
+    assert [r[3] for r in runs(clean, job_id)] == ["failed"]
