@@ -91,7 +91,7 @@ function authLink(a, filename) {
     save.href = url;
     if (filename) save.download = filename; else save.target = "_blank";
     document.body.append(save); save.click(); save.remove();
-    later(() => URL.revokeObjectURL(url), 60000);
+    setTimeout(() => URL.revokeObjectURL(url), 60000);
   });
   return a;
 }
