@@ -18,6 +18,8 @@ from engine.spec import RunSpec
 Arrays = dict[str, np.ndarray]
 MAX_POINTS = 2000
 REPORT_SIZE_IN = (8.0, 4.5)
+UNOBSERVABLE_COLOUR = "#7b1fa2"
+"""Purple: the geometric observability check (the dashboard's chronogram uses it too)."""
 
 
 def _thin(frames: int) -> np.ndarray:
@@ -133,40 +135,88 @@ def errors_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Fig
 
 
 def chronogram_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Figure:
-    """Markers x frames, colour = cameras not seeing the marker; frames breaking the
-    2-camera hypothesis marked on top (the thesis' 4.7, 4.29)."""
+    """Markers x frames, shade = cameras not seeing the marker (the thesis' 4.7, 4.29), with
+    both 2-camera checks marked distinctly: the frames breaking the thesis' count check (red
+    triangles, top row), the frames where some marker is not observable (purple ticks, second
+    row: no two seeing cameras' lines of sight cross at ``min_crossing_angle_deg``) and, with
+    the ``observable`` array, each marker's unobservable stretches hatched in purple."""
     not_seeing = arrays["cameras_not_seeing"].astype(float)
     cameras = arrays["visible"].shape[2]
+    frames, markers = not_seeing.shape
     figure = Figure(figsize=REPORT_SIZE_IN)
     ax = figure.subplots()
     image = ax.imshow(
         not_seeing.T,
         aspect="auto",
         interpolation="nearest",
-        cmap="magma_r",
+        cmap="YlOrBr",
         vmin=0,
         vmax=cameras,
         origin="lower",
-        extent=(-0.5, not_seeing.shape[0] - 0.5, 0.5, not_seeing.shape[1] + 0.5),
+        extent=(-0.5, frames - 0.5, 0.5, markers + 0.5),
     )
     broken = summary.get("hypothesis_violations", [])
     if broken:
         ax.scatter(
             broken,
-            np.full(len(broken), not_seeing.shape[1] + 0.5),
+            np.full(len(broken), 1.085),
+            transform=ax.get_xaxis_transform(),  # x in frames, y above the axes
             marker="v",
             color="tab:red",
             s=12,
             clip_on=False,
-            label="< 2 cameras see a marker",
+            label="count check broken: < 2 cameras see a marker",
         )
-        ax.legend(loc="upper right", fontsize="small")
+    unobservable = summary.get("observability_violations", [])
+    if unobservable:
+        ax.scatter(
+            unobservable,
+            np.full(len(unobservable), 1.03),
+            transform=ax.get_xaxis_transform(),
+            marker="|",
+            color=UNOBSERVABLE_COLOUR,
+            s=30,
+            clip_on=False,
+            label="not observable: no 2 lines of sight cross at >= "
+            f"{summary.get('min_crossing_angle_deg', 0):g} deg",
+        )
+    observable = arrays.get("observable")
+    if observable is not None:
+        labelled = False
+        for m in range(markers):
+            runs = _runs(~observable[:, m])
+            if not runs:
+                continue
+            ax.broken_barh(
+                [(start - 0.5, length) for start, length in runs],
+                (m + 0.55, 0.9),
+                facecolors="none",
+                edgecolors=UNOBSERVABLE_COLOUR,
+                hatch="////",
+                linewidth=0.6,
+                label=None if labelled else "marker not observable (hatched)",
+            )
+            labelled = True
+    ax.set_xlim(-0.5, frames - 0.5)
+    ax.set_ylim(0.5, markers + 0.5)  # the check rows sit above the axes (clip_on=False)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(
+            loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2, fontsize="small",
+            frameon=False,
+        )
     colorbar = figure.colorbar(image, ax=ax)
     colorbar.set_label("cameras not seeing the marker")
     ax.set_xlabel("frame")
     ax.set_ylabel("marker")
-    ax.set_title("Occlusion chronogram", pad=14)
+    ax.set_title("Occlusion chronogram and the 2-camera checks", pad=30)
     return figure
+
+
+def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
+    """(start, length) of each stretch of True in a 1-D boolean array."""
+    padded = np.concatenate([[False], flags, [False]]).astype(np.int8)
+    edges = np.flatnonzero(np.diff(padded))
+    return [(int(a), int(b - a)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
 def ess_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Figure:

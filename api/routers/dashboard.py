@@ -195,7 +195,8 @@ async def job_figure(
         arrays = load_arrays(
             db,
             job_id,
-            ["truth_m", "estimates_m", "errors_mm", "cameras_not_seeing", "visible", "ess"],
+            ["truth_m", "estimates_m", "errors_mm", "cameras_not_seeing", "visible", "ess",
+             "observable"],
         )
         return render(RUN_FIGURES[name](_run_spec(db, job_id), arrays, summary), fmt)
 
