@@ -728,7 +728,9 @@ function batchTable(root, batch) {
     const r = body.insertRow();
     for (const p of params) {
       const v = row.params[p];
-      cell(r, typeof v === "number" && !Number.isInteger(v) ? v.toPrecision(4) : v);
+      if (typeof v === "number" && p.endsWith("_rad")) cell(r, angleText(v));
+      else if (v !== null && typeof v === "object") cell(r, JSON.stringify(v));
+      else cell(r, typeof v === "number" && !Number.isInteger(v) ? v.toPrecision(4) : v);
     }
     cell(r, `${row.succeeded}/${row.jobs}`); cell(r, fmt(row.runtime_s_mean, 3));
     for (const m of row.markers) {
@@ -805,13 +807,16 @@ function studyPlot(root, batch, metric, reference) {
       points: { show: true, size: 9, fill: "#000" } });
   }
   target.replaceChildren();
+  const angles = numeric && parameter.endsWith("_rad");
   const positive = numeric && x.length > 2 && Math.min(...x) > 0 &&
     Math.max(...x) / Math.min(...x) > LOG_AXIS_SPAN;
   const plot = new uPlot({
     width: Math.max(400, target.clientWidth || 900), height: 320, series, bands,
     scales: { x: { time: false, distr: positive ? 3 : 1, log: 10 } },
-    axes: [{ label: parameter, values: numeric ? undefined : (u, ticks) =>
-      ticks.map((t) => (Number.isInteger(t) ? values[order[t]] ?? "" : "")) },
+    axes: [angles ? { label: parameter, splits: () => data[0],  // ticks at the swept angles
+      values: (u, ticks) => ticks.map((t) => piForm(t) || Number(t.toPrecision(3))) }
+      : { label: parameter, values: numeric ? undefined : (u, ticks) =>
+        ticks.map((t) => (Number.isInteger(t) ? values[order[t]] ?? "" : "")) },
     { label: root.querySelector("#study-metric").selectedOptions[0].textContent }],
   }, data, target);
   target.dataset.series = String(series.length - 1);

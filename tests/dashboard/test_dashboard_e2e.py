@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import io
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
@@ -150,3 +151,25 @@ def test_study_batch_page_draws_the_curve(service: str, page: object) -> None:
     figure = httpx.get(f"{service}/batches/{batch['id']}/figures/study.svg", timeout=60)
     assert figure.status_code == 200 and b"<svg" in figure.content
     assert b"thesis table 3" in figure.content and b"mean over markers" in figure.content
+
+
+def test_noise_study_from_the_form_against_the_thesis_table_2(service: str, page: object) -> None:
+    pg: Any = page
+    pg.goto(f"{service}/#/new")
+    form = pg.locator("#study-form")
+    form.locator("[name=study]").select_option("noise")
+    form.locator("[name=particles]").fill("100")
+    form.locator("[name=repeats]").fill("1")
+    form.locator("button[type=submit]").click()
+    pg.wait_for_url("**/#/batches/*", timeout=TIMEOUT_MS)
+    counts = pg.locator(".counts")
+    wait_for(lambda: "4 succeeded" in counts.inner_text(), timeout_s=120)
+    plot = pg.locator("#study-plot")
+    wait_for(lambda: plot.get_attribute("data-reference-points") == "4", timeout_s=30)
+    assert plot.get_attribute("data-reference") == "table 2"
+    assert plot.get_attribute("data-xlog") == "false"  # pi/90 .. pi/900: one decade
+    first_cells = pg.locator("#batch-table tbody tr").all_inner_texts()
+    assert any(row.startswith("pi/90 (0.0349 rad)") for row in first_cells)
+    pg.locator("#study-metric").select_option("p100")
+    assert plot.get_attribute("data-reference") == "table 2"  # the thesis gives P there too
+    pg.screenshot(path=str(ARTIFACTS / "batch-noise.png"), full_page=True)
