@@ -691,9 +691,8 @@ function showBatch(id) {
     cancel.disabled = true;
     try {
       const answer = await api(`/batches/${id}/cancel`, { method: "POST" });
-      cancelled.textContent = answer && typeof answer === "object"
-        ? Object.entries(answer).filter(([k, v]) => typeof v === "number" && k !== "id")
-          .map(([k, v]) => `${v} ${k.replaceAll("_", " ")}`).join(", ") : "cancel requested";
+      cancelled.textContent = `${answer.cancelled} queued job(s) cancelled, ` +
+        `${answer.stopping} running job(s) stopping at their next frame`;
       clearTimers(); poll();
     } catch (error) { cancelled.textContent = error.message; cancel.disabled = false; }
   });
