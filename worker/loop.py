@@ -153,8 +153,10 @@ class Worker:
     def serve(self) -> int:
         """Run until drained; returns the number of jobs run."""
         done = 0
-        if self.settings.auto_migrate and self.db.is_sqlite:
-            upgrade(self.db)
+        if self.settings.auto_migrate and self.db.is_sqlite and not self._migrate():
+            self.db.dispose()
+            self.heartbeat_db.dispose()
+            return done
         try:
             self.runner.ensure()  # start the engine process before the first claim
         except RunnerError:
@@ -191,6 +193,23 @@ class Worker:
             self.db.dispose()
             self.heartbeat_db.dispose()
         return done
+
+    def _migrate(self) -> bool:
+        """Apply the migrations, waiting out a storage outage (a full disk at start must not
+        make the worker crash in a loop); False when drained meanwhile."""
+        delay_s = RETRY_FIRST_S
+        while True:
+            try:
+                upgrade(self.db)
+                return True
+            except sa.exc.SQLAlchemyError as error:
+                if not is_transient(error):
+                    raise
+                self.storage.failed(error)
+                log.warning("cannot migrate the database (%s); retrying", error_message(error))
+            if self.draining.wait(delay_s):
+                return False
+            delay_s = min(2 * delay_s, RETRY_MAX_S)
 
     def _housekeeping(self) -> None:
         at = time.monotonic()

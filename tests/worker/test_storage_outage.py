@@ -20,7 +20,14 @@ import sqlalchemy as sa
 from engine import RunSpec, run
 from store.db import Database
 from store.migrate import upgrade
-from tests.service.fixtures import FAST_QUEUE_ENV, Backend, Processes, long_job, wait_for
+from tests.service.fixtures import (
+    FAST_QUEUE_ENV,
+    TINY_JOB,
+    Backend,
+    Processes,
+    long_job,
+    wait_for,
+)
 from tests.service.storage import SmallDisk, TcpProxy, small_disk
 from tests.worker.support import assert_stored_equals, job, runs, submit
 
@@ -132,3 +139,24 @@ def test_postgresql_unreachable_mid_run(clean: Backend, procs: Processes) -> Non
         _outage_mid_run(clean, service, procs, proxy.stop, proxy.start, during)
     finally:
         proxy.stop()
+
+
+def test_a_worker_started_on_a_full_disk_waits_for_space(
+    disk: SmallDisk, procs: Processes
+) -> None:
+    url = f"sqlite:///{disk.path / 'mocap.sqlite'}"
+    disk.fill()
+    worker = procs.worker(Backend("sqlite", url, None))  # type: ignore[arg-type]
+    wait_for(lambda: _logged(procs, "cannot migrate the database (database or disk is full)"),
+             60)
+    assert worker.poll() is None  # waiting, not crashing in a loop
+    disk.free()
+    db = Database(url)
+    try:
+        upgrade(db)  # safe beside the worker's own migration
+        backend = Backend("sqlite", url, db)
+        job_id = submit(backend, TINY_JOB)
+        wait_for(lambda: job(backend, job_id)["status"] == "succeeded", 120)
+        assert job(backend, job_id)["attempts"] == 1
+    finally:
+        db.dispose()
