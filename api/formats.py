@@ -21,6 +21,8 @@ class SeriesKind:
     arrays: tuple[str, ...]
     per_marker: Callable[[dict[str, np.ndarray], int], dict[str, Any]]
     csv_columns: Callable[[dict[str, np.ndarray]], list[tuple[str, np.ndarray]]]
+    optional: tuple[str, ...] = ()
+    """Arrays served when the result has them (results stored before they existed lack them)."""
 
 
 def _column(array: np.ndarray, m: int) -> np.ndarray:
@@ -49,6 +51,8 @@ def _trajectories_csv(a: dict[str, np.ndarray]) -> list[tuple[str, np.ndarray]]:
 
 def _occlusions_csv(a: dict[str, np.ndarray]) -> list[tuple[str, np.ndarray]]:
     columns = [("cameras_not_seeing", _flat(a["cameras_not_seeing"]))]
+    if "observable" in a:
+        columns.append(("observable", _flat(a["observable"])))
     visible, occluded = a["visible"], a["occluded"]
     for c in range(visible.shape[2]):
         columns.append((f"camera_{c + 1}_visible", _flat(visible[..., c])))
@@ -66,9 +70,12 @@ SERIES: dict[str, SeriesKind] = {
     "occlusions": SeriesKind(
         ("cameras_not_seeing", "visible", "occluded"),
         lambda a, m: {"cameras_not_seeing": _column(a["cameras_not_seeing"], m),
+                      **({"observable": _column(a["observable"], m)} if "observable" in a
+                         else {}),
                       "visible": np.ascontiguousarray(a["visible"][:, m, :]),
                       "occluded": np.ascontiguousarray(a["occluded"][:, m, :])},
         _occlusions_csv,
+        optional=("observable",),
     ),
     "trajectories": SeriesKind(
         ("truth_m", "estimates_m"),

@@ -10,7 +10,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstra
 from pydantic_core import PydanticCustomError
 
 from engine.limits import WORK_UNITS_FORMULA
-from engine.spec import MAX_SEED, Integer
+from engine.spec import MAX_SEED, Integer, RunSpec
 
 JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 MAX_LABEL_CHARS = 200
@@ -58,6 +58,10 @@ class JobBody(BaseModel):
         None, description="Radii of the P(error <= r) metrics; default [100].")
     cloud_every_frames: Integer | None = Field(None, description="Particle-cloud sample period.")
     cloud_particles: Integer | None = Field(None, description="Particles per cloud sample.")
+    min_crossing_angle_deg: float | None = Field(
+        None, strict=True,
+        description=RunSpec.model_fields["min_crossing_angle_deg"].description,
+    )
 
     def run_spec_input(self) -> dict[str, Any]:
         """The part ``engine.RunSpec`` validates."""
@@ -146,6 +150,10 @@ class MarkerSummary(BaseModel):
     p_within_100mm: float | None = None
     posterior_mass_within_100mm: float | None = None
     max_occluded_cameras: int | None = None
+    unobservable_frames: int | None = Field(
+        None, description="Evaluated frames in which the marker is not observable (no two "
+        "seeing cameras' lines of sight cross at min_crossing_angle_deg or more).",
+    )
 
 
 class ResultOut(BaseModel):
@@ -155,8 +163,25 @@ class ResultOut(BaseModel):
 
     job_id: int
     markers: list[MarkerSummary]
-    hypothesis_holds: bool
-    hypothesis_violations: list[int] = Field(description="Frames where the hypothesis fails.")
+    hypothesis_holds: bool = Field(
+        description="The thesis' count check: every marker seen by >= 2 cameras in every "
+        "evaluated frame (it counts cameras; observable_holds checks their geometry)."
+    )
+    hypothesis_violations: list[int] = Field(
+        description="Frames where the thesis' count check fails (some marker seen by fewer "
+        "than 2 cameras)."
+    )
+    observable_holds: bool | None = Field(
+        None, description="The geometric check: in every evaluated frame, every marker is seen "
+        "by two cameras whose lines of sight cross at min_crossing_angle_deg or more (the "
+        "truth's geometry, else the estimates'). None for results stored before it existed."
+    )
+    observability_violations: list[int] | None = Field(
+        None, description="Frames where some marker is not observable."
+    )
+    min_crossing_angle_deg: float | None = Field(
+        None, description="The spec's crossing-angle threshold of the observability check."
+    )
     runtime_s: float | None
 
 

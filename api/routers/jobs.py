@@ -103,7 +103,7 @@ def result(job_id: JobId, db: DbDep) -> Response:
 
 def _series(kind: str, job_id: int, db: DbDep, request: Request, format_: str | None) -> Response:
     services.require_succeeded(db, job_id)
-    arrays = load_arrays(db, job_id, SERIES[kind].arrays)
+    arrays = load_arrays(db, job_id, SERIES[kind].arrays + SERIES[kind].optional)
     missing = [name for name in SERIES[kind].arrays if name not in arrays]
     if missing:
         raise ProblemError(409, f"job {job_id}'s result has no {', '.join(missing)}",
@@ -127,8 +127,10 @@ def errors(job_id: JobId, db: DbDep, request: Request, format: Format = None) ->
 
 @router.get("/{job_id}/occlusions", **SERIES_DOCS)  # type: ignore[arg-type]
 def occlusions(job_id: JobId, db: DbDep, request: Request, format: Format = None) -> Response:
-    """The occlusion chronogram (`cameras_not_seeing` per marker per frame) and the camera
-    visibility (`visible`, `occluded`: per frame, one boolean per camera)."""
+    """The occlusion chronogram (`cameras_not_seeing` per marker per frame), the geometric
+    2-camera check (`observable`: two seeing cameras' lines of sight cross at the spec's
+    `min_crossing_angle_deg` or more; absent from results stored before it existed) and the
+    camera visibility (`visible`, `occluded`: per frame, one boolean per camera)."""
     return _series("occlusions", job_id, db, request, format)
 
 
