@@ -26,8 +26,9 @@ class SmallDisk:
         self.path = path
         self.filler = path / "filler"
 
-    def fill(self) -> None:
-        """Write the filler until the filesystem is full: "database or disk is full"."""
+    def fill(self, leave_bytes: int = 0) -> None:
+        """Write the filler until the filesystem is full: "database or disk is full"; then
+        give ``leave_bytes`` back (room for small writes, not for a large one)."""
         with self.filler.open("ab") as out:
             try:
                 while True:
@@ -43,6 +44,8 @@ class SmallDisk:
             out.flush()
             os.fsync(out.fileno())
         probe.unlink(missing_ok=True)
+        if leave_bytes:
+            os.truncate(self.filler, self.filler.stat().st_size - leave_bytes)
 
     def free(self) -> None:
         """Delete the filler: writes work again."""

@@ -7,6 +7,7 @@ becomes unreachable (a TCP proxy between the service and PostgreSQL is stopped).
 from __future__ import annotations
 
 import contextlib
+import socket
 import sqlite3
 import time
 from collections.abc import Callable, Iterator
@@ -97,11 +98,7 @@ def test_sqlite_disk_full_mid_run(disk: SmallDisk, procs: Processes) -> None:
     backend = Backend("sqlite", url, db)
 
     def begin() -> None:
-        # Empty the WAL first, so that every commit from now on needs new space (a WAL
-        # rewound after a checkpoint could take small writes on a full disk).
-        with contextlib.closing(sqlite3.connect(disk.path / "mocap.sqlite", timeout=60)) as raw:
-            wait_for(lambda: raw.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchone()[0] == 0,
-                     30)
+        _empty_wal(disk.path / "mocap.sqlite")
         disk.fill()
 
     def during(api: str, job_id: int) -> None:
@@ -119,6 +116,56 @@ def test_sqlite_disk_full_mid_run(disk: SmallDisk, procs: Processes) -> None:
 
     try:
         _outage_mid_run(backend, backend, procs, begin, disk.free, during)
+    finally:
+        db.dispose()
+
+
+def _empty_wal(path: Path) -> None:
+    """Checkpoint and truncate the WAL, so that every commit from now on needs new space (a
+    WAL rewound after a checkpoint could take small writes on a full disk)."""
+    with contextlib.closing(sqlite3.connect(path, timeout=60)) as raw:
+        wait_for(lambda: raw.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchone()[0] == 0, 30)
+
+
+def test_sqlite_room_for_heartbeats_but_not_for_the_result(
+    disk: SmallDisk, procs: Processes
+) -> None:
+    """The worker's heartbeats (and the API's probe) get through, its result does not: the
+    worker reports its failed write in its row, /health names it."""
+    path = disk.path / "mocap.sqlite"
+    url = f"sqlite:///{path}"
+    db = Database(url)
+    upgrade(db)
+    backend = Backend("sqlite", url, db)
+    room_bytes = 256 * 1024
+    try:
+        api = procs.server(backend)
+        procs.worker(backend, MOCAP_PROGRESS_S="1", MOCAP_HEARTBEAT_S="1")
+        job_id = submit(backend, BODY)
+        wait_for(lambda: job(backend, job_id)["progress"] >= 0.1, 120)
+        _empty_wal(path)
+        disk.fill(leave_bytes=room_bytes)
+        clean_run = run(RunSpec.model_validate(BODY))  # meanwhile
+        assert sum(a.nbytes for a in clean_run.arrays.values()) > 4 * room_bytes
+
+        def worker_reported() -> dict[str, Any] | None:
+            body: dict[str, Any] = _health(api).json()
+            return body if body["write_errors"] else None
+        body = wait_for(worker_reported, 120, every_s=1.0)
+        assert body["status"] == "degraded" and body["writable"] is True
+        (error,) = body["write_errors"]
+        assert error["source"].startswith(socket.gethostname() + ":")  # the worker's id
+        assert error["message"] == "database or disk is full"
+        assert job(backend, job_id)["status"] == "running"
+        assert not _lease_expired(backend, job_id)  # its heartbeats get through
+        disk.free()
+
+        wait_for(lambda: job(backend, job_id)["status"] == "succeeded", 120)
+        state = job(backend, job_id)
+        assert state["attempts"] == 1 and state["claims"] == 1 and state["error"] is None
+        assert_stored_equals(backend, job_id, clean_run)
+        healthy = wait_for(lambda: (b := _health(api).json())["status"] == "ok" and b, 30)
+        assert healthy["write_errors"] == []
     finally:
         db.dispose()
 
