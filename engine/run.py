@@ -13,7 +13,7 @@ from engine.consistency import ConsistencyTrace, posterior_predictive_consistenc
 from engine.errors import NonFiniteResult, SpecError
 from engine.filters import FILTERS, FilterHooks, TrackingProblem
 from engine.filters.grid import reject_grid_on_mocap
-from engine.filters.rigid import rigid_marker_indices
+from engine.filters.rigid import resolve_layout, rigid_marker_indices
 from engine.geometry import FloatArray
 from engine.limits import DEFAULT_MAX_WORK_UNITS, WORK_UNITS_FORMULA
 from engine.measurement import Capture, recorded_capture, simulate_capture
@@ -233,16 +233,17 @@ def run(
     cloud = CloudSampler(scene.frames, spec.cloud_every_frames, spec.cloud_particles)
     observers.append(cloud)
     hooks = FilterHooks(progress=progress, should_stop=should_stop, observers=tuple(observers))
+    filter_spec = resolve_layout(spec.filter, scene.truth_m)  # 'auto' layout -> fixed/learned
 
     smoothed: SmoothedOutput | None = None
     smoother_runtime_s: float | None = None
     if spec.filter.smoother == "none":
         started = time.perf_counter()
-        output = FILTERS[spec.filter.method](problem, spec.filter, filter_rng, hooks)
+        output = FILTERS[spec.filter.method](problem, filter_spec, filter_rng, hooks)
         filter_runtime_s = time.perf_counter() - started
     else:
         output, smoothed, filter_runtime_s, smoother_runtime_s = filter_and_smooth(
-            problem, spec.filter, filter_rng, hooks
+            problem, filter_spec, filter_rng, hooks
         )
     require_finite(scene, output.estimates_m, f"filter.method '{spec.filter.method}'")
     if smoothed is not None:
@@ -430,6 +431,9 @@ def assemble_result(
     }
     consistency = consistency_of(spec, scene, capture, output)
     summary |= consistency.summary()
+    rigid_info = getattr(output, "rigid", None)
+    if rigid_info is not None:
+        summary["rigid"] = rigid_info
     arrays: dict[str, np.ndarray] = {
         "truth_m": truth,
         "estimates_m": output.estimates_m,

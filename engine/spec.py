@@ -457,6 +457,12 @@ class FilterSpec(_Spec):
         "makes them base levels that every particle scales by its own self-tuning multiplier "
         "(engine.filters.adaptive_noise)."
     )
+    rigid_layout: Literal["auto", "learned", "fixed"] = Field(
+        "auto", description="Rigid filter: 'fixed' freezes the body-frame marker offsets at the "
+        "prior's frame-0 configuration; 'learned' re-estimates them from every frame's "
+        "triangulated markers (engine.filters.layout; summary.rigid.layout); 'auto' (default): "
+        "fixed when the layout is known (truth at frame 0, or prior_mean_m), else learned."
+    )
     rigid_markers: list[Annotated[int, Strict(), Field(ge=1), INTEGER_EXPECTED]] | None = Field(
         None,
         min_length=2,

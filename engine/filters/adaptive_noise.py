@@ -27,8 +27,8 @@ from numpy.typing import NDArray
 
 from engine.geometry import FloatArray
 
-SCALE_LOW, SCALE_HIGH = 0.25, 16.0
-"""Range of the noise multiplier exp(lambda): 1/4 to 16 times the base level."""
+SCALE_LOW, SCALE_HIGH = 0.5, 16.0
+"""Range of the noise multiplier exp(lambda): 1/2 to 16 times the base level."""
 LOG_SCALE_STEP = 0.1
 """tau, the per-frame std of the log-scale random walk."""
 PRIOR_SPREAD_HIGH = 16.0

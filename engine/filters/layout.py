@@ -11,9 +11,12 @@ filter's posterior pose, b = R(theta)^T (p - c), is a noisy measurement of the o
 estimate is their running mean with its standard error (sample spread / sqrt(n)); a
 stochastic-approximation EM step per frame (the E-step the filter's pose posterior, the M-step
 the offsets given it; cf. Cappe 2011, "Online EM algorithm for hidden Markov models", JCGS 20).
-The prior layout counts as ``prior_weight`` samples, so a layout given from the truth barely
-moves and one triangulated from a single frame is soon replaced. A marker never triangulated
-keeps its prior offset; one first seen late gets its offset from then on.
+The prior layout counts as ``prior_weight`` samples per marker (the rigid filter: 10 for the
+markers measured at frame 0, 0 for the others, whose prior offset came from a later frame), and
+the rigid filter runs a pilot pass first (two EM iterations: the main pass starts from the
+pilot's layout). A marker never triangulated keeps its prior offset; one first seen late gets
+its offset from then on. The reported standard error treats the frames' samples as
+independent (pose errors are correlated in time: a lower bound on the offset's error).
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ def fit_pose(offsets_m: FloatArray, points_m: FloatArray) -> tuple[FloatArray, f
 class OnlineLayout:
     """Running estimate of ``(M, 2)`` body-frame offsets with per-marker sample counts."""
 
-    def __init__(self, prior_offsets_m: FloatArray, prior_weight: float) -> None:
+    def __init__(self, prior_offsets_m: FloatArray, prior_weight: FloatArray) -> None:
         self.offsets_m = prior_offsets_m.copy()
         markers = prior_offsets_m.shape[0]
         self.count = np.zeros(markers)
@@ -59,7 +62,7 @@ class OnlineLayout:
         self.count[seen] += 1
         self.sum[seen] += body
         self.sum_sq[seen] += body**2
-        w = self.prior_weight
+        w = self.prior_weight[seen, None]
         self.offsets_m[seen] = (w * self.prior_m[seen] + self.sum[seen]) / (
             w + self.count[seen, None]
         )

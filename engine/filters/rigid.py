@@ -34,7 +34,7 @@ from engine.consistency import (
 from engine.errors import SpecError
 from engine.filters.adaptive_noise import AdaptiveNoise, prior_spread_multipliers
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
-from engine.filters.layout import fit_pose
+from engine.filters.layout import OnlineLayout, fit_pose
 from engine.filters.likelihood import bearing_log_likelihood
 from engine.filters.particle import (
     LOG_UNDERFLOW,
@@ -52,6 +52,8 @@ from engine.resampling import RESAMPLERS
 from engine.spec import FilterSpec
 
 POSE_DIM = 6
+PRIOR_LAYOUT_FRAMES = 10.0
+"""A learnt layout weighs the prior layout as this many frames of triangulated markers."""
 
 
 class PoseCloud:
@@ -63,6 +65,7 @@ class PoseCloud:
         spec: FilterSpec,
         rng: np.random.Generator,
         markers: NDArray[np.intp],
+        pilot_layout: OnlineLayout | None = None,
     ) -> None:
         self.markers, self.spec, self.rng = markers, spec, rng
         self.n = spec.particles
@@ -98,6 +101,17 @@ class PoseCloud:
         self.lost_frames = 0  # consecutive inconsistent frames
         self.reinitialise_when_lost = self.noise is not None
         self.reinitialised_frames: list[int] = []
+        self.layout: OnlineLayout | None = None
+        if spec.rigid_layout == "learned":
+            # The prior layout counts as PRIOR_LAYOUT_FRAMES samples for the markers measured at
+            # frame 0; the others' prior offsets are replaced when they are first triangulated.
+            seen_at_0 = (~np.isnan(problem.bearings_rad[0, markers])).sum(axis=1) >= 2
+            weight = np.where(seen_at_0, PRIOR_LAYOUT_FRAMES, 0.0)
+            if pilot_layout is not None:  # the pilot pass's layout, weighed as its samples
+                self.offsets_m = pilot_layout.offsets_m.copy()
+                weight = np.maximum(weight, pilot_layout.count)
+            self.layout = OnlineLayout(self.offsets_m, weight)
+            self.offsets_m = self.layout.offsets_m  # updated in place as the layout is learnt
         self.log_weights = np.full(self.n, -np.log(self.n))
         self.history: CloudHistory | None = None  # set by a smoother before the first step
 
@@ -204,6 +218,57 @@ class PoseCloud:
         self.reinitialised_frames.append(frame)
         return True
 
+    def learn_layout(self, frame: int, weights: FloatArray) -> None:
+        """Update the learnt layout with this frame's triangulated markers, mapped into the body
+        frame by the posterior mean pose (``OnlineLayout``)."""
+        from engine.run import triangulate  # engine.run imports the filters
+
+        assert self.layout is not None
+        points = triangulate(
+            self.problem.bearings_rad[frame : frame + 1, self.markers], self.problem.cameras_m
+        )[0]
+        centre = weights @ self.poses[:, :2]
+        theta = math.atan2(weights @ np.sin(self.poses[:, 2]), weights @ np.cos(self.poses[:, 2]))
+        self.layout.update(points, centre, theta)
+
+    def layout_summary(self) -> list[dict[str, object]]:
+        """Per rigid marker: its body-frame offset (learnt or fixed), the offset's standard
+        error in mm (None when fixed or seen fewer than twice) and the frames it was learnt
+        from."""
+        std = None if self.layout is None else self.layout.std_m()
+        rows: list[dict[str, object]] = []
+        for i, m in enumerate(self.markers):
+            se = None if std is None or np.isnan(std[i, 0]) else float(1000 * np.hypot(*std[i]))
+            rows.append(
+                {
+                    "marker": int(m) + 1,
+                    "offset_m": [float(v) for v in self.offsets_m[i]],
+                    "std_mm": se,
+                    "samples": 0 if self.layout is None else int(self.layout.count[i]),
+                }
+            )
+        return rows
+
+    def summary(self) -> dict[str, object]:
+        """The result's ``summary.rigid``: the noise and layout modes, the noise levels the
+        posterior used (median and max over frames), the layout, the re-initialisations."""
+        spec = self.spec
+        levels: dict[str, object] = {"rigid_noise": spec.rigid_noise}
+        for j, (name, base) in enumerate(
+            [
+                ("accel_noise_m_s2", spec.accel_noise_m_s2),
+                ("angular_accel_noise_rad_s2", spec.angular_accel_noise_rad_s2),
+            ]
+        ):
+            used = base * self.noise_scales[:, j]
+            levels[name] = {"median": float(np.median(used)), "max": float(used.max())}
+        return {
+            **levels,
+            "rigid_layout": "learned" if self.layout is not None else "fixed",
+            "layout": self.layout_summary(),
+            "reinitialised_frames": list(self.reinitialised_frames),
+        }
+
     def consistency(self) -> ConsistencyTrace:
         """The run's per-frame consistency test."""
         return ConsistencyTrace.from_nis(self.nis, self.dof, self.reinitialised_frames)
@@ -242,6 +307,8 @@ class PoseCloud:
             positions, marker_weights
         )
         snapshot = positions, np.ascontiguousarray(marker_weights)
+        if self.layout is not None:
+            self.learn_layout(frame, weights[:, 0])
 
         if ess < self.spec.ess_threshold * self.n:
             ancestors = self.resample(weights, self.rng)[:, 0]
@@ -288,13 +355,14 @@ class RigidOutput(FilterOutput):
     """The filter's output and the pose cloud's consistency test (``engine.consistency``)."""
 
     consistency: ConsistencyTrace | None = None
+    rigid: dict[str, object] | None = None
 
 
 def rigid_output(output: FilterOutput, clouds: list[Cloud]) -> RigidOutput:
     """``output`` with the consistency trace of the pose cloud ``clouds[0]``."""
     pose = clouds[0]
     assert isinstance(pose, PoseCloud)
-    return RigidOutput(**vars(output), consistency=pose.consistency())
+    return RigidOutput(**vars(output), consistency=pose.consistency(), rigid=pose.summary())
 
 
 def rigid_clouds(
@@ -307,8 +375,42 @@ def rigid_clouds(
         raise SpecError("filter.method", "the rigid filter needs a body of at least 2 markers")
     body = rigid_marker_indices(spec, markers)
     pose_rng, free_rng = rng.spawn(2)
-    clouds: list[Cloud] = [PoseCloud(problem, spec, pose_rng, body)]
+    pilot = None
+    if spec.rigid_layout == "learned":
+        pilot = pilot_layout(problem, spec, pose_rng.spawn(1)[0], body)
+    clouds: list[Cloud] = [PoseCloud(problem, spec, pose_rng, body, pilot)]
     free = np.setdiff1d(np.arange(markers), body)
     if free.size:
         clouds.append(MarkerClouds(problem, spec, free_rng, np.inf, markers=free))
     return clouds
+
+
+PILOT_PARTICLE_FRACTION = 4
+"""The layout's pilot pass runs with particles // PILOT_PARTICLE_FRACTION particles."""
+
+
+def pilot_layout(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, body: NDArray[np.intp]
+) -> OnlineLayout:
+    """A first pass over all frames with a quarter of the particles that learns the layout
+    (``OnlineLayout``): the main pass then starts from it, so its first frames no longer
+    carry the frame-0 triangulation's layout error (two iterations of the online EM)."""
+    particles = max(100, spec.particles // PILOT_PARTICLE_FRACTION)
+    pilot = PoseCloud(problem, spec.model_copy(update={"particles": particles}), rng, body)
+    frames, markers, _ = problem.shape
+    scratch = OutputBuffers.allocate(frames, markers)
+    for k in range(frames):
+        pilot.step(k, scratch)
+    assert pilot.layout is not None
+    return pilot.layout
+
+
+def resolve_layout(spec: FilterSpec, truth_m: FloatArray | None) -> FilterSpec:
+    """``rigid_layout`` 'auto' -> 'fixed' when the layout is known (the truth at frame 0 of
+    every marker, or ``prior_mean_m`` given), else 'learned'."""
+    if spec.rigid_layout != "auto":
+        return spec
+    known = spec.prior_mean_m is not None or (
+        truth_m is not None and not bool(np.isnan(truth_m[0]).any())
+    )
+    return spec.model_copy(update={"rigid_layout": "fixed" if known else "learned"})

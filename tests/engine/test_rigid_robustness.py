@@ -4,6 +4,7 @@ import numpy as np
 
 from engine import RunSpec, run
 from engine.filters import FilterHooks, TrackingProblem
+from engine.filters.layout import fit_pose
 from engine.filters.particle import run_clouds
 from engine.filters.rigid import rigid_clouds
 from engine.robustness import robustness_scenes
@@ -34,12 +35,12 @@ def pose_model_scene(seed, frames, accel_m_s2, angular_accel_rad_s2, noise_rad=0
 
 
 def test_adaptive_noise_learns_the_level_the_motion_has():
-    """Bodies moving with 4x and 1/4 of the base accelerations: the posterior multiplier of the
-    linear channel settles near that factor (its RMS over the cloud, floored at 1/4); the
+    """Bodies moving with 4x and 1/2 of the base accelerations: the posterior multiplier of the
+    linear channel settles near that factor (its RMS over the cloud, floored at 1/2); the
     angular one, weakly observed on a 0.6 m body, still ranks the two motions."""
     spec = FilterSpec(method="rigid", particles=2000, rigid_noise="adaptive")
     learned = {}
-    for factor in (4.0, 0.25):
+    for factor in (4.0, 0.5):
         problem, _ = pose_model_scene(
             1, 200, factor * spec.accel_noise_m_s2, factor * spec.angular_accel_noise_rad_s2
         )
@@ -47,8 +48,8 @@ def test_adaptive_noise_learns_the_level_the_motion_has():
         run_clouds(clouds, problem, FilterHooks())
         learned[factor] = np.median(clouds[0].noise_scales[100:], axis=0)
     assert 2.5 < learned[4.0][0] < 6.5, learned
-    assert learned[0.25][0] < 0.8, learned
-    assert learned[4.0][1] > 2 * learned[0.25][1], learned
+    assert learned[0.5][0] < 1.0, learned
+    assert learned[4.0][1] > 2 * learned[0.5][1], learned
 
 
 def test_fixed_noise_is_the_default_and_draws_nothing_more():
@@ -89,3 +90,98 @@ def test_adaptive_noise_follows_a_fast_figure_eight_that_breaks_the_fixed_filter
         )
         worst[mode] = float(np.nanmean(result.arrays["errors_mm"], axis=0).max())
     assert worst["adaptive"] < 60 < 2 * 60 < worst["fixed"], worst
+
+
+def _bearings_only(scene, seed=0, hide=None, noise_std_rad=None):
+    """The scene's bearings as a recording without truth (the layout must be learnt);
+    ``hide`` = (marker, frames) no camera sees."""
+    spec = dict(scene.scene)
+    if noise_std_rad is not None:
+        spec["noise_std_rad"] = noise_std_rad
+    sim = run(RunSpec.model_validate({"scene": spec, "filter": {"particles": 10}, "seed": seed}))
+    bearings = sim.arrays["bearings_rad"].copy()
+    if hide is not None:
+        bearings[hide[1], hide[0], :] = np.nan
+    recording = {
+        "cameras": spec["cameras"],
+        "frame_period_s": spec["frame_period_s"],
+        "noise_std_rad": spec["noise_std_rad"],
+        "recording": {
+            "bearings_rad": np.where(np.isnan(bearings), None, bearings.astype(object)).tolist()
+        },
+    }
+    return recording
+
+
+def _worst_erm_mm(result, truth_m):
+    errors = np.linalg.norm(result.arrays["estimates_m"] - truth_m, axis=-1) * 1000
+    return float(np.nanmean(errors, axis=0).max()), np.nanmean(errors, axis=0)
+
+
+def test_learned_layout_converges_to_the_true_layout_on_a_near_noiseless_scene():
+    """Bearings-only, noise 1e-4 rad: the learnt body-frame offsets match the true layout up to
+    a rigid motion (the body frame is a convention) within 2 mm; 'auto' learnt it."""
+    scene = robustness_scenes(7, 1)[6]  # figure-eight, 8 markers
+    recording = _bearings_only(scene, noise_std_rad=1e-4)
+    result = run(
+        RunSpec.model_validate(
+            {"scene": recording, "filter": {"method": "rigid", "particles": 1000}, "seed": 0}
+        )
+    )
+    rigid_info = result.summary["rigid"]
+    assert rigid_info["rigid_layout"] == "learned"
+    learned = np.array([row["offset_m"] for row in rigid_info["layout"]])
+    true_layout = scene.truth_m[0] - scene.truth_m[0].mean(axis=0)
+    _, _, residual_m = fit_pose(learned, true_layout)
+    assert residual_m < 0.002, residual_m
+    assert all(row["std_mm"] is not None and row["std_mm"] < 5 for row in rigid_info["layout"])
+
+
+def test_bearings_only_learned_layout_nears_the_true_layout_run():
+    """The issue's case: no truth, layout learnt, against the same bearings given the true
+    layout (prior_mean_m), and against the layout frozen at the first triangulated frame."""
+    scene = robustness_scenes(5, 1)[4]  # figure-eight, 14 markers, 91 m/s^2
+    recording = _bearings_only(scene)
+    base = {"method": "rigid", "particles": 2000, "rigid_noise": "adaptive"}
+    worst = {}
+    for name, extra in [
+        ("learned", {}),
+        ("frozen", {"rigid_layout": "fixed"}),
+        ("true", {"prior_mean_m": scene.truth_m[0].tolist()}),
+    ]:
+        spec = {"scene": recording, "filter": {**base, **extra}, "seed": 0}
+        worst[name], _ = _worst_erm_mm(run(RunSpec.model_validate(spec)), scene.truth_m)
+    assert worst["learned"] < 1.3 * worst["true"], worst
+    assert worst["frozen"] > 3 * worst["learned"], worst
+
+
+def test_a_marker_first_seen_late_gets_its_offset_then():
+    """Marker 2 hidden from every camera for the first 60 frames: its prior offset comes from
+    a later frame's triangulation (wrong body pose); the learnt layout replaces it when it is
+    first seen, and it ends as well placed as the others."""
+    scene = robustness_scenes(7, 1)[6]
+    hidden = 1
+    recording = _bearings_only(scene, hide=(hidden, slice(0, 60)))
+    spec = {"scene": recording, "filter": {"method": "rigid", "particles": 2000}, "seed": 0}
+    result = run(RunSpec.model_validate(spec))
+    errors = np.linalg.norm(result.arrays["estimates_m"] - scene.truth_m, axis=-1) * 1000
+    late = errors[100:].mean(axis=0)
+    others = np.delete(late, hidden)
+    assert late[hidden] < 1.5 * np.median(others), late
+    rows = result.summary["rigid"]["layout"]
+    assert rows[hidden]["samples"] < min(r["samples"] for i, r in enumerate(rows) if i != hidden)
+
+
+def test_auto_layout_is_fixed_when_the_truth_gives_it():
+    """A simulated scene (truth at frame 0): 'auto' is the frozen layout, bit for bit."""
+    base = {"scene": {"preset": "seed-cube", "frames": 30}, "seed": 2}
+    a, b = (
+        run(
+            RunSpec.model_validate(
+                {**base, "filter": {"method": "rigid", "particles": 300, **extra}}
+            )
+        )
+        for extra in ({}, {"rigid_layout": "fixed"})
+    )
+    np.testing.assert_array_equal(a.arrays["estimates_m"], b.arrays["estimates_m"])
+    assert a.summary["rigid"]["rigid_layout"] == "fixed"
