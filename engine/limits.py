@@ -18,7 +18,7 @@ length or per-frame standard deviation in metres (cube edge, circle radius, mark
 camera range, process noise, prior std, random-walk step, layout jitter): 100 km."""
 MAX_SPEED_M_S = 1e5
 """Largest speed-like std (``prior_velocity_std_m_s``), in m/s."""
-MAX_ACCELERATION_M_S2 = 1e6
+MAX_ACCELERATION_M_S2 = 1e4
 """Largest acceleration std (``accel_noise_m_s2``), in m/s^2."""
 MAX_ANGLE_RAD = 1e4
 """Largest magnitude of an angle (headings, rotations, start angles, recorded bearings), rad."""
@@ -29,13 +29,14 @@ MAX_BEARING_NOISE_STD_RAD = math.pi
 MAX_ANGULAR_RATE_RAD_S = 1e4
 """Largest angular speed or angular-speed std (``rotation_rate_rad_s``,
 ``prior_angular_velocity_std_rad_s``), in rad/s."""
-MAX_ANGULAR_ACCELERATION_RAD_S2 = 1e6
+MAX_ANGULAR_ACCELERATION_RAD_S2 = 1e4
 """Largest angular acceleration std (``angular_accel_noise_rad_s2``), in rad/s^2."""
 MIN_FRAME_PERIOD_S = 1e-6
 """Shortest frame period: 1 MHz."""
-MAX_FRAME_PERIOD_S = 60.0
-"""Longest frame period: one frame a minute."""
-MAX_FACTOR = 1e6
+MAX_FRAME_PERIOD_S = 1.0
+"""Longest frame period: 1 Hz (slower, the constant-velocity covariances span so many decades
+that the Kalman updates lose positive definiteness)."""
+MAX_FACTOR = 1e4
 """Largest magnitude of a dimensionless parameter (revolutions, projection scale, bandwidth
 scale, UKF beta and kappa)."""
 MAX_RADIUS_MM = MAX_DISTANCE_M * 1000

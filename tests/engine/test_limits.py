@@ -222,3 +222,23 @@ def test_a_successful_run_with_truth_has_finite_metrics():
             marker[key] is not None and math.isfinite(marker[key])
             for key in ("mean_error_mm", "std_error_mm", "max_error_mm", "p_within_100mm")
         ), marker
+
+
+@pytest.mark.parametrize("method", ["bootstrap", "ekf", "rigid"])
+def test_a_run_at_the_extreme_accepted_dynamics_succeeds_with_finite_metrics(method):
+    spec = RunSpec.model_validate(
+        {
+            "scene": {"preset": "seed-cube", "frames": 10,
+                      "frame_period_s": limits.MAX_FRAME_PERIOD_S},
+            "filter": {
+                "method": method,
+                "particles": 50,
+                "motion_model": "constant_velocity",
+                "accel_noise_m_s2": limits.MAX_ACCELERATION_M_S2,
+                "prior_velocity_std_m_s": limits.MAX_SPEED_M_S,
+                "angular_accel_noise_rad_s2": limits.MAX_ANGULAR_ACCELERATION_RAD_S2,
+            },
+        }
+    )
+    summary = run(spec).summary  # require_finite_metrics would have raised
+    assert all(math.isfinite(m["mean_error_mm"]) for m in summary["markers"])
