@@ -328,3 +328,9 @@ def test_presets_with_overrides_keep_working():
             {"preset": "seed-cube", "frames": 20,
              "motion": {"kind": "explicit", "positions_m": _positions(30, 4)}}
         )
+
+
+def test_ragged_explicit_positions_name_the_frame():
+    motion = {"kind": "explicit", "positions_m": [[[0, 0], [1, 1]], [[0, 0], [1, 1]], [[0, 0]]]}
+    ((field, msg),) = _spec_error_fields({"scene": {"cameras": CAMERAS, "motion": motion}})
+    assert field == "scene.motion.positions_m.2" and "frame 2 has 1 markers" in msg
