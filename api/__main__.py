@@ -15,10 +15,11 @@ import subprocess
 import sys
 
 import uvicorn
+from pydantic import ValidationError
 
 from store.db import Database
 from store.migrate import upgrade
-from store.settings import get_settings
+from store.settings import ConfigurationError, get_settings
 
 PR_SET_PDEATHSIG = 1
 
@@ -40,7 +41,17 @@ def main(argv: list[str] | None = None) -> int:
                         help="also run this many worker processes (default 0)")
     parser.add_argument("--log-level", default="info")
     args = parser.parse_args(argv)
-    settings = get_settings()
+    try:
+        settings = get_settings()
+        settings.check_secrets()
+    except ValidationError as error:  # a MOCAP_* variable that does not parse
+        first = error.errors()[0]
+        variable = "MOCAP_" + "_".join(str(p) for p in first["loc"]).upper()
+        print(f"mocap-pf API: configuration error: {variable}: {first['msg']}", file=sys.stderr)
+        return 2
+    except ConfigurationError as error:
+        print(f"mocap-pf API: configuration error: {error}", file=sys.stderr)
+        return 2
     if args.command == "migrate":
         database = Database(settings.database_url)
         upgrade(database)

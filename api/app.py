@@ -77,6 +77,7 @@ class BodyLimit:
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The API over ``settings.database_url``; on SQLite it migrates at startup."""
     settings = settings or get_settings()
+    settings.check_secrets()
     database = Database(settings.database_url, busy_timeout_s=settings.sqlite_busy_timeout_s)
 
     @asynccontextmanager
@@ -128,7 +129,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                                  "content": problem_content})
                     if "requestBody" in operation:
                         responses.setdefault("400", {
-                            "description": "The body could not be read (not UTF-8 JSON).",
+                            "description": "The body is not UTF-8 JSON (the detail says why "
+                                           "and where).",
+                            "content": problem_content})
+                        responses.setdefault("415", {
+                            "description": "The body is not sent as application/json.",
                             "content": problem_content})
             app.openapi_schema = schema
         return app.openapi_schema

@@ -211,6 +211,15 @@ class BatchAccepted(BaseModel):
     url: str
 
 
+class BatchCancelled(BaseModel):
+    """The answer to cancelling a batch."""
+
+    id: int
+    cancelled: int = Field(description="Queued jobs cancelled now.")
+    stopping: int = Field(description="Running jobs asked to stop at their next frame.")
+    counts: dict[str, int] = Field(description="Jobs by status afterwards.")
+
+
 class BatchOut(BaseModel):
     """A batch's progress and its aggregated table over the jobs finished so far."""
 

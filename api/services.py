@@ -272,6 +272,16 @@ def _validate_point(
         raise
 
 
+def batch_counts(db: Database, batch_id: int) -> dict[str, int]:
+    """A batch's jobs by status."""
+    with db.reading() as connection:
+        rows = connection.execute(
+            sa.select(JOBS.c.status, sa.func.count()).where(JOBS.c.batch_id == batch_id)
+            .group_by(JOBS.c.status)
+        ).all()
+    return {str(status): int(n) for status, n in rows}
+
+
 def batch_state(
     db: Database, batch_id: int
 ) -> tuple[Any, dict[str, int], list[dict[str, Any]] | None, bool]:

@@ -33,6 +33,30 @@ def set_path(body: dict[str, Any], path: str, value: Any) -> None:
     target[keys[-1]] = value
 
 
+def sweep_key_problem(key: str, keys: Sequence[str]) -> tuple[str, str] | None:
+    """Why ``key`` cannot be a sweep key among ``keys`` (``(rule, message)``), or None. A key
+    is a dotted path of field names; it must not reach inside ``seed`` (a number, set per
+    repeat) nor overlap another key (one would silently overwrite the other)."""
+    names = key.split(".")
+    if not all(names) or any(not char.isprintable() for char in key):
+        return ("sweep_path", 'a sweep key is a dotted path of field names, such as '
+                '"filter.particles" (no empty names, no control characters)')
+    if names[0] == "seed" and len(names) > 1:
+        return ("sweep_path", "seed is a number: sweep \"seed\" itself")
+    for other in keys:
+        if other != key and key.startswith(other + "."):
+            return ("sweep_overlap", f'overlaps the sweep key "{other}", which replaces it')
+    return None
+
+
+def point_indices(sweep: Mapping[str, Sequence[Any]], point: int) -> dict[str, int]:
+    """Which value of each key sweep point ``point`` takes (the order of ``sweep_points``)."""
+    indices: dict[str, int] = {}
+    for key in reversed(list(sweep)):
+        point, indices[key] = divmod(point, len(sweep[key]))
+    return indices
+
+
 def sweep_points(sweep: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
     """The cartesian product of the sweep's values, in key order (one dict per point)."""
     keys = list(sweep)

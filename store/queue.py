@@ -29,7 +29,7 @@ import sqlalchemy as sa
 from sqlalchemy.engine import Connection
 
 from store.db import Database
-from store.models import ARRAYS, JOBS, RESULTS, RUNS, WORKERS
+from store.models import ARRAYS, BATCHES, JOBS, RESULTS, RUNS, WORKERS
 
 
 def now() -> float:
@@ -141,6 +141,35 @@ def cancel(db: Database, job_id: int) -> str | None:
         )
         current = connection.execute(sa.select(JOBS.c.status).where(JOBS.c.id == job_id)).scalar()
     return None if current is None else str(current)
+
+
+@dataclass(frozen=True)
+class BatchCancel:
+    """What cancelling a batch did: queued jobs cancelled, running ones asked to stop."""
+
+    cancelled: int
+    stopping: int
+
+
+def cancel_batch(db: Database, batch_id: int) -> BatchCancel | None:
+    """Cancel every job of a batch the way ``cancel`` cancels one: every queued job at once
+    (one statement), every running one at its next frame (``cancel_requested``). None if
+    there is no such batch."""
+    at = now()
+    with db.writing() as connection:
+        if connection.execute(
+            sa.select(BATCHES.c.id).where(BATCHES.c.id == batch_id)
+        ).first() is None:
+            return None
+        cancelled = connection.execute(
+            sa.update(JOBS).where(JOBS.c.batch_id == batch_id, JOBS.c.status == "queued")
+            .values(status="cancelled", cancel_requested=True, finished_at=at, updated_at=at)
+        ).rowcount
+        stopping = connection.execute(
+            sa.update(JOBS).where(JOBS.c.batch_id == batch_id, JOBS.c.status == "running")
+            .values(cancel_requested=True, updated_at=at)
+        ).rowcount
+    return BatchCancel(cancelled=int(cancelled), stopping=int(stopping))
 
 
 def requeue_expired(db: Database) -> int:

@@ -8,16 +8,26 @@ import orjson
 from fastapi import APIRouter, Header, Path, Query, Request, Response
 
 from api import services
+from api.bodies import JsonBodyRoute
 from api.deps import DbDep, Read, SettingsDep, Write
 from api.formats import SERIES, series_csv, series_json
 from api.problems import ProblemError
 from api.responses import CSV_200, problems
-from api.schemas import JobAccepted, JobBody, JobOut, JobPage, JobStatus, ResultOut, SeriesOut
+from api.schemas import (
+    JobAccepted,
+    JobBody,
+    JobOut,
+    JobPage,
+    JobStatus,
+    Label,
+    ResultOut,
+    SeriesOut,
+)
 from store import queue
 from store.models import MAX_ID
 from store.results import load_arrays, load_summary
 
-router = APIRouter(prefix="/jobs", tags=["jobs"])
+router = APIRouter(prefix="/jobs", tags=["jobs"], route_class=JsonBodyRoute)
 
 JobId = Annotated[int, Path(ge=1, le=MAX_ID, description="The job's id.")]
 Format = Annotated[Literal["json", "csv"] | None, Query(description="Or `Accept: text/csv`.")]
@@ -38,7 +48,7 @@ def submit(
     response: Response,
     db: DbDep,
     settings: SettingsDep,
-    idempotency_key: Annotated[str | None, Header(max_length=200, description=(
+    idempotency_key: Annotated[Label | None, Header(description=(
         "The same key and body return the same job, never a second one."))] = None,
 ) -> JobAccepted:
     """Queue a job. 202 means it is committed: it will run."""
