@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import math
 
-from store.batches import aggregate, expand, set_path, sweep_points
+from store.batches import (
+    aggregate,
+    expand,
+    point_indices,
+    set_path,
+    sweep_key_problem,
+    sweep_points,
+)
 
 
 def test_set_path_creates_objects() -> None:
@@ -53,3 +60,25 @@ def test_a_swept_seed_still_differs_across_repeats() -> None:
 
     jobs = expand({"seed": 5}, {"seed": [1, 2]}, 3)
     assert [j.body["seed"] for j in jobs] == [1, 2, 3, 2, 3, 4]
+
+
+def test_point_indices_follow_the_sweep_order() -> None:
+    sweep = {"a": [1, 1, 2], "b": ["x", "y"], "c": [None]}
+    for point, params in enumerate(sweep_points(sweep)):
+        indices = point_indices(sweep, point)
+        assert {key: sweep[key][i] for key, i in indices.items()} == params
+    # A value that appears twice is told apart by its position, not its value.
+    assert [point_indices(sweep, p)["a"] for p in range(6)] == [0, 0, 1, 1, 2, 2]
+
+
+def test_sweep_keys_are_paths_that_do_not_overlap() -> None:
+    keys = ["scene", "scene.frames", "filter.particles", "seed"]
+    for key in ("", ".", "filter.", ".filter", "filter..particles", "filter.parti\x00cles",
+                "seed.x"):
+        problem = sweep_key_problem(key, [key])
+        assert problem is not None and problem[0] == "sweep_path", key
+    assert sweep_key_problem("scene.frames", keys) == (
+        "sweep_overlap", 'overlaps the sweep key "scene", which replaces it')
+    for key in ("scene", "filter.particles", "seed"):
+        assert sweep_key_problem(key, keys) is None, key
+    assert sweep_key_problem("scenery", ["scene", "scenery"]) is None
