@@ -741,7 +741,12 @@ function batchTable(root, batch) {
 /* The thesis' own numbers (GET /studies/reference, from engine.thesis_reference), read once. */
 let thesisReference = null;
 async function loadReference() {
-  if (!thesisReference) thesisReference = api("/studies/reference").catch(() => null);
+  if (!thesisReference) {
+    thesisReference = api("/studies/reference").catch(() => {
+      thesisReference = null;  // asked again next time (e.g. once a token is given)
+      return null;
+    });
+  }
   return thesisReference;
 }
 
