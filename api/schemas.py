@@ -182,6 +182,23 @@ class ResultOut(BaseModel):
     min_crossing_angle_deg: float | None = Field(
         None, description="The spec's crossing-angle threshold of the observability check."
     )
+    inconsistent_frames: list[int] | None = Field(
+        None, description="Frames whose bearings failed the filter's consistency test (the "
+        "normalised innovation squared against the filter's prediction, chi-square tail below "
+        "consistency.alpha; engine.consistency). None for results stored before it existed."
+    )
+    inconsistent_frame_count: int | None = Field(
+        None, description="len(inconsistent_frames); many: motion faster than the model?"
+    )
+    consistency: dict[str, Any] | None = Field(
+        None, description="The test's statistic, alpha, inconsistent_fraction and the frames "
+        "where the rigid filter re-initialised from triangulation (reinitialised_frames)."
+    )
+    rigid: dict[str, Any] | None = Field(
+        None, description="Rigid filter: rigid_noise and the noise levels its posterior used "
+        "(median, max), rigid_layout and the layout (per marker: offset_m, std_mm, samples), "
+        "reinitialised_frames."
+    )
     runtime_s: float | None
 
 

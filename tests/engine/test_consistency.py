@@ -9,7 +9,12 @@ from pathlib import Path
 import numpy as np
 
 from engine import RunSpec, run
-from engine.consistency import CONSISTENCY_ALPHA, ConsistencyTrace, bearing_nis
+from engine.consistency import (
+    CONSISTENCY_ALPHA,
+    LOST_AFTER_FRAMES,
+    ConsistencyTrace,
+    bearing_nis,
+)
 from engine.filters import FilterHooks
 from engine.filters.rigid import rigid
 from engine.robustness import robustness_scenes
@@ -116,3 +121,30 @@ def test_presets_at_their_settings_flag_under_two_percent_of_frames():
             spec = {"scene": {"preset": preset}, "filter": {"method": method, "particles": 2000}}
             summary = run(RunSpec.model_validate(spec)).summary
             assert summary["consistency"]["inconsistent_fraction"] < 0.02, (preset, method)
+
+
+def test_lost_adaptive_filter_reinitialises_from_triangulation_and_says_so():
+    """The body jumps 0.94 m between frames 99 and 100 (no motion model follows that): the
+    self-tuning filter is inconsistent for LOST_AFTER_FRAMES frames, re-initialises from the
+    triangulated markers and tracks again; the fixed filter has no such recovery."""
+    drawn = robustness_scenes(7, 1)[6]
+    truth = drawn.truth_m.copy()
+    truth[100:] += np.array([0.8, -0.5])
+    scene = {**drawn.scene, "motion": {"kind": "explicit", "positions_m": truth.tolist()}}
+    late = {}
+    for mode in ("fixed", "adaptive"):
+        spec = {
+            "scene": scene,
+            "filter": {"method": "rigid", "particles": 2000, "rigid_noise": mode},
+            "seed": 0,
+        }
+        result = run(RunSpec.model_validate(spec))
+        late[mode] = float(np.nanmean(result.arrays["errors_mm"][120:]))
+        reinitialised = result.summary["rigid"]["reinitialised_frames"]
+        if mode == "adaptive":
+            assert len(reinitialised) == 1 and 100 <= reinitialised[0] <= 100 + LOST_AFTER_FRAMES
+            assert result.summary["consistency"]["reinitialised_frames"] == reinitialised
+            assert set(range(100, reinitialised[0])) <= set(result.summary["inconsistent_frames"])
+        else:
+            assert reinitialised == []
+    assert late["adaptive"] < 40 and late["fixed"] > 2 * late["adaptive"], late
