@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from engine.compiled import kernel
-from engine.geometry import BoolArray, FloatArray, crossing_angle_rad
+from engine.geometry import BoolArray, FloatArray
 from engine.resampling import inverse_cdf
 
 
@@ -117,25 +117,60 @@ def hypothesis_violations(
     return [int(k) for k in np.flatnonzero(broken.any(axis=1))]
 
 
+OBSERVABILITY_CHUNK_ELEMENTS = 1 << 18
+"""Frames are checked in chunks of at most this many (frame, marker, camera) elements, so the
+check's temporaries stay a few MB whatever the run's size."""
+_NO_LINE = 7.0
+"""Stands for 'no line of sight' among line directions in [0, pi)."""
+_ROW_SPAN = 8.0
+"""Rows (frame, marker) of a chunk are laid end to end ``_ROW_SPAN`` apart for one sort."""
+
+
 def observable_markers(
     points_m: FloatArray,
     cameras_m: FloatArray,
     visible: BoolArray,
     min_crossing_angle_deg: float,
+    chunk_elements: int = OBSERVABILITY_CHUNK_ELEMENTS,
 ) -> BoolArray:
     """The geometric 2-camera check, ``(T, M)``: marker m is observable at frame k when two
     cameras that see it have lines of sight to it (from ``points_m``, ``(T, M, 2)``) crossing
-    at ``min_crossing_angle_deg`` or more. Co-located cameras, or cameras on one line with the
-    marker, see it but cannot place it along that line: not observable. NaN points: not
-    observable. Loops over the C cameras, vectorised over frames, markers and partners."""
-    min_angle_rad = np.deg2rad(min_crossing_angle_deg)
-    observable = np.zeros(visible.shape[:2], dtype=bool)
-    pairs_from = points_m[..., None, :]  # (T, M, 1, 2) against (C - a - 1, 2) partners
-    for a in range(cameras_m.shape[0] - 1):
-        angle = crossing_angle_rad(pairs_from, cameras_m[a], cameras_m[a + 1 :])
-        seen_by_both = visible[..., a, None] & visible[..., a + 1 :]
-        observable |= np.any(seen_by_both & (angle >= min_angle_rad), axis=-1)
+    at ``min_crossing_angle_deg`` or more (``engine.geometry.crossing_angle_rad``). Co-located
+    cameras, or cameras on one line with the marker, see it but cannot place it along that
+    line: not observable. NaN points, and points on a camera: no line of sight.
+
+    Without a loop over camera pairs: with each seeing camera's line direction psi in
+    [0, pi), two lines cross at min(d, pi - d), d = |psi_a - psi_b|; so a pair reaches the
+    angle theta iff, in sorted order, the first psi_b >= psi_a + theta lies within
+    psi_a + pi - theta. O(T M C log C) time, chunked over frames.
+    """
+    theta_rad = float(np.deg2rad(min_crossing_angle_deg))
+    frames, markers, cameras = visible.shape
+    observable = np.zeros((frames, markers), dtype=bool)
+    step = max(1, chunk_elements // max(1, markers * cameras))
+    for start in range(0, frames, step):
+        chunk = slice(start, start + step)
+        observable[chunk] = _observable_chunk(points_m[chunk], cameras_m, visible[chunk], theta_rad)
     return observable
+
+
+def _observable_chunk(
+    points_m: FloatArray, cameras_m: FloatArray, visible: BoolArray, theta_rad: float
+) -> BoolArray:
+    delta = points_m[..., None, :] - cameras_m  # (t, M, C, 2): camera -> point
+    direction = np.mod(np.arctan2(delta[..., 1], delta[..., 0]), np.pi)  # the line, in [0, pi)
+    has_line = visible & ~np.isnan(direction) & ~(delta == 0.0).all(axis=-1)
+    psi = np.sort(np.where(has_line, direction, _NO_LINE), axis=-1)
+    offsets = (_ROW_SPAN * np.arange(psi.shape[0] * psi.shape[1])).reshape(psi.shape[:2])
+    laid = (psi + offsets[..., None]).reshape(-1)  # sorted: rows are _ROW_SPAN apart
+    first = np.searchsorted(laid, (psi + theta_rad + offsets[..., None]).reshape(-1))
+    found = (first < laid.size).reshape(psi.shape)
+    partner = laid[np.minimum(first, laid.size - 1)].reshape(psi.shape) - offsets[..., None]
+    # A partner from the next row sits >= _ROW_SPAN above; 'no line' is _NO_LINE.
+    crossing = (
+        found & (psi < _NO_LINE) & (partner < _NO_LINE) & (partner - psi <= np.pi - theta_rad)
+    )
+    return np.asarray(crossing.any(axis=-1))
 
 
 def observability_violations(observable: BoolArray, evaluated: BoolArray) -> list[int]:

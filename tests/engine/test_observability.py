@@ -65,20 +65,25 @@ def _observable_loop(points_m, cameras_m, visible, min_deg):
     return out
 
 
-@pytest.mark.parametrize("min_deg", [0.5, 5.0, 30.0, 89.0])
-def test_observable_markers_vectorised_equals_the_loop_oracle(min_deg):
+@pytest.mark.parametrize("min_deg", [0.5, 5.0, 30.0, 60.0, 89.0])
+@pytest.mark.parametrize("chunk_elements", [1, 50, 1 << 18])
+def test_observable_markers_vectorised_equals_the_loop_oracle(min_deg, chunk_elements):
     rng = np.random.default_rng(7)
-    cameras = np.vstack([rng.uniform(-10, 10, (5, 2)), [[3.0, 3.0], [3.0, 3.0]]])  # a pair
+    cameras = np.vstack([rng.uniform(-10, 10, (9, 2)), [[3.0, 3.0], [3.0, 3.0]]])  # a pair
     points = rng.uniform(-6, 6, (40, 6, 2))
     points[3, 2] = np.nan  # an unknown position
     points[4, 1] = cameras[0]  # a marker on a camera
-    visible = rng.random((40, 6, cameras.shape[0])) < 0.5
-    got = observable_markers(points, cameras, visible, min_deg)
+    points[5, 0] = [0.0, 3.0]  # on the line of the co-located pair and camera 1 at (-3, 3)
+    cameras[1] = [-3.0, 3.0]
+    visible = rng.random((40, 6, cameras.shape[0])) < 0.3
+    visible[5, 0] = False
+    visible[5, 0, [1, 9, 10]] = True  # opposite sides of the point on one line: 0 degrees
+    got = observable_markers(points, cameras, visible, min_deg, chunk_elements=chunk_elements)
     expected = _observable_loop(points, cameras, visible, min_deg)
     assert got.shape == (40, 6) and got.dtype == np.bool_
     np.testing.assert_array_equal(got, expected)
     assert 0 < got.sum() < got.size  # both outcomes occur: the comparison means something
-    assert not got[3, 2]
+    assert not got[3, 2] and not got[5, 0]
 
 
 def test_observable_needs_two_seeing_cameras_at_the_angle():
@@ -207,3 +212,15 @@ def test_min_crossing_angle_is_bounded_and_strict(value):
     assert RunSpec.model_validate(
         {"scene": {"preset": "seed-cube"}, "min_crossing_angle_deg": 90}
     ).min_crossing_angle_deg == 90.0
+
+
+def test_lines_near_the_wrap_of_their_direction_still_cross_at_a_small_angle():
+    # From (-10, +-0.1) to the origin: directions -0.01 and +0.01 rad, i.e. pi - 0.01 and 0.01
+    # as lines; they cross at 0.02 rad = 1.146 degrees.
+    cameras = np.array([[-10.0, 0.1], [-10.0, -0.1]])
+    points = np.zeros((1, 1, 2))
+    visible = np.ones((1, 1, 2), dtype=bool)
+    assert math.degrees(float(crossing_angle_rad(points[0, 0], *cameras))) == pytest.approx(
+        2 * math.degrees(math.atan(0.01)))
+    assert observable_markers(points, cameras, visible, 1.0)[0, 0]
+    assert not observable_markers(points, cameras, visible, 1.2)[0, 0]
