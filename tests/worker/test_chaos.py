@@ -44,6 +44,12 @@ def violations(backend: Backend, kill_times: dict[int, float]) -> list[str]:
     return found
 
 
+def _lease_holders(backend: Backend) -> set[int]:
+    """Pids of the workers holding a running job (a worker id is ``host:pid:tag``)."""
+    return {int(str(owner).split(":")[1]) for (owner,) in backend.rows(
+        "SELECT lease_owner FROM jobs WHERE status = 'running' AND lease_owner IS NOT NULL")}
+
+
 def chaos(backend: Backend, procs: Processes, *, jobs: int, heartbeats: bool, kills: int,
           lease_s: float = 3.0, long_frames: int = 1500, seed: int = 0,
           stop_at_first_violation: bool = False) -> tuple[list[str], int]:
@@ -66,8 +72,13 @@ def chaos(backend: Backend, procs: Processes, *, jobs: int, heartbeats: bool, ki
                             "('succeeded', 'failed', 'cancelled')")[0][0]
         if left == 0:
             break
-        if len(kill_times) < kills and time.monotonic() >= next_kill:
-            victim = workers.pop(rng.randrange(len(workers)))
+        # Kill a worker that holds a job (on a loaded machine a random one may still be
+        # importing the engine, and the kills would miss every run).
+        holding = _lease_holders(backend)
+        holders = [w for w in workers if w.pid in holding]
+        if len(kill_times) < kills and time.monotonic() >= next_kill and holders:
+            victim = rng.choice(holders)
+            workers.remove(victim)
             victim.send_signal(signal.SIGKILL)
             kill_times[victim.pid] = time.time()
             victim.wait(10)
