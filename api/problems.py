@@ -167,7 +167,8 @@ def install(app: FastAPI) -> None:
                                 title="Invalid request")
 
     @app.exception_handler(sa_exc.OperationalError)
-    async def _database_down(request: Request, exc: sa_exc.OperationalError) -> JSONResponse:
+    @app.exception_handler(sa_exc.InternalError)  # PostgreSQL read-only (a standby, an admin)
+    async def _database_down(request: Request, exc: sa_exc.DBAPIError) -> JSONResponse:
         return problem_response(503, "the database is unavailable; retry later",
                                 instance=request.url.path, type_="/problems/database-unavailable",
                                 headers={"Retry-After": "5"})

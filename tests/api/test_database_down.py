@@ -10,6 +10,8 @@ import time
 from pathlib import Path
 
 import httpx
+import psycopg
+import pytest
 import sqlalchemy as sa
 
 from store import queue
@@ -104,3 +106,35 @@ def test_a_live_workers_reported_write_error_is_degraded(clean: Backend, api: ht
                            .values(seen_at=at - 2 * LIVE_WORKER_S))
     body = api.get("/health").json()
     assert body["status"] == "ok" and body["workers_seen_last_minute"] == 2
+
+
+@pytest.mark.parametrize("backend", ["postgresql"], indirect=True)
+def test_read_only_postgresql_is_degraded_and_refuses_writes_with_503(
+    clean: Backend, procs: Processes
+) -> None:
+    name = sa.engine.make_url(clean.url).database
+    admin = psycopg.connect(clean.url.replace("postgresql+psycopg://", "postgresql://"),
+                            autocommit=True)
+
+    def read_only(on: bool) -> None:  # new sessions only: end the current ones
+        admin.execute(f'ALTER DATABASE "{name}" SET default_transaction_read_only = '
+                      f'{"on" if on else "off"}')
+        admin.execute("SELECT pg_terminate_backend(pid) FROM pg_stat_activity "
+                      "WHERE datname = %s AND pid <> pg_backend_pid()", (name,))
+
+    api = procs.server(clean)
+    try:
+        read_only(True)
+        degraded = httpx.get(api + "/health", timeout=30)
+        assert degraded.status_code == 200
+        body = degraded.json()
+        assert body["status"] == "degraded" and body["writable"] is False
+        assert "read-only transaction" in body["write_errors"][0]["message"]
+        refused = httpx.post(api + "/jobs", json=TINY_JOB, timeout=30)
+        assert refused.status_code == 503, refused.text
+        assert refused.headers["content-type"].startswith("application/problem+json")
+    finally:
+        read_only(False)
+        admin.close()
+    assert httpx.get(api + "/health", timeout=30).json()["status"] == "ok"
+    assert httpx.post(api + "/jobs", json=TINY_JOB, timeout=30).status_code == 202
