@@ -29,7 +29,7 @@ from engine.presets import PRESETS
 from engine.resampling import RESAMPLERS
 from engine.run import check_runnable, run
 from engine.spec import FilterSpec, RunSpec
-from engine.studies import STUDIES, run_study, study_specs
+from engine.studies import STUDIES, check_study, run_study
 from engine.ungm import add_ungm_parser, int_at_least
 
 _PI_FRACTION = re.compile(r"^\s*(?:(\d*\.?\d+)\s*\*?\s*)?pi\s*(?:/\s*(\d*\.?\d+))?\s*$")
@@ -411,7 +411,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
     study = STUDIES[args.name]
     repeats = study.default_repeats if args.repeats is None else args.repeats
     check_writable("--json", args.json)
-    study_specs(study, repeats=repeats, particles=args.particles, seed=args.seed or 0)
+    check_study(study, repeats=repeats, particles=args.particles, seed=args.seed or 0)
     print(
         f"study {study.name}: {study.description}; {repeats} repeat(s), {args.particles} particles"
     )

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
 from engine.comparison import COMPARE_POINTS
 from engine.errors import SpecError
@@ -54,30 +55,34 @@ def apply_overrides(base: dict[str, Any], overrides: Overrides) -> dict[str, Any
     return spec
 
 
-def study_specs(
+def _point_spec(base: dict[str, Any], overrides: Overrides, seed: int) -> RunSpec:
+    return RunSpec.model_validate(apply_overrides(base, {**overrides, "seed": seed}))
+
+
+def check_study(
     study: Study,
     *,
     repeats: int | None = None,
     particles: int = 5000,
     seed: int = 0,
     base: dict[str, Any] | None = None,
-) -> list[list[RunSpec]]:
-    """The validated, runnable (``check_runnable``) specs of every point and repeat; raises
-    ValidationError or SpecError for the first that is not."""
+) -> None:
+    """ValidationError or SpecError unless every run of the study is valid and runnable
+    (``check_runnable``). The repeats of a point differ only in their seed, so its first and
+    last repeats stand for all: cheap whatever ``repeats``."""
     repeats = study.default_repeats if repeats is None else repeats
     if repeats < 1:
         raise SpecError("repeats", "expected an integer >= 1")
     base = base or {"scene": {"preset": "seed-cube"}, "filter": {"particles": particles}}
-    specs = []
     for _, overrides in study.points:
-        point = [
-            RunSpec.model_validate(apply_overrides(base, {**overrides, "seed": seed + r}))
-            for r in range(repeats)
-        ]
-        for spec in point:
-            check_runnable(spec)
-        specs.append(point)
-    return specs
+        check_runnable(_point_spec(base, overrides, seed))
+        last = seed + repeats - 1
+        try:
+            _point_spec(base, overrides, last)
+        except ValidationError as error:  # only the seed differs from the first repeat
+            raise SpecError(
+                "seed", f"the last repeat's seed + repeats - 1 = {last}: {error.errors()[0]['msg']}"
+            ) from None
 
 
 def run_study(
@@ -90,14 +95,16 @@ def run_study(
     progress: Progress | None = None,
 ) -> list[dict[str, Any]]:
     """Run every point ``repeats`` times; one row per point with means and stds across repeats.
-    Every run's spec is validated before the first run starts (``study_specs``)."""
-    specs = study_specs(study, repeats=repeats, particles=particles, seed=seed, base=base)
+    Every run is checked (``check_study``) before the first one starts."""
+    check_study(study, repeats=repeats, particles=particles, seed=seed, base=base)
+    repeats = study.default_repeats if repeats is None else repeats
+    base = base or {"scene": {"preset": "seed-cube"}, "filter": {"particles": particles}}
     rows = []
-    total, done = sum(len(point) for point in specs), 0
-    for (value, _), point in zip(study.points, specs, strict=True):
+    total, done = len(study.points) * repeats, 0
+    for value, overrides in study.points:
         summaries = []
-        for spec in point:
-            summaries.append(run(spec).summary)
+        for r in range(repeats):
+            summaries.append(run(_point_spec(base, overrides, seed + r)).summary)
             done += 1
             if progress is not None:
                 progress(done, total)

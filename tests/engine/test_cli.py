@@ -196,6 +196,7 @@ BAD_ARGUMENTS = [
     (["study", "noise", "--repeats", "x"], "--repeats"),
     (["study", "noise", "--particles", "0"], "--particles"),
     (["study", "noise", "--seed", "-1"], "--seed"),
+    (["study", "noise", "--seed", "9223372036854775807", "--repeats", "2"], "--seed"),
     (["study", "noise", "--json", "{dir}/no-such-folder/rows.json"], "--json"),
     # ungm
     (["ungm", "--params", "nope"], "--params"),

@@ -1,7 +1,9 @@
 import pytest
 from pydantic import ValidationError
 
-from engine.studies import STUDIES, apply_overrides, run_study
+from engine.errors import SpecError
+from engine.spec import MAX_SEED
+from engine.studies import STUDIES, apply_overrides, check_study, run_study
 
 
 def test_apply_overrides_sets_dotted_paths_without_touching_the_base():
@@ -76,3 +78,11 @@ def test_every_run_is_validated_before_the_first_starts():
         run_study(bad, repeats=1, progress=lambda done, total: calls.append((done, total)))
     assert error.value.errors()[0]["loc"] == ("filter", "particles")
     assert calls == []  # point 10 did not run before point 0 was rejected
+
+
+def test_the_check_covers_every_repeat_without_building_them():
+    check_study(STUDIES["noise"], repeats=10**9)  # two specs per point, not 4e9
+    with pytest.raises(SpecError) as error:
+        check_study(STUDIES["noise"], seed=MAX_SEED - 1, repeats=3)  # the last seed overflows
+    assert error.value.field == "seed" and str(MAX_SEED + 1) in error.value.message
+    check_study(STUDIES["noise"], seed=MAX_SEED - 2, repeats=3)
