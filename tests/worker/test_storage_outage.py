@@ -207,3 +207,38 @@ def test_a_worker_started_on_a_full_disk_waits_for_space(
         assert job(backend, job_id)["attempts"] == 1
     finally:
         db.dispose()
+
+
+def test_a_job_whose_worker_died_during_the_outage_runs_again_after_it(
+    disk: SmallDisk, procs: Processes
+) -> None:
+    """The grace a lease gets after an outage is not forever: a dead worker's job is requeued
+    (counted) once the survivors' writes have worked for a lease."""
+    path = disk.path / "mocap.sqlite"
+    url = f"sqlite:///{path}"
+    db = Database(url)
+    upgrade(db)
+    backend = Backend("sqlite", url, db)
+    try:
+        workers = [procs.worker(backend), procs.worker(backend)]
+        wait_for(lambda: backend.rows("SELECT count(*) FROM workers")[0][0] == 2, 120)
+        job_id = submit(backend, BODY)
+        wait_for(lambda: job(backend, job_id)["progress"] >= 0.1, 120)
+        (owner,), = backend.rows("SELECT lease_owner FROM jobs WHERE id = :j", j=job_id)
+        (holder,) = [w for w in workers if w.pid == int(owner.split(":")[1])]
+        (survivor,) = [w for w in workers if w is not holder]
+        _empty_wal(path)
+        disk.fill()
+        wait_for(lambda: _logged(procs, f"worker[{survivor.pid}] WARNING database error "
+                                        "(database or disk is full)"), 30)
+        holder.kill()
+        holder.wait(10)
+        wait_for(lambda: _lease_expired(backend, job_id), 3 * LEASE_S)
+        disk.free()
+
+        wait_for(lambda: job(backend, job_id)["status"] == "succeeded", 120)
+        assert job(backend, job_id)["attempts"] == 2
+        assert [(r[1], r[3]) for r in runs(backend, job_id)] == [(1, "lost"), (2, "succeeded")]
+        assert runs(backend, job_id)[1][2].split(":")[1] == str(survivor.pid)
+    finally:
+        db.dispose()
