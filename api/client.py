@@ -1,13 +1,17 @@
 """Command-line client of the HTTP API.
 
-    python -m api.client submit spec.json [--wait]
+    python -m api.client submit spec.json [--wait [--json]]
     python -m api.client batch sweep.json [--wait] [--format csv]
     python -m api.client result ID [--series errors|occlusions|trajectories|ess] [--format csv]
     python -m api.client status ID
+    python -m api.client cancel-batch ID
 
 ``--url`` (or ``MOCAP_API_URL``, default http://127.0.0.1:8000) and ``--token`` (or
-``MOCAP_API_TOKEN``) pick the server. Waiting shows a progress bar; a failed job or a problem
-answer exits non-zero with the problem's detail on stderr.
+``MOCAP_API_TOKEN``) pick the server. Waiting shows a progress bar on stderr; ``submit --wait``
+then prints the per-marker table and the hypothesis checks that ``python -m engine run``
+prints (``--json``: the raw result). A job that did not succeed exits 1; every error (a bad
+argument, an unreadable file, a problem answer, an unreachable server) exits 2 with one line
+on stderr; a closed stdout (``| head``) ends the output quietly, as ``cat`` does.
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ from typing import Any
 
 import httpx
 from tqdm import tqdm
+
+from engine.cli import OneLineParser, one_line, print_run_summary
 
 TERMINAL = ("succeeded", "failed", "cancelled")
 
@@ -42,8 +48,22 @@ def _check(response: httpx.Response) -> httpx.Response:
 
 
 def _load(path: str) -> Any:
-    text = sys.stdin.read() if path == "-" else Path(path).read_text()
-    return json.loads(text)
+    """The JSON in file ``path`` (``-``: stdin); a ClientError naming the file otherwise."""
+    name = "stdin" if path == "-" else path
+    try:
+        data = sys.stdin.buffer.read() if path == "-" else Path(path).read_bytes()
+    except OSError as error:
+        raise ClientError(f"cannot read {name}: {error.strerror or error}") from None
+    try:
+        return json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as error:
+        raise ClientError(f"{name} is not UTF-8 text ({error.reason} at byte {error.start})"
+                          ) from None
+    except json.JSONDecodeError as error:
+        raise ClientError(f"{name} is not valid JSON: {error.msg} at line {error.lineno} "
+                          f"column {error.colno}") from None
+    except RecursionError:
+        raise ClientError(f"{name} is not valid JSON here: nested too deeply") from None
 
 
 def wait_job(client: httpx.Client, job_id: int, poll_s: float = 0.2) -> dict[str, Any]:
@@ -92,9 +112,18 @@ def run(args: argparse.Namespace) -> int:
                 _print(accepted)
                 return 0
             job = wait_job(client, accepted["id"])
-            _print(job if job["status"] != "succeeded" else
-                   _check(client.get(f"/jobs/{job['id']}/result")).json())
-            return 0 if job["status"] == "succeeded" else 1
+            if job["status"] != "succeeded":
+                print(one_line(f"job {job['id']} {job['status']}"
+                               + (f": {job['error']}" if job.get("error") else "")),
+                      file=sys.stderr)
+                return 1
+            result = _check(client.get(f"/jobs/{job['id']}/result")).json()
+            if args.json:
+                _print(result)
+            else:
+                print(f"job {job['id']}: ", end="")
+                print_run_summary(result)
+            return 0
         if args.command == "batch":
             accepted = _check(client.post("/batches", json=_load(args.sweep))).json()
             if not args.wait:
@@ -109,6 +138,9 @@ def run(args: argparse.Namespace) -> int:
         if args.command == "status":
             _print(_check(client.get(f"/jobs/{args.id}")).json())
             return 0
+        if args.command == "cancel-batch":
+            _print(_check(client.post(f"/batches/{args.id}/cancel")).json())
+            return 0
         # result
         path = f"/jobs/{args.id}/" + ("result" if args.series == "summary" else args.series)
         if args.format == "csv":
@@ -122,14 +154,16 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry point."""
-    parser = argparse.ArgumentParser(prog="python -m api.client", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = OneLineParser(prog="python -m api.client", description=__doc__,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--url", default=os.environ.get("MOCAP_API_URL", "http://127.0.0.1:8000"))
     parser.add_argument("--token", default=os.environ.get("MOCAP_API_TOKEN"))
     commands = parser.add_subparsers(dest="command", required=True)
     submit = commands.add_parser("submit", help="submit a job body (JSON file, - for stdin)")
     submit.add_argument("spec")
-    submit.add_argument("--wait", action="store_true", help="wait and print the result")
+    submit.add_argument("--wait", action="store_true",
+                        help="wait, then print the per-marker table and hypothesis checks")
+    submit.add_argument("--json", action="store_true", help="with --wait: the raw result JSON")
     submit.add_argument("--idempotency-key")
     batch = commands.add_parser("batch", help="submit a batch {base, sweep, repeats}")
     batch.add_argument("sweep")
@@ -142,12 +176,32 @@ def main(argv: list[str] | None = None) -> int:
     result.add_argument("--format", choices=["json", "csv"], default="json")
     status = commands.add_parser("status", help="a job's status")
     status.add_argument("id", type=int)
+    cancel = commands.add_parser("cancel-batch", help="cancel every unfinished job of a batch")
+    cancel.add_argument("id", type=int)
     args = parser.parse_args(argv)
     try:
-        return run(args)
-    except (ClientError, httpx.HTTPError, OSError, ValueError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+        code = run(args)
+        sys.stdout.flush()
+        return code
+    except BrokenPipeError:
+        # stdout closed early (`| head`): stop quietly, as cat does.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except httpx.TransportError as error:
+        return _report(f"cannot reach {args.url}: {type(error).__name__}: {error}")
+    except json.JSONDecodeError as error:
+        return _report(f"the server at {args.url} did not answer JSON ({error})")
+    except Exception as error:  # a problem answer, a bad reply: one line, no traceback
+        return _report(str(error) if isinstance(error, ClientError)
+                       else f"{type(error).__name__}: {error}")
+
+
+def _report(message: str) -> int:
+    print(f"error: {one_line(message)}", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":

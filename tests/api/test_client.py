@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -11,7 +12,8 @@ from pathlib import Path
 
 import httpx
 
-from tests.service.fixtures import REPO, TINY_JOB, Backend, Processes
+from engine.cli import print_run_summary
+from tests.service.fixtures import REPO, TINY_JOB, Backend, Processes, free_port
 
 
 def _client(url: str, *args: str) -> subprocess.CompletedProcess[str]:
@@ -26,7 +28,7 @@ def test_submit_wait_result_and_batch(
     procs.worker(clean)
     spec = tmp_path / "spec.json"
     spec.write_text(json.dumps(TINY_JOB))
-    done = _client(url, "submit", str(spec), "--wait")
+    done = _client(url, "submit", str(spec), "--wait", "--json")
     assert done.returncode == 0, done.stderr
     summary = json.loads(done.stdout)
     assert len(summary["markers"]) == 8 and "100%" in done.stderr
@@ -49,3 +51,81 @@ def test_submit_wait_result_and_batch(
     refused = _client(url, "submit", str(bad))
     assert refused.returncode == 2 and "filter.particles" in refused.stderr
     assert _client(url, "status", "999").returncode == 2
+
+
+def test_submit_wait_prints_the_engine_table(
+    api: httpx.Client, clean: Backend, procs: Processes, tmp_path: Path
+) -> None:
+    """Issue 11 item 16: the per-marker table and hypothesis lines of ``python -m engine
+    run``, made by the engine CLI's own function from the served result."""
+    url = str(api.base_url).rstrip("/")
+    procs.worker(clean)
+    spec = tmp_path / "spec.json"
+    spec.write_text(json.dumps(TINY_JOB))
+    done = _client(url, "submit", str(spec), "--wait")
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    job_id = int(lines[0].split(":")[0].removeprefix("job "))
+    result = api.get(f"/jobs/{job_id}/result").json()
+    expected = io.StringIO()
+    with contextlib.redirect_stdout(expected):
+        print_run_summary(result)
+    assert done.stdout == f"job {job_id}: " + expected.getvalue()
+    header = lines[1].split()
+    for column in ("ERM", "std", "max", "P(<=100mm)", "occluded"):
+        assert column in header, column
+    rows = [line.split() for line in lines[2:10]]
+    assert [row[0] for row in rows] == [str(m) for m in range(1, 9)]
+    assert float(rows[0][1]) == round(result["markers"][0]["mean_error_mm"], 1)
+    assert any(line.startswith("hypothesis") for line in lines)
+    assert "bootstrap" in lines[0] and "200 particles" in lines[0]
+
+
+def test_a_closed_stdout_ends_the_output_quietly(api: httpx.Client, tmp_path: Path) -> None:
+    url = str(api.base_url).rstrip("/")
+    job_id = api.post("/jobs", json=TINY_JOB).json()["id"]
+    # The reader is gone before the client writes (it first asks the server): EPIPE.
+    process = subprocess.Popen(
+        [sys.executable, "-m", "api.client", "--url", url, "status", str(job_id)], cwd=REPO,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert process.stdout is not None and process.stderr is not None
+    process.stdout.close()
+    assert process.wait(timeout=120) == 141  # what a shell reports for cat killed by SIGPIPE
+    assert process.stderr.read() == b""
+    process.stderr.close()
+    # The issue's command line.
+    piped = subprocess.run(
+        f"{sys.executable} -m api.client --url {url} status {job_id} | head -c 10",
+        shell=True, cwd=REPO, capture_output=True, timeout=120, check=False)
+    assert piped.returncode == 0 and len(piped.stdout) == 10 and piped.stderr == b""
+
+
+def test_every_client_error_is_one_line_and_status_2(api: httpx.Client, tmp_path: Path) -> None:
+    url = str(api.base_url).rstrip("/")
+    (tmp_path / "broken.json").write_text('{"scene": ')
+    (tmp_path / "latin1.json").write_bytes(b'{"name": "\xe9"}')
+    (tmp_path / "bad.json").write_text(json.dumps({**TINY_JOB, "filter": {"particles": 0}}))
+    (tmp_path / "sweep.json").write_text(json.dumps({"base": TINY_JOB, "sweep": {"": [1]}}))
+    nowhere = f"http://127.0.0.1:{free_port()}"
+    cases = [
+        ((url, "submit", str(tmp_path / "missing.json")), "cannot read"),
+        ((url, "submit", str(tmp_path / "broken.json")), "is not valid JSON: Expecting value"),
+        ((url, "submit", str(tmp_path / "latin1.json")), "is not UTF-8"),
+        ((url, "submit", str(tmp_path / "bad.json")), "filter.particles"),
+        ((url, "batch", str(tmp_path / "sweep.json")), 'sweep[""]'),
+        ((url, "status", "999"), "404"),
+        ((url, "cancel-batch", "999"), "no batch 999"),
+        ((url, "status", "abc"), "invalid int value"),
+        ((url, "result", "1", "--format", "csv"), "JSON only"),
+        ((url, "result", "1", "--series", "nothing"), "invalid choice"),
+        ((url,), "required"),
+        ((nowhere, "status", "1"), "cannot reach"),
+        (("not-a-url", "status", "1"), "cannot reach"),
+    ]
+    for args, needle in cases:
+        done = _client(*args)
+        assert done.returncode == 2, (args, done.stderr)
+        assert len(done.stderr.splitlines()) == 1, (args, done.stderr)
+        assert needle in done.stderr and "Traceback" not in done.stderr, (args, done.stderr)
+        assert done.stdout == "", args
+    assert api.get("/jobs").json()["items"] == []
