@@ -260,9 +260,16 @@ def _validate_point(
         for error in problem.errors or []:
             for key in job.params:
                 if _within(error.field, key):
+                    # The path inside the swept value, if the error lies inside it.
+                    inside = error.field.startswith((key + ".", key + "["))
+                    key_pointer = "#/" + "/".join(
+                        name.replace("~", "~0").replace("/", "~1") for name in key.split("."))
                     index = indices[key]
-                    error.field = f"sweep.{key}[{index}]"
-                    error.pointer = f"{_sweep_key_field(key)[1]}/{index}"
+                    error.field = f"sweep.{key}[{index}]" + (
+                        error.field[len(key):] if inside else "")
+                    error.pointer = f"{_sweep_key_field(key)[1]}/{index}" + (
+                        error.pointer[len(key_pointer):] if inside
+                        and error.pointer.startswith(key_pointer) else "")
                     break
             else:
                 error.field = f"base.{error.field}"

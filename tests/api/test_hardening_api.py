@@ -143,6 +143,14 @@ def test_bad_sweep_keys_and_values_name_their_path(api: httpx.Client) -> None:
     problem = refused({"filter.particles": [100, 200], "scene.frames": [10, -1]})
     assert _fields(problem) == ["sweep.scene.frames[1]"]
     assert problem["errors"][0]["pointer"] == "#/sweep/scene.frames/1"
+    # An error inside a swept object or list names the path inside the value.
+    bodies = [{"kind": "cube", "edge_m": 2.0}, {"kind": "cube", "edge_m": -1.0}]
+    problem = refused({"scene.body": bodies})
+    assert _fields(problem) == ["sweep.scene.body[1].edge_m"]
+    assert problem["errors"][0]["pointer"] == "#/sweep/scene.body/1/edge_m"
+    problem = refused({"radii_mm": [[50], [50, -5]]})
+    assert _fields(problem) == ["sweep.radii_mm[1][1]"]
+    assert problem["errors"][0]["pointer"] == "#/sweep/radii_mm/1/1"
     # A key reaching inside a number names that key, not the base.
     assert _fields(refused({"filter.particles.x": [5]})) == ["sweep.filter.particles.x[0]"]
     assert _fields(refused({"filter.nonsense": [5]})) == ["sweep.filter.nonsense[0]"]
