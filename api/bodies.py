@@ -59,10 +59,11 @@ def parse_json_body(body: bytes, content_type: str | None) -> Any:
         raise _malformed(f"request body is not valid JSON: {error.msg} at line {error.lineno} "
                          f"column {error.colno}") from None
     except RecursionError:
-        raise _malformed("request body is not valid JSON here: its arrays and objects are "
-                         "nested too deeply for the parser (about 1000 levels)") from None
+        raise _malformed("request body is nested too deeply: its arrays and objects go "
+                         "deeper than the parser allows (about 1000 levels)") from None
     except ValueError as error:  # e.g. an integer with more digits than Python converts
-        raise _malformed(f"request body is not valid JSON here: {error}") from None
+        reason = str(error).split(":")[0]  # not the server-side advice that follows
+        raise _malformed(f"request body cannot be read as JSON: {reason}") from None
 
 
 class JsonBodyRoute(APIRoute):

@@ -111,6 +111,11 @@ def test_bodies_that_are_not_json_say_why(api: httpx.Client) -> None:
         problem = _problem(_post_raw(api, "/jobs", deep), 400)
         assert "nested too deeply" in problem["detail"], depth
 
+    huge = _problem(_post_raw(api, "/jobs", spec.replace(b'"seed": 1', b'"seed": ' + b"9" * 5000)),
+                    400)
+    assert huge["detail"] == ("request body cannot be read as JSON: Exceeds the limit (4300 "
+                              "digits) for integer string conversion")
+
     for content_type in ("text/plain", "application/x-www-form-urlencoded", None):
         problem = _problem(_post_raw(api, "/jobs", spec, content_type), 415)
         assert "Content-Type: application/json" in problem["detail"]
