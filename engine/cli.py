@@ -27,6 +27,7 @@ from engine.errors import SpecError
 from engine.filters import FILTERS
 from engine.presets import PRESETS
 from engine.resampling import RESAMPLERS
+from engine.robustness import ROBUSTNESS_STUDY, robustness_command
 from engine.run import check_runnable, run
 from engine.spec import FilterSpec, RunSpec
 from engine.studies import STUDIES, check_study, run_study
@@ -408,6 +409,8 @@ def _print_study(rows: list[dict[str, Any]], parameter: str) -> None:
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
+    if args.name == ROBUSTNESS_STUDY:
+        return robustness_command(args)
     study = STUDIES[args.name]
     repeats = study.default_repeats if args.repeats is None else args.repeats
     check_writable("--json", args.json)
@@ -479,7 +482,7 @@ def build_parser() -> argparse.ArgumentParser:
     run_p.set_defaults(handler=_cmd_run)
 
     study_p = sub.add_parser("study", help="run one of the thesis' studies")
-    study_p.add_argument("name", choices=sorted(STUDIES))
+    study_p.add_argument("name", choices=sorted([*STUDIES, ROBUSTNESS_STUDY]))
     study_p.add_argument("--repeats", type=int_at_least(1), help="default: 1 (beyond: 5)")
     study_p.add_argument("--particles", type=int, default=5000)
     study_p.add_argument("--seed", type=int, default=0)

@@ -16,6 +16,7 @@ with the learned layout and with the true layout, and prints the issue's ratios.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from typing import Any
 
@@ -296,6 +297,36 @@ def robustness_report(rows: list[dict[str, Any]]) -> list[str]:
         f"wall time default / fixed rigid: median {time_ratio:.2f}x",
     ]
     return lines
+
+
+ROBUSTNESS_STUDY = "robustness"
+"""Its name under ``python -m engine study``."""
+
+
+def robustness_command(args: Any) -> int:
+    """``python -m engine study robustness [--repeats SCENES] [--particles N] [--seed S]
+    [--json PATH] [--quiet]``: the study, its table and the issue's targets."""
+    import json
+
+    scenes = ROBUSTNESS_SCENES if args.repeats is None else args.repeats
+    print(
+        f"study robustness: rigid filter on {scenes} random unseen scenes (seed "
+        f"{ROBUSTNESS_SCENE_SEED + args.seed}), {args.particles} particles"
+    )
+    rows = robustness_study(
+        scenes,
+        args.particles,
+        args.seed,
+        progress=None
+        if args.quiet
+        else lambda done, total: print(f"scene {done}/{total}", file=sys.stderr, flush=True),
+    )
+    for line in robustness_report(rows):
+        print(line)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"study": ROBUSTNESS_STUDY, "rows": rows}, f, indent=1)
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -452,10 +452,11 @@ class FilterSpec(_Spec):
         description="Rigid filter: prior std of the body's angular velocity.",
     )
     rigid_noise: Literal["adaptive", "fixed"] = Field(
-        "fixed", description="Rigid filter: 'fixed' uses accel_noise_m_s2, "
-        "angular_accel_noise_rad_s2 and prior_angular_velocity_std_rad_s as given; 'adaptive' "
-        "makes them base levels that every particle scales by its own self-tuning multiplier "
-        "(engine.filters.adaptive_noise)."
+        "adaptive", description="Rigid filter: 'adaptive' (default) makes accel_noise_m_s2, "
+        "angular_accel_noise_rad_s2 and prior_angular_velocity_std_rad_s base levels that "
+        "every particle scales by its own self-tuning multiplier (engine.filters."
+        "adaptive_noise) and re-initialises a lost filter; 'fixed' uses them as given (the "
+        "filter before issue 15, bit for bit)."
     )
     rigid_layout: Literal["auto", "learned", "fixed"] = Field(
         "auto", description="Rigid filter: 'fixed' freezes the body-frame marker offsets at the "

@@ -31,6 +31,7 @@ SCALE_LOW, SCALE_HIGH = 0.5, 16.0
 """Range of the noise multiplier exp(lambda): 1/2 to 16 times the base level."""
 LOG_SCALE_STEP = 0.1
 """tau, the per-frame std of the log-scale random walk."""
+
 PRIOR_SPREAD_HIGH = 16.0
 """The prior spread of a velocity channel is its base times a multiplier drawn log-uniformly in
 [1, PRIOR_SPREAD_HIGH] per particle (a scale-mixture prior: a fast initial spin is covered)."""

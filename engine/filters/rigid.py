@@ -52,6 +52,9 @@ from engine.resampling import RESAMPLERS
 from engine.spec import FilterSpec
 
 POSE_DIM = 6
+REINIT_MISS_FACTOR = 2.0
+"""A lost filter re-initialises when its predicted markers miss the triangulated ones by more
+than this times max(the pose fit's RMS residual, prior_std_m)."""
 PRIOR_LAYOUT_FRAMES = 10.0
 """A learnt layout weighs the prior layout as this many frames of triangulated markers."""
 
@@ -99,6 +102,7 @@ class PoseCloud:
         self.radius_m = radius_m
         self.nis, self.dof = np.zeros(frames), np.zeros(frames)
         self.lost_frames = 0  # consecutive inconsistent frames
+        self.predicted_m = np.zeros((markers.size, 2))  # the last predicted marker means
         self.reinitialise_when_lost = self.noise is not None
         self.reinitialised_frames: list[int] = []
         self.layout: OnlineLayout | None = None
@@ -175,6 +179,7 @@ class PoseCloud:
             self.problem.noise_std_rad,
         )
         self.nis[frame], self.dof[frame] = nis, dof
+        self.predicted_m = mean
         inconsistent = bool(nis_tail_probability(np.array(nis), np.array(dof)) < CONSISTENCY_ALPHA)
         self.lost_frames = self.lost_frames + 1 if inconsistent else 0
         return self.lost_frames >= LOST_AFTER_FRAMES
@@ -182,8 +187,8 @@ class PoseCloud:
     def reinitialise(self, frame: int) -> bool:
         """Redraw the pose cloud around the pose fitted to this frame's triangulated markers
         (``fit_pose``), velocities around the cloud's mean with the prior spreads, the noise
-        levels afresh; False (nothing done) unless re-initialisation is on and >= 2 markers
-        are triangulated."""
+        levels afresh; False (nothing done) unless re-initialisation is on, >= 2 markers are
+        triangulated and the prediction misses them (``REINIT_MISS_FACTOR``)."""
         from engine.run import triangulate  # engine.run imports the filters
 
         if not self.reinitialise_when_lost:
@@ -196,6 +201,11 @@ class PoseCloud:
             return False
         centre, theta, residual_m = fit_pose(self.offsets_m[seen], points[seen])
         spec, rng = self.spec, self.rng
+        # Lost, or only over-confident? Re-initialise only when the prediction is further from
+        # the triangulated markers than the triangulation's own scatter (and the prior spread).
+        miss_m = float(np.sqrt(np.mean(np.sum((self.predicted_m[seen] - points[seen]) ** 2, 1))))
+        if miss_m <= REINIT_MISS_FACTOR * max(residual_m, spec.prior_std_m):
+            return False
         weights = np.exp(self.log_weights)
         velocity = weights @ self.poses[:, 3:6]
         std_m = max(spec.prior_std_m, residual_m)

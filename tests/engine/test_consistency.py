@@ -49,6 +49,7 @@ def test_rigid_filter_is_consistent_on_its_own_model():
     nominal rate, NIS per bearing near 1."""
     spec = FilterSpec(
         method="rigid",
+        rigid_noise="fixed",
         particles=3000,
         accel_noise_m_s2=20.0,
         angular_accel_noise_rad_s2=5.0,
@@ -89,15 +90,21 @@ def test_bootstrap_on_a_random_walk_truth_is_consistent():
 
 
 def _spin_scene_file(tmp_path):
-    scene = robustness_scenes(2, 1)[1]  # a 14 rad/s spin: the fixed default cannot follow it
+    scene = robustness_scenes(2, 1)[1]  # a 14 rad/s spin: the fixed filter cannot follow it
     path = tmp_path / "spin.json"
-    path.write_text(json.dumps({"scene": scene.scene, "filter": {"method": "rigid"}}))
+    path.write_text(
+        json.dumps({"scene": scene.scene, "filter": {"method": "rigid", "rigid_noise": "fixed"}})
+    )
     return scene, path
 
 
 def test_lost_fixed_filter_is_flagged_and_the_cli_says_so(tmp_path):
     scene, path = _spin_scene_file(tmp_path)
-    spec = {"scene": scene.scene, "filter": {"method": "rigid", "particles": 1000}, "seed": 0}
+    spec = {
+        "scene": scene.scene,
+        "filter": {"method": "rigid", "rigid_noise": "fixed", "particles": 1000},
+        "seed": 0,
+    }
     result = run(RunSpec.model_validate(spec))
     worst = float(np.nanmean(result.arrays["errors_mm"], axis=0).max())
     assert worst > 200  # lost

@@ -67,6 +67,7 @@ def test_consistent_when_the_body_moves_as_the_model_says():
     """Mean NEES of each marker's position near its dimension 2 (chi-square consistency)."""
     spec = FilterSpec(
         method="rigid",
+        rigid_noise="fixed",  # the model the truth is drawn from
         particles=4000,
         accel_noise_m_s2=20.0,
         angular_accel_noise_rad_s2=5.0,

@@ -1,6 +1,13 @@
-"""Rigid-body filter on motions it was not tuned for (issue 15): self-tuning motion noise."""
+"""Rigid-body filter on motions it was not tuned for (issue 15): self-tuning motion noise,
+the learned layout, the robustness study."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
+import pytest
 
 from engine import RunSpec, run
 from engine.filters import FilterHooks, TrackingProblem
@@ -52,9 +59,38 @@ def test_adaptive_noise_learns_the_level_the_motion_has():
     assert learned[4.0][1] > 2 * learned[0.5][1], learned
 
 
-def test_fixed_noise_is_the_default_and_draws_nothing_more():
-    """'fixed' stays the old filter: the same estimates as a spec that does not name it, and a
-    different run from 'adaptive'."""
+@pytest.mark.parametrize(
+    ("extra", "estimates_sum_m", "estimate_m", "smoothed_sum_m"),
+    [
+        ({}, -2318.3342287907817, -7.742440538948782, None),
+        ({"smoother": "ffbsi"}, -2318.3342287907817, -7.742440538948782, -2319.941461225847),
+        (
+            {"layout_jitter_m": 0.002, "rigid_markers": [1, 2, 3, 4, 5, 6]},
+            -2328.832981766437,
+            -7.68447124502881,
+            None,
+        ),
+    ],
+)
+def test_fixed_noise_is_the_filter_before_issue_15_bit_for_bit(
+    extra, estimates_sum_m, estimate_m, smoothed_sum_m
+):
+    """rigid_noise 'fixed' (and the truth-given layout) reproduces the rigid filter of commit
+    93dd866 exactly: the numbers below were printed by that commit on the same specs."""
+    spec = {
+        "scene": {"preset": "corridor-5-cams", "frames": 40},
+        "filter": {"method": "rigid", "particles": 300, "rigid_noise": "fixed", **extra},
+        "seed": 7,
+    }
+    result = run(RunSpec.model_validate(spec))
+    estimates = result.arrays["estimates_m"]
+    assert float(estimates.sum()) == estimates_sum_m
+    assert float(estimates[-1, 3, 0]) == estimate_m
+    if smoothed_sum_m is not None:
+        assert float(result.arrays["smoothed_estimates_m"].sum()) == smoothed_sum_m
+
+
+def test_adaptive_noise_is_the_default_and_differs_from_fixed():
     base = {"scene": {"preset": "seed-cube", "frames": 30}, "seed": 4}
     runs = {
         mode: run(
@@ -68,9 +104,10 @@ def test_fixed_noise_is_the_default_and_draws_nothing_more():
             ("adaptive", {"rigid_noise": "adaptive"}),
         ]
     }
-    unset, fixed = runs["unset"].arrays["estimates_m"], runs["fixed"].arrays["estimates_m"]
-    np.testing.assert_array_equal(unset, fixed)
-    assert not np.array_equal(fixed, runs["adaptive"].arrays["estimates_m"])
+    unset, adaptive = runs["unset"].arrays["estimates_m"], runs["adaptive"].arrays["estimates_m"]
+    np.testing.assert_array_equal(unset, adaptive)
+    assert not np.array_equal(adaptive, runs["fixed"].arrays["estimates_m"])
+    assert runs["unset"].summary["rigid"]["rigid_noise"] == "adaptive"
 
 
 def test_adaptive_noise_follows_a_fast_figure_eight_that_breaks_the_fixed_filter():
@@ -118,11 +155,11 @@ def _worst_erm_mm(result, truth_m):
     return float(np.nanmean(errors, axis=0).max()), np.nanmean(errors, axis=0)
 
 
-def test_learned_layout_converges_to_the_true_layout_on_a_near_noiseless_scene():
-    """Bearings-only, noise 1e-4 rad: the learnt body-frame offsets match the true layout up to
-    a rigid motion (the body frame is a convention) within 2 mm; 'auto' learnt it."""
+def test_learned_layout_converges_to_the_true_layout_on_a_low_noise_scene():
+    """Bearings-only, noise 3e-3 rad: the learnt body-frame offsets match the true layout up to
+    a rigid motion (the body frame is a convention) within 3 mm; 'auto' learnt it."""
     scene = robustness_scenes(7, 1)[6]  # figure-eight, 8 markers
-    recording = _bearings_only(scene, noise_std_rad=1e-4)
+    recording = _bearings_only(scene, noise_std_rad=3e-3)
     result = run(
         RunSpec.model_validate(
             {"scene": recording, "filter": {"method": "rigid", "particles": 1000}, "seed": 0}
@@ -133,8 +170,25 @@ def test_learned_layout_converges_to_the_true_layout_on_a_near_noiseless_scene()
     learned = np.array([row["offset_m"] for row in rigid_info["layout"]])
     true_layout = scene.truth_m[0] - scene.truth_m[0].mean(axis=0)
     _, _, residual_m = fit_pose(learned, true_layout)
-    assert residual_m < 0.002, residual_m
-    assert all(row["std_mm"] is not None and row["std_mm"] < 5 for row in rigid_info["layout"])
+    assert residual_m < 0.003, residual_m
+    assert all(row["std_mm"] is not None and row["std_mm"] < 3 for row in rigid_info["layout"])
+
+
+def test_adaptive_noise_with_the_smoothers():
+    """The smoothers on the self-tuning filter (FFBSi's backward density at the levels the
+    filter used): smoothing lowers every marker's RMSE through corridor-5-cams."""
+    for smoother in ("ffbsi", "fixed_lag"):
+        spec = {
+            "scene": {"preset": "corridor-5-cams", "frames": 120},
+            "filter": {"method": "rigid", "particles": 3000, "smoother": smoother},
+            "seed": 0,
+            "cloud_particles": 0,
+        }
+        result = run(RunSpec.model_validate(spec))
+        assert result.summary["rigid"]["rigid_noise"] == "adaptive"
+        rows = result.summary["markers"]
+        assert all(m["smoothed_rmse_mm"] < m["rmse_mm"] for m in rows)
+        assert min(m["smoothed_p_within_100mm"] for m in rows) >= 0.9
 
 
 def test_bearings_only_learned_layout_nears_the_true_layout_run():
@@ -185,3 +239,39 @@ def test_auto_layout_is_fixed_when_the_truth_gives_it():
     )
     np.testing.assert_array_equal(a.arrays["estimates_m"], b.arrays["estimates_m"])
     assert a.summary["rigid"]["rigid_layout"] == "fixed"
+
+
+def test_study_robustness_prints_the_issue_targets(tmp_path):
+    out = tmp_path / "robustness.json"
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "engine",
+            "study",
+            "robustness",
+            "--repeats",
+            "1",
+            "--particles",
+            "300",
+            "--quiet",
+            "--json",
+            str(out),
+        ],
+        cwd=Path(__file__).resolve().parents[2],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=600,
+    )
+    for target in (
+        "default / tuned:",
+        "default / bootstrap:",
+        "learned / true layout:",
+        "flagged inconsistent:",
+        "wall time default / fixed rigid:",
+    ):
+        assert target in done.stdout
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["tuned_mm"] <= row["fixed_default_mm"]  # the grid holds the default setting
+    assert row["diverged_flagged"] <= row["diverged_fixed_runs"]

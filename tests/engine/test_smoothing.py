@@ -302,7 +302,12 @@ def test_rigid_smoother_fills_the_corridor_better_than_the_filter(smoother):
     spec = RunSpec.model_validate(
         {
             "scene": {"preset": "corridor-5-cams", "frames": 120},
-            "filter": {"method": "rigid", "particles": 1000, "smoother": smoother},
+            "filter": {
+                "method": "rigid",
+                "rigid_noise": "fixed",  # the filter of the report's table
+                "particles": 1000,
+                "smoother": smoother,
+            },
             "seed": 0,
             "cloud_particles": 0,
         }
