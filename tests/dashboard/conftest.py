@@ -1,5 +1,5 @@
-"""Dashboard tests reuse the service fixtures (real API server, worker, SQLite file) and drive
-Debian's Chromium with Playwright (no browser download)."""
+"""Dashboard tests reuse the service fixtures of the root conftest (real API server, worker,
+SQLite file) and drive Debian's Chromium with Playwright (no browser download)."""
 
 from __future__ import annotations
 
@@ -10,11 +10,6 @@ from typing import Any
 import pytest
 
 from tests.dashboard.browser import ARTIFACTS, CHROMIUM, OfflinePage
-from tests.service.fixtures import (  # noqa: F401
-    procs,
-    session_procs,
-    sqlite_backend,
-)
 
 
 @pytest.fixture(scope="session")
