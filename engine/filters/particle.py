@@ -4,14 +4,15 @@ regularised particle filter (Musso, Oudjane & Le Gland 2001).
 One independent filter per marker, all advanced together: states ``(N, M, D)``, log-weights
 ``(N, M)``. Only the current frame's particles are kept. ``MarkerClouds`` advances the filters
 of a set of markers one frame at a time, so that other filters (the rigid-body filter) can
-track some markers with it and the rest otherwise.
+track some markers with it and the rest otherwise. What a step records (the run's outputs, a
+smoother's history) is kept by the collectors of ``collectors.py``; ``reference.py`` is the
+bootstrap step in plain numpy, the oracle this compiled path is tested against.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -19,6 +20,8 @@ from numpy.typing import NDArray
 
 from engine.compiled import kernel
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
+from engine.filters.collectors import NO_HISTORY, CloudHistory, HistoryCollector, OutputBuffers
+from engine.filters.collectors import weighted_moments as weighted_moments  # re-exported
 from engine.filters.likelihood import bearing_log_likelihood
 from engine.geometry import BoolArray, FloatArray
 from engine.motion_models import MOTION_MODELS
@@ -30,43 +33,6 @@ LOG_UNDERFLOW = float(np.log(np.finfo(float).tiny))
 
 LogLikelihood = Callable[[int, FloatArray], FloatArray]
 """``log_likelihood(k, positions (N, M', 2)) -> (N, M')`` for the markers a cloud tracks."""
-
-
-def weighted_moments(positions_m: FloatArray, weights: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Posterior mean ``(M, 2)`` and covariance ``(M, 2, 2)`` of a weighted cloud ``(N, M, 2)``.
-
-    mu = sum_i w_i x_i, Sigma = sum_i w_i (x_i - mu)(x_i - mu)^T.
-    """
-    markers = positions_m.shape[1]
-    mean, cov = np.empty((markers, 2)), np.empty((markers, 2, 2))
-    _weighted_moments(positions_m, weights, mean, cov)
-    return mean, cov
-
-
-@kernel
-def _weighted_moments(
-    positions_m: FloatArray, weights: FloatArray, mean: FloatArray, cov: FloatArray
-) -> None:
-    """One pass: sums of w x, w y, w x^2, w x y, w y^2 per marker, then
-    Sigma = E[x x^T] - mu mu^T (positions are metres from the origin and spreads are >= 1e-6 m,
-    far from float64 cancellation)."""
-    n, markers = weights.shape
-    sums = np.zeros((markers, 5))
-    for i in range(n):
-        for m in range(markers):
-            w, x, y = weights[i, m], positions_m[i, m, 0], positions_m[i, m, 1]
-            wx, wy = w * x, w * y
-            sums[m, 0] += wx
-            sums[m, 1] += wy
-            sums[m, 2] += wx * x
-            sums[m, 3] += wx * y
-            sums[m, 4] += wy * y
-    for m in range(markers):
-        mx, my = sums[m, 0], sums[m, 1]
-        mean[m, 0], mean[m, 1] = mx, my
-        cov[m, 0, 0] = sums[m, 2] - mx * mx
-        cov[m, 0, 1] = cov[m, 1, 0] = sums[m, 3] - mx * my
-        cov[m, 1, 1] = sums[m, 4] - my * my
 
 
 def normalise_log_weights(log_weights: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -194,64 +160,6 @@ def regularise(
     return out
 
 
-@dataclass
-class OutputBuffers:
-    """Per-frame outputs for all M markers, filled column by column by the clouds."""
-
-    estimates_m: FloatArray
-    covariances_m2: FloatArray
-    ess: FloatArray
-    resampled: BoolArray
-    degenerate: BoolArray
-
-    @classmethod
-    def allocate(cls, frames: int, markers: int) -> OutputBuffers:
-        return cls(
-            estimates_m=np.empty((frames, markers, 2)),
-            covariances_m2=np.empty((frames, markers, 2, 2)),
-            ess=np.empty((frames, markers)),
-            resampled=np.zeros((frames, markers), dtype=bool),
-            degenerate=np.zeros((frames, markers), dtype=bool),
-        )
-
-    def output(self) -> FilterOutput:
-        return FilterOutput(
-            self.estimates_m, self.covariances_m2, self.ess, self.resampled, self.degenerate
-        )
-
-
-@dataclass
-class CloudHistory:
-    """What the offline smoothers need of a cloud over all frames, stored compactly.
-
-    states ``(T, N, K, D)`` float32: the filtered particles of frame k (after the update, before
-    resampling); log_weights ``(T, N, K)`` float32: their normalised log-weights; parents
-    ``(T, N, K)`` int32: particle i of frame k + 1 was propagated from particle
-    ``parents[k, i]`` of frame k (the identity where the column did not resample). K columns are
-    independent filters (markers, or the one pose of a rigid body). Only allocated when a
-    smoother is requested: T N K (4 D + 8) bytes.
-    """
-
-    states: NDArray[np.float32]
-    log_weights: NDArray[np.float32]
-    parents: NDArray[np.int32]
-
-    @classmethod
-    def allocate(cls, frames: int, particles: int, columns: int, dim: int) -> CloudHistory:
-        parents = np.empty((frames, particles, columns), dtype=np.int32)
-        parents[:] = np.arange(particles, dtype=np.int32)[:, None]
-        return cls(
-            states=np.empty((frames, particles, columns, dim), dtype=np.float32),
-            log_weights=np.empty((frames, particles, columns), dtype=np.float32),
-            parents=parents,
-        )
-
-    @property
-    def nbytes(self) -> int:
-        """Memory held, in bytes."""
-        return int(self.states.nbytes + self.log_weights.nbytes + self.parents.nbytes)
-
-
 class Cloud(Protocol):
     """A set of particle filters over ``markers``, advanced one frame at a time."""
 
@@ -296,57 +204,57 @@ class MarkerClouds:
         )
         self.log_weights = np.full((self.n, self.markers.size), -np.log(self.n))
         self.identity = np.arange(self.n)[:, None]
-        self.history: CloudHistory | None = None  # set by a smoother before the first step
+        self.history: HistoryCollector = NO_HISTORY  # record_history, before the first step
 
     def record_history(self, frames: int) -> CloudHistory:
         """Keep every frame's particles from now on (for an offline smoother)."""
-        self.history = CloudHistory.allocate(
-            frames, self.n, self.markers.size, self.model.state_dim
-        )
-        return self.history
+        history = CloudHistory.allocate(frames, self.n, self.markers.size, self.model.state_dim)
+        self.history = history
+        return history
 
     def step(self, frame: int, out: OutputBuffers) -> tuple[FloatArray, FloatArray]:
-        cols = self.markers
         if frame > 0:
             self.states = self.model.propagate(self.states, self.rng)
         positions = self.states[..., :2]
         log_lik = self.log_likelihood(frame, positions)
         best = column_max(log_lik)  # NaN or +-inf anywhere in a column shows here
-        finite = np.isfinite(best)
-        out.degenerate[frame, cols] = ~finite | (best < LOG_UNDERFLOW)
-        if finite.all():
-            self.log_weights += log_lik
-        else:
-            self.log_weights = np.where(finite, self.log_weights + log_lik, self.log_weights)
-        self.log_weights, weights = normalise_log_weights(self.log_weights)
-        if self.history is not None:
-            self.history.states[frame] = self.states
-            self.history.log_weights[frame] = self.log_weights
-        ess = effective_sample_size(weights)
-        out.ess[frame, cols] = ess
-        out.estimates_m[frame, cols], out.covariances_m2[frame, cols] = weighted_moments(
-            positions, weights
+        self.log_weights, weights = normalise_log_weights(
+            add_usable(self.log_weights, log_lik, np.isfinite(best))
         )
+        ess = effective_sample_size(weights)
+        due = ess < self.ess_fraction * self.n
+        degenerate = ~np.isfinite(best) | (best < LOG_UNDERFLOW)
+        out.collect(frame, self.markers, positions, weights, ess, due, degenerate)
+        self.history.save(frame, self.states, self.log_weights)
+        if due.any():
+            self.resample_columns(frame, due, weights)
         # The posterior handed on is the weighted cloud before resampling. No copy: resampling
         # replaces self.states, and the next propagation runs after the observers have read it.
-        snapshot = positions, weights
+        return positions, weights
 
-        due = ess < self.ess_fraction * self.n
-        if due.any():
-            ancestors = self.resample(weights, self.rng)
-            if not due.all():
-                ancestors = np.where(due, ancestors, self.identity)
-            if self.history is not None:
-                self.history.parents[frame] = ancestors
-            resampled = gather_rows(self.states, ancestors)
-            if self.regularised:
-                resampled = regularise(
-                    resampled, self.states, weights, due, self.spec.bandwidth_scale, self.rng
-                )
-            self.states = resampled
-            self.log_weights[:, due] = -np.log(self.n)
-            out.resampled[frame, cols] = due
-        return snapshot
+    def resample_columns(self, frame: int, due: BoolArray, weights: FloatArray) -> None:
+        """Resample the columns ``due`` (their weights become uniform); the others keep their
+        particles. With ``regularised``, the resampled particles are jittered."""
+        ancestors = self.resample(weights, self.rng)
+        if not due.all():
+            ancestors = np.where(due, ancestors, self.identity)
+        self.history.save_ancestors(frame, ancestors)
+        resampled = gather_rows(self.states, ancestors)
+        if self.regularised:
+            resampled = regularise(
+                resampled, self.states, weights, due, self.spec.bandwidth_scale, self.rng
+            )
+        self.states = resampled
+        self.log_weights[:, due] = -np.log(self.n)
+
+
+def add_usable(log_weights: FloatArray, log_lik: FloatArray, usable: BoolArray) -> FloatArray:
+    """log w + log p(z | x) in the columns ``usable`` ``(M,)``; the others keep log w (a
+    non-finite likelihood skips the update). May update ``log_weights`` in place."""
+    if usable.all():
+        log_weights += log_lik
+        return log_weights
+    return np.where(usable, log_weights + log_lik, log_weights)
 
 
 def run_clouds(

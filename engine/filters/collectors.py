@@ -1,0 +1,174 @@
+"""What a particle cloud's step records, kept out of the step (as nchopin/particles keeps it in
+``summaries.collect`` and ``hist.save``), so that the step reads as the algorithm.
+
+A cloud's ``step`` propagates, weights and resamples; it hands what it computed to two
+collectors:
+
+- ``OutputBuffers.collect``: the run's per-frame outputs for all M markers (posterior mean and
+  covariance of the weighted cloud, ESS, whether the column resampled, whether its update was
+  degenerate), filled column by column by the clouds;
+- ``CloudHistory.save`` / ``save_ancestors``: what the offline smoothers need of every frame,
+  recorded only when a smoother asked for it (``NO_HISTORY`` otherwise: saving is a no-op).
+
+Collecting never draws from a Generator and never changes the cloud: a run's numbers are the
+same whatever is collected.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from engine.compiled import kernel
+from engine.filters.base import FilterOutput
+from engine.geometry import BoolArray, FloatArray
+
+
+def weighted_moments(positions_m: FloatArray, weights: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Posterior mean ``(M, 2)`` and covariance ``(M, 2, 2)`` of a weighted cloud ``(N, M, 2)``.
+
+    mu = sum_i w_i x_i, Sigma = sum_i w_i (x_i - mu)(x_i - mu)^T.
+    """
+    markers = positions_m.shape[1]
+    mean, cov = np.empty((markers, 2)), np.empty((markers, 2, 2))
+    _weighted_moments(positions_m, weights, mean, cov)
+    return mean, cov
+
+
+@kernel
+def _weighted_moments(
+    positions_m: FloatArray, weights: FloatArray, mean: FloatArray, cov: FloatArray
+) -> None:
+    """One pass: sums of w x, w y, w x^2, w x y, w y^2 per marker, then
+    Sigma = E[x x^T] - mu mu^T (positions are metres from the origin and spreads are >= 1e-6 m,
+    far from float64 cancellation)."""
+    n, markers = weights.shape
+    sums = np.zeros((markers, 5))
+    for i in range(n):
+        for m in range(markers):
+            w, x, y = weights[i, m], positions_m[i, m, 0], positions_m[i, m, 1]
+            wx, wy = w * x, w * y
+            sums[m, 0] += wx
+            sums[m, 1] += wy
+            sums[m, 2] += wx * x
+            sums[m, 3] += wx * y
+            sums[m, 4] += wy * y
+    for m in range(markers):
+        mx, my = sums[m, 0], sums[m, 1]
+        mean[m, 0], mean[m, 1] = mx, my
+        cov[m, 0, 0] = sums[m, 2] - mx * mx
+        cov[m, 0, 1] = cov[m, 1, 0] = sums[m, 3] - mx * my
+        cov[m, 1, 1] = sums[m, 4] - my * my
+
+
+@dataclass
+class OutputBuffers:
+    """Per-frame outputs for all M markers, filled column by column by the clouds."""
+
+    estimates_m: FloatArray
+    covariances_m2: FloatArray
+    ess: FloatArray
+    resampled: BoolArray
+    degenerate: BoolArray
+
+    @classmethod
+    def allocate(cls, frames: int, markers: int) -> OutputBuffers:
+        return cls(
+            estimates_m=np.empty((frames, markers, 2)),
+            covariances_m2=np.empty((frames, markers, 2, 2)),
+            ess=np.empty((frames, markers)),
+            resampled=np.zeros((frames, markers), dtype=bool),
+            degenerate=np.zeros((frames, markers), dtype=bool),
+        )
+
+    def collect(
+        self,
+        frame: int,
+        columns: NDArray[np.intp],
+        positions_m: FloatArray,
+        weights: FloatArray,
+        ess: FloatArray,
+        resampled: BoolArray,
+        degenerate: BoolArray,
+    ) -> None:
+        """Frame ``frame``'s outputs of the markers ``columns``: the moments of the weighted
+        cloud (positions ``(N, M', 2)``, normalised weights ``(N, M')``), its ESS ``(M',)``, and
+        the flags ``(M',)``."""
+        self.estimates_m[frame, columns], self.covariances_m2[frame, columns] = weighted_moments(
+            positions_m, weights
+        )
+        self.ess[frame, columns] = ess
+        self.resampled[frame, columns] = resampled
+        self.degenerate[frame, columns] = degenerate
+
+    def output(self) -> FilterOutput:
+        return FilterOutput(
+            self.estimates_m, self.covariances_m2, self.ess, self.resampled, self.degenerate
+        )
+
+
+class HistoryCollector(Protocol):
+    """Where a cloud's step saves what an offline smoother needs (``CloudHistory``), or not."""
+
+    def save(self, frame: int, states: FloatArray, log_weights: FloatArray) -> None:
+        """The filtered particles ``(N, K, D)`` and their normalised log-weights ``(N, K)``."""
+        ...
+
+    def save_ancestors(self, frame: int, ancestors: NDArray[np.intp]) -> None:
+        """Particle i of frame + 1 propagates from particle ``ancestors[i, k]`` ``(N, K)``."""
+        ...
+
+
+@dataclass
+class CloudHistory:
+    """What the offline smoothers need of a cloud over all frames, stored compactly.
+
+    states ``(T, N, K, D)`` float32: the filtered particles of frame k (after the update, before
+    resampling); log_weights ``(T, N, K)`` float32: their normalised log-weights; parents
+    ``(T, N, K)`` int32: particle i of frame k + 1 was propagated from particle
+    ``parents[k, i]`` of frame k (the identity where the column did not resample). K columns are
+    independent filters (markers, or the one pose of a rigid body). Only allocated when a
+    smoother is requested: T N K (4 D + 8) bytes.
+    """
+
+    states: NDArray[np.float32]
+    log_weights: NDArray[np.float32]
+    parents: NDArray[np.int32]
+
+    @classmethod
+    def allocate(cls, frames: int, particles: int, columns: int, dim: int) -> CloudHistory:
+        parents = np.empty((frames, particles, columns), dtype=np.int32)
+        parents[:] = np.arange(particles, dtype=np.int32)[:, None]
+        return cls(
+            states=np.empty((frames, particles, columns, dim), dtype=np.float32),
+            log_weights=np.empty((frames, particles, columns), dtype=np.float32),
+            parents=parents,
+        )
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held, in bytes."""
+        return int(self.states.nbytes + self.log_weights.nbytes + self.parents.nbytes)
+
+    def save(self, frame: int, states: FloatArray, log_weights: FloatArray) -> None:
+        self.states[frame] = states
+        self.log_weights[frame] = log_weights
+
+    def save_ancestors(self, frame: int, ancestors: NDArray[np.intp]) -> None:
+        self.parents[frame] = ancestors
+
+
+class NoHistory:
+    """The history of a run without a smoother: nothing is kept."""
+
+    def save(self, frame: int, states: FloatArray, log_weights: FloatArray) -> None:
+        return None
+
+    def save_ancestors(self, frame: int, ancestors: NDArray[np.intp]) -> None:
+        return None
+
+
+NO_HISTORY = NoHistory()
