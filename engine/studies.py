@@ -1,8 +1,11 @@
 """The thesis' chapter-4 studies: error against noise, particle count, obstacles and cameras.
 
-A study is a list of sweep points (a label and the spec overrides it applies to a base run),
-each run ``repeats`` times with seeds ``seed, seed + 1, ...``; a row gives, per marker, the
-mean and std across repeats of its ERM, max error, P(error <= 100 mm), RMSE, the PCRB on the
+A study is a list of sweep points (a label and the dotted-path overrides it applies to a base
+run). ``STUDIES`` is the only definition of each: ``Study.as_sweep(base)`` turns it into the
+``{base, sweep}`` of a batch, and both ``run_study`` (the CLI) and the service run exactly the
+jobs ``engine.sweeps.expand`` makes of it, each point ``repeats`` times with seeds ``seed,
+seed + 1, ...``. A row gives, per marker, the mean and sample std (n - 1,
+``engine.sweeps.mean_std``, the service's batch tables' too) across repeats of its ERM, max error, P(error <= 100 mm), RMSE, the PCRB on the
 RMSE and the ratio RMSE / PCRB (with the smoothed counterparts when the runs smoothed), and the
 filter's (and smoother's) wall time, and both 2-camera checks: the thesis' count check
 (``hypothesis_holds``, every marker seen by >= 2 cameras) and the geometric one
@@ -26,14 +29,40 @@ from engine.comparison import COMPARE_POINTS
 from engine.errors import SpecError
 from engine.run import check_runnable, run
 from engine.spec import RunSpec
+from engine.sweeps import Overrides, SweepJob, apply_overrides, expand, mean_std, sweep_points
 
-Overrides = dict[str, Any]
 Progress = Callable[[int, int], None]
+DEFAULT_PRESET = "seed-cube"  # the thesis' scene: the base every study starts from
+
+
+class NotASweepError(ValueError):
+    """A study whose points are not the cartesian product of values at dotted paths."""
+
+
+@dataclass(frozen=True)
+class StudySweep:
+    """A study as a batch: the ``base`` run (the caller's, with the study's constant
+    overrides set), the ``sweep`` (dotted path -> values; their cartesian product in key order
+    is the study's points, in order), the constant overrides themselves (``fixed``) and each
+    point's ``labels`` (as the CLI tables print them)."""
+
+    base: dict[str, Any]
+    sweep: dict[str, list[Any]]
+    fixed: Overrides
+    labels: list[Any]
+
+    def jobs(self, repeats: int) -> list[SweepJob]:
+        """Every run, point by point (``engine.sweeps.expand``: seeds base.seed + r)."""
+        return expand(self.base, self.sweep, repeats)
 
 
 @dataclass(frozen=True)
 class Study:
-    """A named sweep: ``parameter`` is the swept quantity, ``points`` its (value, overrides)."""
+    """A named sweep: ``parameter`` is the swept quantity (the CLI table's column), ``points``
+    its (label, overrides) with overrides as dotted paths (an object value stands for its
+    fields: ``{"scene": {"preset": p}}`` is ``{"scene.preset": p}``, the base's other scene
+    fields stay). This registry is the only definition of a study: the CLI runs it, the
+    service runs it as a batch (``as_sweep``), ``GET /studies`` serves it."""
 
     name: str
     parameter: str
@@ -41,22 +70,99 @@ class Study:
     description: str
     default_repeats: int = 1
 
+    def as_sweep(self, base: dict[str, Any] | None = None) -> StudySweep:
+        """The study as ``{base, sweep}`` of a batch, on ``base`` (default: seed-cube): the
+        paths every point sets to one value move into the base, the others become the sweep.
+        A path that some points leave unset (and the base too), or paths under one object
+        that do not vary independently (a method with its smoother), are swept together at
+        their parent object (the base's object with the point's fields set).
+        NotASweepError when the points are no cartesian product even so."""
+        base = default_base() if base is None else base
+        flats = [_flatten(overrides) for _, overrides in self.points]
+        specs = [apply_overrides(base, flat) for flat in flats]
+        keys = _complete_keys(flats, base)
+        while True:
+            values = {key: [_get_path(spec, key) for spec in specs] for key in keys}
+            fixed = {k: v[0] for k, v in values.items() if all(x == v[0] for x in v)}
+            sweep = {key: [v for i, v in enumerate(column) if v not in column[:i]]
+                     for key, column in values.items() if key not in fixed}
+            wanted = [{k: values[k][i] for k in sweep} for i in range(len(specs))]
+            if sweep_points(sweep) == wanted:
+                return StudySweep(apply_overrides(base, fixed), sweep, fixed,
+                                  [label for label, _ in self.points])
+            nested = [k for k in sweep if "." in k]
+            if not nested:
+                raise NotASweepError(
+                    f"study {self.name}: its points are not the cartesian product of "
+                    f"{', '.join(sweep) or 'no path'} in order"
+                )
+            keys = _lift(keys, nested[-1].rsplit(".", 1)[0])
 
-def apply_overrides(base: dict[str, Any], overrides: Overrides) -> dict[str, Any]:
-    """Set dotted paths ('filter.particles', 'scene.preset') in a copy of a run spec dict."""
-    spec: dict[str, Any] = {k: (dict(v) if isinstance(v, dict) else v) for k, v in base.items()}
-    for path, value in overrides.items():
-        head, *rest = path.split(".")
-        node = spec
-        for key in [head, *rest][:-1]:
-            node[key] = dict(node.get(key) or {})
-            node = node[key]
-        node[[head, *rest][-1]] = value
-    return spec
+
+def default_base(particles: int = 5000, seed: int = 0) -> dict[str, Any]:
+    """The base run of a study: seed-cube, ``particles`` particles, ``seed``."""
+    return {"scene": {"preset": DEFAULT_PRESET}, "filter": {"particles": particles},
+            "seed": seed}
 
 
-def _point_spec(base: dict[str, Any], overrides: Overrides, seed: int) -> RunSpec:
-    return RunSpec.model_validate(apply_overrides(base, {**overrides, "seed": seed}))
+def _flatten(overrides: Overrides, prefix: str = "") -> Overrides:
+    """Object values as their dotted leaves: {"scene": {"preset": p}} -> {"scene.preset": p}."""
+    flat: Overrides = {}
+    for key, value in overrides.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, dict) and value:
+            flat.update(_flatten(value, path + "."))
+        else:
+            flat[path] = value
+    return flat
+
+
+def _complete_keys(flats: list[Overrides], base: dict[str, Any]) -> list[str]:
+    """The dotted paths to sweep, in order of appearance. A point that leaves a path unset
+    takes the base's value there; where the base has none either, the path is replaced by
+    its parent (repeatedly), so that every point has a value at every path."""
+    keys = list(dict.fromkeys(k for flat in flats for k in flat))
+    while True:
+        partial = next((k for k in keys if not _has_path(base, k)
+                        and not all(_covers(flat, k) for flat in flats)), None)
+        if partial is None:
+            return keys
+        if "." not in partial:
+            raise NotASweepError(f"{partial} is set by some points only")
+        keys = _lift(keys, partial.rsplit(".", 1)[0])
+
+
+def _lift(keys: list[str], parent: str) -> list[str]:
+    """``keys`` with every path inside ``parent`` replaced by ``parent`` (at the first one)."""
+    inside = [k == parent or k.startswith(parent + ".") for k in keys]
+    first = inside.index(True)
+    return [parent if i == first else k for i, k in enumerate(keys) if i == first or not inside[i]]
+
+
+def _covers(flat: Overrides, key: str) -> bool:
+    """Whether a point's overrides set ``key`` or something inside it."""
+    return any(k == key or k.startswith(key + ".") for k in flat)
+
+
+def _has_path(spec: dict[str, Any], path: str) -> bool:
+    node: Any = spec
+    for key in path.split("."):
+        if not isinstance(node, dict) or key not in node:
+            return False
+        node = node[key]
+    return True
+
+
+def _get_path(spec: dict[str, Any], path: str) -> Any:
+    node: Any = spec
+    for key in path.split("."):
+        node = node.get(key) if isinstance(node, dict) else None
+    return node
+
+
+def _point_specs(study: Study, base: dict[str, Any], seed: int) -> list[dict[str, Any]]:
+    """Each point's first run (seed ``seed``), as the batch would run it."""
+    return [job.body for job in study.as_sweep({**base, "seed": seed}).jobs(1)]
 
 
 def check_study(
@@ -73,12 +179,12 @@ def check_study(
     repeats = study.default_repeats if repeats is None else repeats
     if repeats < 1:
         raise SpecError("repeats", "expected an integer >= 1")
-    base = base or {"scene": {"preset": "seed-cube"}, "filter": {"particles": particles}}
-    for _, overrides in study.points:
-        check_runnable(_point_spec(base, overrides, seed))
+    base = base or default_base(particles)
+    for spec in _point_specs(study, base, seed):
+        check_runnable(RunSpec.model_validate(spec))
         last = seed + repeats - 1
         try:
-            _point_spec(base, overrides, last)
+            RunSpec.model_validate({**spec, "seed": last})
         except ValidationError as error:  # only the seed differs from the first repeat
             raise SpecError(
                 "seed", f"the last repeat's seed + repeats - 1 = {last}: {error.errors()[0]['msg']}"
@@ -98,25 +204,15 @@ def run_study(
     Every run is checked (``check_study``) before the first one starts."""
     check_study(study, repeats=repeats, particles=particles, seed=seed, base=base)
     repeats = study.default_repeats if repeats is None else repeats
-    base = base or {"scene": {"preset": "seed-cube"}, "filter": {"particles": particles}}
-    rows = []
-    total, done = len(study.points) * repeats, 0
-    for value, overrides in study.points:
-        summaries = []
-        for r in range(repeats):
-            summaries.append(run(_point_spec(base, overrides, seed + r)).summary)
-            done += 1
-            if progress is not None:
-                progress(done, total)
-        rows.append(_aggregate(study, value, summaries))
-    return rows
-
-
-def _mean_std(values: list[float | None]) -> tuple[float | None, float | None]:
-    finite = [v for v in values if v is not None and math.isfinite(v)]
-    if not finite:
-        return None, None
-    return float(np.mean(finite)), float(np.std(finite))
+    base = base or default_base(particles)
+    sweep = study.as_sweep({**base, "seed": seed})
+    jobs = sweep.jobs(repeats)
+    summaries: list[list[dict[str, Any]]] = [[] for _ in sweep.labels]
+    for done, job in enumerate(jobs, start=1):
+        summaries[job.point].append(run(RunSpec.model_validate(job.body)).summary)
+        if progress is not None:
+            progress(done, len(jobs))
+    return [_aggregate(study, label, s) for label, s in zip(sweep.labels, summaries, strict=True)]
 
 
 FILTERED_KEYS = (
@@ -148,12 +244,12 @@ def _marker_entry(summaries: list[dict[str, Any]], m: int, smoothed: bool) -> di
     entry: dict[str, Any] = {"marker": m + 1}
     rows = [s["markers"][m] for s in summaries]
     for key in FILTERED_KEYS + (SMOOTHED_KEYS if smoothed else ()):
-        entry[key], entry[f"{key}_std"] = _mean_std([r.get(key) for r in rows])
+        entry[key], entry[f"{key}_std"] = mean_std([r.get(key) for r in rows])
     ratios = [("rmse_pcrb_ratio", "rmse_mm", "pcrb_rmse_mm")]
     if smoothed:
         ratios.append(("smoothed_rmse_pcrb_ratio", "smoothed_rmse_mm", "smoothed_pcrb_rmse_mm"))
     for name, num, den in ratios:
-        entry[name], entry[f"{name}_std"] = _mean_std(
+        entry[name], entry[f"{name}_std"] = mean_std(
             [_ratio(r.get(num), r.get(den)) for r in rows]
         )
     return entry
@@ -164,7 +260,7 @@ def _aggregate(study: Study, value: Any, summaries: list[dict[str, Any]]) -> dic
     markers = [
         _marker_entry(summaries, m, smoothed) for m in range(len(summaries[0]["markers"]))
     ]
-    runtime, runtime_std = _mean_std([s["filter_runtime_s"] for s in summaries])
+    runtime, runtime_std = mean_std([s["filter_runtime_s"] for s in summaries])
     columns = value if isinstance(value, dict) else {study.parameter: value}
     label = " ".join(str(v) for v in columns.values())
     erms = [m["mean_error_mm"] for m in markers if m["mean_error_mm"] is not None]
@@ -204,7 +300,7 @@ def _smoothed_columns(
     def values(key: str) -> list[float]:
         return [m[key] for m in markers if m[key] is not None]
 
-    runtime, runtime_std = _mean_std([s.get("smoother_runtime_s") for s in summaries])
+    runtime, runtime_std = mean_std([s.get("smoother_runtime_s") for s in summaries])
     erms = values("smoothed_mean_error_mm")
     return {
         "smoother": summaries[0].get("smoother"),
@@ -274,7 +370,7 @@ STUDIES: dict[str, Study] = {
         "obstacles",
         "obstacles",
         [
-            (k, {"scene": {"preset": p, "noise_std_rad": math.pi / 540}})
+            (k, {"scene.preset": p, "scene.noise_std_rad": math.pi / 540})
             for k, p in [
                 (1, "seed-cube-1-obstacle"),
                 (2, "seed-cube-2-obstacles"),

@@ -1,36 +1,21 @@
-"""Batches: a base job body, a sweep over dotted field paths, and repeats with distinct seeds."""
+"""Batches: a base job body, a sweep over dotted field paths, and repeats with distinct seeds.
+
+The sweep itself (the dotted-path setter, the cartesian product, the repeats' seeds) and the
+aggregation across repeats (``mean_std``: mean and sample std, n - 1) are the engine's
+(``engine.sweeps``), shared with ``python -m engine study``; this module adds what only the
+service needs: the sweep key rules, point indices and the batch table."""
 
 from __future__ import annotations
 
-import copy
-import itertools
-import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
+from engine.sweeps import SweepJob, expand, mean_std, set_path, sweep_points
 
-@dataclass(frozen=True)
-class SweepJob:
-    """One job of a batch: its sweep point, repeat index and full job body."""
-
-    point: int
-    params: dict[str, Any]
-    repeat: int
-    body: dict[str, Any]
-
-
-def set_path(body: dict[str, Any], path: str, value: Any) -> None:
-    """Set ``body["a"]["b"] = value`` for ``path == "a.b"``, creating objects on the way."""
-    keys = path.split(".")
-    target = body
-    for key in keys[:-1]:
-        child = target.get(key)
-        if not isinstance(child, dict):
-            child = {}
-            target[key] = child
-        target = child
-    target[keys[-1]] = value
+__all__ = [
+    "SweepJob", "aggregate", "expand", "point_indices", "set_path", "sweep_key_problem",
+    "sweep_points",
+]
 
 
 def sweep_key_problem(key: str, keys: Sequence[str]) -> tuple[str, str] | None:
@@ -57,44 +42,6 @@ def point_indices(sweep: Mapping[str, Sequence[Any]], point: int) -> dict[str, i
     return indices
 
 
-def sweep_points(sweep: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
-    """The cartesian product of the sweep's values, in key order (one dict per point)."""
-    keys = list(sweep)
-    return [dict(zip(keys, values, strict=True))
-            for values in itertools.product(*(sweep[k] for k in keys))]
-
-
-def expand(
-    base: dict[str, Any], sweep: Mapping[str, Sequence[Any]], repeats: int
-) -> list[SweepJob]:
-    """Every job of the batch. Repeat ``r`` uses seed ``base.seed + r`` (or the swept seed
-    + r): distinct seeds across repeats, the same seeds at every sweep point (common random
-    numbers across the sweep)."""
-    base_seed = base.get("seed", 0)
-    jobs = []
-    for point, params in enumerate(sweep_points(sweep)):
-        for repeat in range(repeats):
-            body = copy.deepcopy(base)
-            for path, value in params.items():
-                set_path(body, path, value)
-            # Repeat r adds r to the seed, swept or not: repeats are never the same run.
-            seed = params.get("seed", base_seed)
-            body["seed"] = seed + repeat if isinstance(seed, int) else seed
-            jobs.append(SweepJob(point, params, repeat, body))
-    return jobs
-
-
-def _mean_std(values: list[float | None]) -> tuple[float | None, float | None]:
-    finite = [v for v in values if v is not None and math.isfinite(v)]
-    if not finite:
-        return None, None
-    mean = sum(finite) / len(finite)
-    if len(finite) < 2:
-        return mean, None
-    var = sum((v - mean) ** 2 for v in finite) / (len(finite) - 1)
-    return mean, math.sqrt(var)
-
-
 def aggregate(
     points: list[dict[str, Any]],
     jobs: list[tuple[int, str, dict[str, Any] | None]],
@@ -109,7 +56,7 @@ def aggregate(
         row: dict[str, Any] = {
             "point": index, "params": params, "jobs": len(mine), "succeeded": len(summaries),
         }
-        row["runtime_s_mean"], row["runtime_s_std"] = _mean_std(
+        row["runtime_s_mean"], row["runtime_s_std"] = mean_std(
             [s.get("runtime_s") for s in summaries])
         markers: list[dict[str, Any]] = []
         if summaries:
@@ -120,7 +67,7 @@ def aggregate(
                 for name in fields:
                     values = [s["markers"][m].get(name) if m < len(s["markers"]) else None
                               for s in summaries]
-                    entry[f"{name}_mean"], entry[f"{name}_std"] = _mean_std(values)
+                    entry[f"{name}_mean"], entry[f"{name}_std"] = mean_std(values)
                 markers.append(entry)
         row["markers"] = markers
         rows.append(row)

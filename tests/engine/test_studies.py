@@ -1,9 +1,21 @@
+import math
+
 import pytest
 from pydantic import ValidationError
 
 from engine.errors import SpecError
-from engine.spec import MAX_SEED
-from engine.studies import STUDIES, apply_overrides, check_study, run_study
+from engine.spec import MAX_SEED, RunSpec
+from engine.studies import (
+    STUDIES,
+    NotASweepError,
+    Study,
+    apply_overrides,
+    check_study,
+    default_base,
+    run_study,
+)
+from engine.sweeps import mean_std
+from engine.thesis_reference import THESIS_TABLES
 
 
 def test_apply_overrides_sets_dotted_paths_without_touching_the_base():
@@ -37,7 +49,7 @@ def test_study_rows(name):
     for row in rows:
         assert row["repeats"] == 2 and len(row["markers"]) == 8
         assert row["filter_runtime_s"] > 0
-        assert all(m["mean_error_mm"] > 0 and m["mean_error_mm_std"] >= 0 for m in row["markers"])
+        assert all(m["mean_error_mm"] > 0 and m["mean_error_mm_std"] > 0 for m in row["markers"])
 
 
 def test_repeats_must_be_positive():
@@ -86,3 +98,82 @@ def test_the_check_covers_every_repeat_without_building_them():
         check_study(STUDIES["noise"], seed=MAX_SEED - 1, repeats=3)  # the last seed overflows
     assert error.value.field == "seed" and str(MAX_SEED + 1) in error.value.message
     check_study(STUDIES["noise"], seed=MAX_SEED - 2, repeats=3)
+
+
+def _flat_spec(base: dict, overrides: dict, seed: int) -> dict:
+    """A point's spec as the study defines it: object overrides stand for their fields."""
+    spec = apply_overrides(base, {"seed": seed})
+    for key, value in overrides.items():
+        if isinstance(value, dict):
+            for inner, leaf in value.items():
+                spec = apply_overrides(spec, {f"{key}.{inner}": leaf})
+        else:
+            spec = apply_overrides(spec, {key: value})
+    return RunSpec.model_validate(spec).model_dump()
+
+
+@pytest.mark.parametrize("name", sorted(STUDIES))
+def test_every_study_is_a_sweep_that_runs_its_points(name):
+    """The contract of the registry: each study turns into {base, sweep} whose expansion is
+    its points, in order, on any base (the base's other fields stay)."""
+    study = STUDIES[name]
+    base = {"scene": {"preset": "seed-cube", "frames": 30}, "filter": {"particles": 100},
+            "seed": 4}
+    sweep = study.as_sweep(base)
+    jobs = sweep.jobs(2)
+    assert len(jobs) == 2 * len(study.points) and sweep.labels == [v for v, _ in study.points]
+    for job in jobs:
+        assert job.body["seed"] == 4 + job.repeat
+        assert job.body["scene"]["frames"] == 30
+        assert name == "particles" or job.body["filter"]["particles"] == 100
+        expected = _flat_spec(base, study.points[job.point][1], 4 + job.repeat)
+        assert RunSpec.model_validate(job.body).model_dump() == expected
+    assert all(len(values) > 1 for values in sweep.sweep.values())  # constants are in base
+
+
+def test_the_obstacles_study_runs_at_the_thesis_noise_whatever_the_base():
+    sweep = STUDIES["obstacles"].as_sweep(default_base(100))
+    assert sweep.sweep == {"scene.preset": ["seed-cube-1-obstacle", "seed-cube-2-obstacles",
+                                            "seed-cube"]}
+    assert sweep.fixed == {"scene.noise_std_rad": math.pi / 540}
+    assert sweep.base["scene"] == {"preset": "seed-cube", "noise_std_rad": math.pi / 540}
+
+
+def test_a_beyond_method_is_swept_as_the_filter_object_over_the_base():
+    sweep = STUDIES["beyond"].as_sweep(default_base(123))
+    assert list(sweep.sweep) == ["scene.preset", "scene.noise_std_rad", "filter"]
+    assert sweep.sweep["filter"][2] == {"particles": 123, "method": "bootstrap",
+                                        "motion_model": "constant_velocity", "smoother": "ffbsi"}
+
+
+def test_points_that_are_no_product_are_refused():
+    study = Study("bad", "x", [(1, {"filter.particles": 10, "seed": 1}),
+                               (2, {"filter.particles": 20, "seed": 2})], "diagonal")
+    with pytest.raises(NotASweepError, match="cartesian product"):
+        study.as_sweep()
+    with pytest.raises(NotASweepError, match="seed"):
+        Study("bad", "x", [(1, {"seed": 1}), (2, {"filter.particles": 2})], "partial").as_sweep()
+
+
+def test_rows_give_the_sample_std_across_repeats():
+    base = {"scene": {"preset": "seed-cube", "frames": 30}, "filter": {"particles": 100}}
+    study = Study("noise", "noise_std_rad", [("pi/180", {"scene.noise_std_rad": math.pi / 180})],
+                  "one point")
+    (row,) = run_study(study, repeats=3, base=base)
+    from engine.run import run
+
+    runs = [run(RunSpec.model_validate(apply_overrides(
+        base, {"scene.noise_std_rad": math.pi / 180, "seed": s}))).summary for s in range(3)]
+    for m, marker in enumerate(row["markers"]):
+        erms = [r["markers"][m]["mean_error_mm"] for r in runs]
+        assert (marker["mean_error_mm"], marker["mean_error_mm_std"]) == mean_std(erms)
+        assert marker["mean_error_mm_std"] > 0
+    (single,) = run_study(study, repeats=1, base=base)
+    assert single["markers"][0]["mean_error_mm_std"] is None  # one run: no spread
+
+
+def test_thesis_tables_name_a_study_and_one_of_its_sweep_keys():
+    """The thesis reference and the studies share their names (one definition each)."""
+    for table in THESIS_TABLES:
+        assert table.study in STUDIES, table.table
+        assert table.parameter in STUDIES[table.study].as_sweep().sweep, table.table
