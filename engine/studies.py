@@ -5,13 +5,14 @@ run). ``STUDIES`` is the only definition of each: ``Study.as_sweep(base)`` turns
 ``{base, sweep}`` of a batch, and both ``run_study`` (the CLI) and the service run exactly the
 jobs ``engine.sweeps.expand`` makes of it, each point ``repeats`` times with seeds ``seed,
 seed + 1, ...``. A row gives, per marker, the mean and sample std (n - 1,
-``engine.sweeps.mean_std``, the service's batch tables' too) across repeats of its ERM, max error, P(error <= 100 mm), RMSE, the PCRB on the
-RMSE and the ratio RMSE / PCRB (with the smoothed counterparts when the runs smoothed), and the
-filter's (and smoother's) wall time, and both 2-camera checks: the thesis' count check
-(``hypothesis_holds``, every marker seen by >= 2 cameras) and the geometric one
-(``observable_holds``, two lines of sight crossing at >= ``min_crossing_angle_deg``), each with
-the most violating frames of a repeat. The PCRB is computed under the filter's per-marker
-motion model: on the presets' smooth paths it is a reference curve, not a strict lower bound.
+``engine.sweeps.mean_std``, as the service's batch tables) across repeats of its ERM, max
+error, P(error <= 100 mm), RMSE, the PCRB on the RMSE and the ratio RMSE / PCRB (with the
+smoothed counterparts when the runs smoothed), and the filter's (and smoother's) wall time,
+and both 2-camera checks: the thesis' count check (``hypothesis_holds``, every marker seen by
+>= 2 cameras) and the geometric one (``observable_holds``, two lines of sight crossing at >=
+``min_crossing_angle_deg``), each with the most violating frames of a repeat. The PCRB is
+computed under the filter's per-marker motion model: on the presets' smooth paths it is a
+reference curve, not a strict lower bound.
 Every run's spec is validated (and checked runnable) before the first run starts.
 """
 
