@@ -84,6 +84,15 @@ def test_control_characters_in_names_are_422_naming_the_field(
     assert api.get(f"/jobs/{accepted.json()['id']}").json()["name"] == "Étude n°1 — caméras"
 
 
+def test_control_characters_in_the_idempotency_key_are_422(api: httpx.Client) -> None:
+    # HTTP carries a tab inside a header value; the key is free text like a name.
+    response = api.post("/jobs", json=TINY_JOB, headers={"Idempotency-Key": "key\tone"})
+    problem = _problem(response, 422)
+    assert _fields(problem) == ["header.idempotency-key"]
+    assert problem["errors"][0]["rule"] == "control_characters"
+    assert api.get("/jobs").json()["items"] == []
+
+
 # Item 10: bodies that are not JSON say why, with no field.
 
 def _post_raw(api: httpx.Client, path: str, content: bytes,
