@@ -6,7 +6,8 @@ and selects only, so the compiler vectorises the likelihood over particles.
 Its reduction to a small interval: with t = min(|x|, |y|) / max(|x|, |y|) in [0, 1],
 atan(t) = pi/4 + atan((t - 1) / (t + 1)) for t > tan(pi/8), which leaves an argument s with
 |s| <= tan(pi/8). There atan(s) = s P(s^2), P of degree 7: least squares on 20001 Chebyshev
-nodes of [0, tan(pi/8)]. Then the octant: pi/2 - r when |y| > |x|, pi - r when x < 0 (or is
+nodes of [0, tan(pi/8)] (``tools/fit_arctangent.py`` regenerates the coefficients; max error
+1.5e-13 rad there). Then the octant: pi/2 - r when |y| > |x|, pi - r when x < 0 (or is
 -0), and the sign of y. The maximum error against numpy's arctan2 is 2e-13 rad
 (``tests/engine/test_compiled.py``), ten orders of magnitude below any bearing noise. (It lives
 in this file because numba's cache tracks a kernel's own file only.)
@@ -33,7 +34,10 @@ ATAN_COEFFICIENTS = (
     0.06906899628823164,
     -0.03660525661306071,
 )
-"""atan(s) ~ s sum_j a_j s^(2 j) on |s| <= tan(pi/8)."""
+"""atan(s) ~ s sum_j a_j s^(2 j) on |s| <= tan(pi/8): the least-squares fit of
+``tools/fit_arctangent.py``, which reproduces a_0 exactly, a_1..a_3 to 5e-12 relative, a_7 to
+5e-9, and the polynomial to within one ulp: the high coefficients of that Vandermonde fit move
+with the solver's rounding, the function does not (``tests/engine/test_compiled.py``)."""
 
 _A0, _A1, _A2, _A3, _A4, _A5, _A6, _A7 = ATAN_COEFFICIENTS
 _QUARTER_PI = math.pi / 4

@@ -1,6 +1,10 @@
 """The compiled kernels against the plain numpy formulas they replace (the oracles)."""
 
+import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from engine.compiled import kernel
-from engine.filters.likelihood import atan2, bearing_log_likelihood
+from engine.filters.likelihood import ATAN_COEFFICIENTS, TAN_PI_8, atan2, bearing_log_likelihood
 from engine.filters.particle import (
     column_max,
     gather_rows,
@@ -40,6 +44,36 @@ def test_arctangent_matches_numpy_everywhere():
     got, want = _atan2_many(yy.ravel(), xx.ravel()), np.arctan2(yy.ravel(), xx.ravel())
     np.testing.assert_allclose(got, want, rtol=0, atol=2e-13)
     assert np.array_equal(np.signbit(got), np.signbit(want))
+
+
+def _odd_polynomial(coefficients, s):
+    return s * np.polynomial.polynomial.polyval(s * s, coefficients)
+
+
+def test_the_fitting_script_regenerates_the_arctangent_coefficients():
+    """``tools/fit_arctangent.py`` refits the polynomial; its fit is the code's: the same
+    function to within one ulp of atan on [0, tan(pi/8)] (5.6e-17 measured), the same max
+    error, and coefficients within 1e-7 relative (5e-9 measured: the high ones of a Vandermonde
+    least-squares fit move with the solver's rounding, the function does not)."""
+    root = Path(__file__).resolve().parents[2]
+    done = subprocess.run(
+        [sys.executable, str(root / "tools" / "fit_arctangent.py"), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    fitted = np.array(json.loads(done.stdout)["coefficients"])
+    code = np.array(ATAN_COEFFICIENTS)
+    assert fitted.shape == code.shape
+    np.testing.assert_allclose(fitted, code, rtol=1e-7)
+    assert abs(fitted[0] - code[0]) < 1e-15
+    s = np.linspace(0.0, TAN_PI_8, 200_001)
+    assert np.abs(_odd_polynomial(fitted, s) - _odd_polynomial(code, s)).max() <= 1.2e-16
+    fit_error = np.abs(_odd_polynomial(fitted, s) - np.arctan(s)).max()
+    code_error = np.abs(_odd_polynomial(code, s) - np.arctan(s)).max()
+    assert fit_error < 2e-13
+    assert abs(fit_error - code_error) <= 1.2e-16
 
 
 def _numpy_log_likelihood(positions, bearings, cameras, noise):
