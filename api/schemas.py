@@ -11,8 +11,8 @@ from pydantic_core import PydanticCustomError
 
 from engine.limits import WORK_UNITS_FORMULA
 from engine.spec import MAX_SEED, Integer, RunSpec
+from store.models import JobStatus
 
-JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 MAX_LABEL_CHARS = 200
 
 

@@ -16,7 +16,7 @@ from engine.run import check_budget, check_runnable
 from engine.spec import MAX_SEED
 from store import batches, queue
 from store.db import Database
-from store.models import BATCHES, JOBS, TERMINAL_STATUSES
+from store.models import BATCHES, JOBS, TERMINAL_STATUSES, JobStatus
 from store.results import load_summaries
 from store.settings import Settings
 
@@ -119,7 +119,7 @@ def get_job_json(db: Database, job_id: int) -> bytes:
     return orjson.dumps(fields)
 
 
-def job_status(db: Database, job_id: int) -> str:
+def job_status(db: Database, job_id: int) -> JobStatus:
     """A job's status, or 404."""
     with db.reading() as connection:
         status = connection.execute(
@@ -127,15 +127,16 @@ def job_status(db: Database, job_id: int) -> str:
         ).scalar_one_or_none()
     if status is None:
         raise ProblemError(404, f"no job {job_id}", type_="/problems/not-found")
-    return str(status)
+    return JobStatus(status)
 
 
 def require_succeeded(db: Database, job_id: int) -> None:
     """404 for no such job, 409 while the job has no result."""
     status = job_status(db, job_id)
-    if status != "succeeded":
+    if status != JobStatus.SUCCEEDED:
         raise ProblemError(409, f"job {job_id} is {status}: it has no result "
-                           + ("yet" if status in ("queued", "running") else "(it did not succeed)"),
+                           + ("yet" if status in (JobStatus.QUEUED, JobStatus.RUNNING)
+                              else "(it did not succeed)"),
                            type_="/problems/no-result", title="No result")
 
 
@@ -226,11 +227,11 @@ def create_batch(db: Database, settings: Settings, body: BatchBody) -> tuple[int
             else:
                 _check_seeds(spec["seed"], body.repeats, "base.seed", "#/base/seed")
         validated.append((job, {**spec, "seed": spec["seed"] + job.repeat}, units))
-    at = queue.now()
     with db.writing() as connection:
         batch_id = int(connection.execute(
             sa.insert(BATCHES).values(name=body.name, base=base, sweep=body.sweep,
-                                    repeats=body.repeats, job_count=count, created_at=at)
+                                    repeats=body.repeats, job_count=count,
+                                    created_at=queue.clock(db))
             .returning(BATCHES.c.id)
         ).scalar_one())
         queue.submit_many(connection, [
@@ -308,7 +309,7 @@ def batch_state(
     finished = sum(n for s, n in counts.items() if s in TERMINAL_STATUSES)
     table = None
     if finished:  # finished jobs never change: their results can be read apart
-        summaries = load_summaries(db, [j[0] for j in jobs if j[2] == "succeeded"])
+        summaries = load_summaries(db, [j[0] for j in jobs if j[2] == JobStatus.SUCCEEDED])
         table = batches.aggregate(
             batches.sweep_points(batch.sweep),
             [(int(j[1]), str(j[2]), summaries.get(int(j[0]))) for j in jobs],

@@ -8,8 +8,8 @@ from dataclasses import dataclass
 import sqlalchemy as sa
 
 from store.db import Database, error_message
-from store.models import JOBS, WORKERS, WRITE_PROBES
-from store.queue import WriteError, now
+from store.models import JOBS, WORKERS, WRITE_PROBES, JobStatus
+from store.queue import WriteError, clock, now
 
 LIVE_WORKER_S = 60.0
 """A worker counts as live (and its write error as current) when seen this recently."""
@@ -42,10 +42,11 @@ def probe_write(db: Database, source: str) -> WriteError | None:
         with db.writing() as connection:
             updated = connection.execute(
                 sa.update(WRITE_PROBES).where(WRITE_PROBES.c.source == source)
-                .values(written_at=at)
+                .values(written_at=clock(db))
             ).rowcount
             if not updated:
-                connection.execute(sa.insert(WRITE_PROBES).values(source=source, written_at=at))
+                connection.execute(sa.insert(WRITE_PROBES).values(source=source,
+                                                                  written_at=clock(db)))
     except sa.exc.SQLAlchemyError as error:
         return WriteError("api", error_message(error), at)
     return None
@@ -57,10 +58,10 @@ def check(db: Database, probe_source: str) -> HealthState | None:
         with db.reading() as connection:
             counts: dict[str, int] = dict(connection.execute(
                 sa.select(JOBS.c.status, sa.func.count())
-                .where(JOBS.c.status.in_(("queued", "running")))
+                .where(JOBS.c.status.in_((JobStatus.QUEUED, JobStatus.RUNNING)))
                 .group_by(JOBS.c.status)
             ).tuples().all())
-            live = WORKERS.c.seen_at > now() - LIVE_WORKER_S
+            live = WORKERS.c.seen_at > clock(db) - LIVE_WORKER_S
             workers = connection.execute(
                 sa.select(sa.func.count()).select_from(WORKERS).where(live)
             ).scalar_one()
@@ -70,7 +71,7 @@ def check(db: Database, probe_source: str) -> HealthState | None:
             ).all()
     except sa.exc.SQLAlchemyError:
         return None
-    return HealthState(int(counts.get("queued", 0)), int(counts.get("running", 0)),
+    return HealthState(int(counts.get(JobStatus.QUEUED, 0)), int(counts.get(JobStatus.RUNNING, 0)),
                        int(workers), probe_write(db, probe_source),
                        [WriteError(str(source), str(message), float(at or 0.0))
                         for source, message, at in reported])

@@ -4,6 +4,7 @@ Times are UTC epoch seconds (``*_at`` columns, float), so leases compare the sam
 SQLite and PostgreSQL. Arrays live in ``result_arrays``: one compact binary row per array.
 """
 
+from enum import StrEnum
 from typing import Any
 
 import sqlalchemy as sa
@@ -14,8 +15,39 @@ JSONType = sa.JSON().with_variant(JSONB(), "postgresql")
 
 MAX_ID = 2**31 - 1
 """Ids are 32-bit integers (PostgreSQL ``integer``)."""
-JOB_STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
-TERMINAL_STATUSES = ("succeeded", "failed", "cancelled")
+
+
+class JobStatus(StrEnum):
+    """A job's place in its life (``jobs.status``; the stored strings are the values)."""
+
+    QUEUED = "queued"
+    RUNNING = "running"
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+
+
+TERMINAL_STATUSES = (JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.CANCELLED)
+"""A job in one of these has finished: it never changes again."""
+
+
+class RunOutcome(StrEnum):
+    """How one attempt ended (``job_runs.outcome``; null while running or when unknown)."""
+
+    SUCCEEDED = "succeeded"
+    """Its result was stored."""
+    FAILED = "failed"
+    """A deterministic failure (invalid spec, engine error, time limit): the job failed."""
+    CANCELLED = "cancelled"
+    """It stopped because cancellation was asked."""
+    RELEASED = "released"
+    """A draining worker gave the job back to the queue (the attempt does not count)."""
+    CRASHED = "crashed"
+    """The engine process died: the job is queued again, or failed out of attempts."""
+    LOST = "lost"
+    """Its lease expired and the job was put back in the queue (the worker died or stalled)."""
+    REJECTED = "rejected"
+    """Its end could not be written: the lease was no longer this run's."""
 
 
 class Batch(SQLModel, table=True):
@@ -43,7 +75,7 @@ class Job(SQLModel, table=True):
 
     id: int | None = Field(default=None, primary_key=True)
     name: str | None = Field(default=None, max_length=200)
-    status: str = Field(default="queued", max_length=16)
+    status: str = Field(default=JobStatus.QUEUED, max_length=16)
     spec: dict[str, Any] = Field(sa_column=sa.Column(JSONType, nullable=False))
     work_units: int = Field(default=0, sa_column=sa.Column(sa.BigInteger, nullable=False))
     batch_id: int | None = Field(default=None, foreign_key="batches.id")

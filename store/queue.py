@@ -11,6 +11,8 @@ Guarantees (and how):
   failure, release) is guarded by ``id``, ``lease_owner``, ``claims`` and ``status='running'``,
   so a run whose lease was taken over can write nothing.
 - An expired lease puts the job back in the queue (or fails it after ``max_attempts``).
+- Lease times come from one clock: on PostgreSQL the database's (``now()``, see ``clock``), so
+  hosts whose clocks disagree still agree on every lease; on SQLite (one host) this host's.
 - Completion marks the job succeeded and inserts the result in one transaction; the results
   table's primary key is the job id, so a result is committed at most once.
 
@@ -29,12 +31,42 @@ import sqlalchemy as sa
 from sqlalchemy.engine import Connection
 
 from store.db import Database
-from store.models import ARRAYS, BATCHES, JOBS, RESULTS, RUNS, WORKERS
+from store.models import ARRAYS, BATCHES, JOBS, RESULTS, RUNS, WORKERS, JobStatus, RunOutcome
+from store.testing import clock_skew_s
 
 
 def now() -> float:
-    """UTC epoch seconds (all hosts' clocks must be NTP-synchronised for PostgreSQL leases)."""
-    return time.time()
+    """This host's clock, UTC epoch seconds (plus the test-only ``MOCAP_TEST_CLOCK_SKEW_S``).
+    The queue's times come from ``clock``, which reads this one on SQLite only; elsewhere it
+    dates what is not a queue time (when a write failed)."""
+    return time.time() + clock_skew_s()
+
+
+_DATABASE_NOW = sa.cast(sa.extract("epoch", sa.func.now()), sa.Float)
+
+
+def _on_sqlite(on: Database | Connection) -> bool:
+    return on.is_sqlite if isinstance(on, Database) else on.dialect.name == "sqlite"
+
+
+def clock(on: Database | Connection) -> sa.ColumnElement[float]:
+    """The queue's time, UTC epoch seconds, as an SQL expression for the queue's writes and
+    lease comparisons. PostgreSQL: the database's clock, ``extract(epoch from now())`` (the
+    transaction's start, so one transaction's times are equal): every host compares leases on
+    the same clock and needs no NTP. SQLite serves one host: this host's clock (``now``)."""
+    return sa.literal(now(), sa.Float) if _on_sqlite(on) else _DATABASE_NOW
+
+
+def clock_value(connection: Connection) -> float:
+    """``clock``'s value inside a transaction (for rows inserted many at once, whose values
+    cannot be SQL expressions)."""
+    if _on_sqlite(connection):
+        return now()
+    return float(connection.execute(sa.select(_DATABASE_NOW)).scalar_one())
+
+
+EncodedArrays = dict[str, tuple[str, list[int], bytes]]
+"""A result's arrays as stored: name -> ``(encoding, shape, data)`` (``store.arrays``)."""
 
 
 class IdempotencyConflictError(Exception):
@@ -70,9 +102,12 @@ class NewJob:
     repeat: int | None = None
 
 
-def _job_values(job: NewJob, max_attempts: int, at: float) -> dict[str, Any]:
+def _job_values(
+    job: NewJob, max_attempts: int, at: float | sa.ColumnElement[float]
+) -> dict[str, Any]:
     return {
-        "name": job.name, "status": "queued", "spec": job.spec, "work_units": job.work_units,
+        "name": job.name, "status": JobStatus.QUEUED, "spec": job.spec,
+        "work_units": job.work_units,
         "batch_id": job.batch_id, "sweep_point": job.sweep_point, "repeat": job.repeat,
         "idempotency_key": job.idempotency_key, "body_sha256": job.body_sha256,
         "attempts": 0, "claims": 0, "max_attempts": max_attempts, "progress": 0.0,
@@ -90,7 +125,8 @@ def submit(db: Database, job: NewJob, *, max_attempts: int) -> tuple[int, bool]:
     try:
         with db.writing() as connection:
             job_id = connection.execute(
-                sa.insert(JOBS).values(**_job_values(job, max_attempts, now())).returning(JOBS.c.id)
+                sa.insert(JOBS).values(**_job_values(job, max_attempts, clock(db)))
+                .returning(JOBS.c.id)
             ).scalar_one()
     except sa.exc.IntegrityError:
         if job.idempotency_key is None:
@@ -119,28 +155,29 @@ def _replay(existing: tuple[int, str | None], job: NewJob) -> tuple[int, bool]:
 
 def submit_many(connection: Connection, jobs: Sequence[NewJob], *, max_attempts: int) -> None:
     """Insert queued jobs inside the caller's write transaction (a batch)."""
-    at = now()
+    at = clock_value(connection)
     connection.execute(sa.insert(JOBS), [_job_values(job, max_attempts, at) for job in jobs])
 
 
-def cancel(db: Database, job_id: int) -> str | None:
+def cancel(db: Database, job_id: int) -> JobStatus | None:
     """Cancel a job: a queued one at once, a running one at its next frame (its worker sees
     ``cancel_requested``). The job's status afterwards, or None if there is no such job."""
-    at = now()
+    at = clock(db)
     with db.writing() as connection:
         status = connection.execute(
-            sa.update(JOBS).where(JOBS.c.id == job_id, JOBS.c.status == "queued")
-            .values(status="cancelled", cancel_requested=True, finished_at=at, updated_at=at)
+            sa.update(JOBS).where(JOBS.c.id == job_id, JOBS.c.status == JobStatus.QUEUED)
+            .values(status=JobStatus.CANCELLED, cancel_requested=True, finished_at=at,
+                    updated_at=at)
             .returning(JOBS.c.status)
         ).scalar_one_or_none()
         if status is not None:
-            return str(status)
+            return JobStatus(status)
         connection.execute(
-            sa.update(JOBS).where(JOBS.c.id == job_id, JOBS.c.status == "running")
+            sa.update(JOBS).where(JOBS.c.id == job_id, JOBS.c.status == JobStatus.RUNNING)
             .values(cancel_requested=True, updated_at=at)
         )
         current = connection.execute(sa.select(JOBS.c.status).where(JOBS.c.id == job_id)).scalar()
-    return None if current is None else str(current)
+    return None if current is None else JobStatus(current)
 
 
 @dataclass(frozen=True)
@@ -155,18 +192,19 @@ def cancel_batch(db: Database, batch_id: int) -> BatchCancel | None:
     """Cancel every job of a batch the way ``cancel`` cancels one: every queued job at once
     (one statement), every running one at its next frame (``cancel_requested``). None if
     there is no such batch."""
-    at = now()
+    at = clock(db)
     with db.writing() as connection:
         if connection.execute(
             sa.select(BATCHES.c.id).where(BATCHES.c.id == batch_id)
         ).first() is None:
             return None
         cancelled = connection.execute(
-            sa.update(JOBS).where(JOBS.c.batch_id == batch_id, JOBS.c.status == "queued")
-            .values(status="cancelled", cancel_requested=True, finished_at=at, updated_at=at)
+            sa.update(JOBS).where(JOBS.c.batch_id == batch_id, JOBS.c.status == JobStatus.QUEUED)
+            .values(status=JobStatus.CANCELLED, cancel_requested=True, finished_at=at,
+                    updated_at=at)
         ).rowcount
         stopping = connection.execute(
-            sa.update(JOBS).where(JOBS.c.batch_id == batch_id, JOBS.c.status == "running")
+            sa.update(JOBS).where(JOBS.c.batch_id == batch_id, JOBS.c.status == JobStatus.RUNNING)
             .values(cancel_requested=True, updated_at=at)
         ).rowcount
     return BatchCancel(cancelled=int(cancelled), stopping=int(stopping))
@@ -175,18 +213,18 @@ def cancel_batch(db: Database, batch_id: int) -> BatchCancel | None:
 def requeue_expired(db: Database) -> int:
     """Put running jobs whose lease expired back in the queue; fail those out of attempts;
     cancel those whose cancellation was asked. Returns how many jobs were touched."""
-    at = now()
-    expired = sa.and_(JOBS.c.status == "running", JOBS.c.lease_expires_at < at)
+    at = clock(db)
+    expired = sa.and_(JOBS.c.status == JobStatus.RUNNING, JOBS.c.lease_expires_at < at)
     cleared = {"lease_owner": None, "lease_expires_at": None, "updated_at": at}
     touched: list[tuple[int, int]] = []
     with db.writing() as connection:
         for where, values in (
-            (JOBS.c.cancel_requested, {"status": "cancelled", "finished_at": at}),
+            (JOBS.c.cancel_requested, {"status": JobStatus.CANCELLED, "finished_at": at}),
             (JOBS.c.attempts >= JOBS.c.max_attempts, {
-                "status": "failed", "finished_at": at,
+                "status": JobStatus.FAILED, "finished_at": at,
                 "error": "the job's worker was lost (lease expired) on every attempt",
             }),
-            (sa.true(), {"status": "queued", "progress": 0.0}),
+            (sa.true(), {"status": JobStatus.QUEUED, "progress": 0.0}),
         ):
             rows = connection.execute(
                 sa.update(JOBS).where(expired, where).values(**values, **cleared)
@@ -198,23 +236,23 @@ def requeue_expired(db: Database) -> int:
                 sa.update(RUNS)
                 .where(RUNS.c.job_id == job_id, RUNS.c.claim == claim_number,
                        RUNS.c.outcome.is_(None))
-                .values(outcome="lost")
+                .values(outcome=RunOutcome.LOST)
             )
     return len(touched)
 
 
 def claim(db: Database, worker_id: str, lease_s: float) -> Lease | None:
     """Atomically take the oldest queued job, with a lease, and record the run."""
-    at = now()
+    at = clock(db)
     oldest = (
-        sa.select(JOBS.c.id).where(JOBS.c.status == "queued").order_by(JOBS.c.id).limit(1)
+        sa.select(JOBS.c.id).where(JOBS.c.status == JobStatus.QUEUED).order_by(JOBS.c.id).limit(1)
         .with_for_update(skip_locked=True).scalar_subquery()
     )
     with db.writing() as connection:
         row = connection.execute(
-            sa.update(JOBS).where(JOBS.c.id == oldest, JOBS.c.status == "queued")
-            .values(status="running", attempts=JOBS.c.attempts + 1, claims=JOBS.c.claims + 1,
-                    lease_owner=worker_id,
+            sa.update(JOBS).where(JOBS.c.id == oldest, JOBS.c.status == JobStatus.QUEUED)
+            .values(status=JobStatus.RUNNING, attempts=JOBS.c.attempts + 1,
+                    claims=JOBS.c.claims + 1, lease_owner=worker_id,
                     lease_expires_at=at + lease_s, progress=0.0, updated_at=at,
                     started_at=sa.func.coalesce(JOBS.c.started_at, at))
             .returning(JOBS.c.id, JOBS.c.claims, JOBS.c.attempts, JOBS.c.spec)
@@ -231,7 +269,7 @@ def claim(db: Database, worker_id: str, lease_s: float) -> Lease | None:
 
 def _held(lease: Lease) -> sa.ColumnElement[bool]:
     return sa.and_(JOBS.c.id == lease.job_id, JOBS.c.lease_owner == lease.worker_id,
-                   JOBS.c.claims == lease.claim, JOBS.c.status == "running")
+                   JOBS.c.claims == lease.claim, JOBS.c.status == JobStatus.RUNNING)
 
 
 def _run_of(lease: Lease) -> sa.ColumnElement[bool]:
@@ -243,7 +281,7 @@ def touch(
 ) -> bool | None:
     """Write progress and/or renew the lease (``lease_s``). Returns whether cancellation was
     asked, or None when the lease is lost (the run must stop and write nothing more)."""
-    at = now()
+    at = clock(db)
     values: dict[str, Any] = {"updated_at": at}
     if progress is not None:
         values["progress"] = min(max(progress, 0.0), 1.0)
@@ -265,7 +303,7 @@ class _LeaseLostError(Exception):
 
 
 def _finish(lease: Lease, connection: Connection, values: dict[str, Any]) -> None:
-    at = now()
+    at = clock(connection)
     done = connection.execute(
         sa.update(JOBS).where(_held(lease)).values(
             **values, lease_owner=None, lease_expires_at=None, updated_at=at
@@ -275,12 +313,12 @@ def _finish(lease: Lease, connection: Connection, values: dict[str, Any]) -> Non
         raise _LeaseLostError
 
 
-def end_run(db: Database, lease: Lease, outcome: str) -> None:
+def end_run(db: Database, lease: Lease, outcome: RunOutcome) -> None:
     """Record how the run ended (also when its writes were rejected), once."""
     with db.writing() as connection:
         connection.execute(
             sa.update(RUNS).where(_run_of(lease), RUNS.c.ended_at.is_(None))
-            .values(ended_at=now(), outcome=outcome)
+            .values(ended_at=clock(db), outcome=outcome)
         )
 
 
@@ -288,14 +326,14 @@ def complete(
     db: Database,
     lease: Lease,
     summary: dict[str, Any],
-    arrays: dict[str, tuple[str, list[int], bytes]],
+    arrays: EncodedArrays,
 ) -> bool:
     """Mark the job succeeded and store its result, in one transaction. False (nothing
     written) when the lease is no longer this run's."""
-    at = now()
+    at = clock(db)
     try:
         with db.writing() as connection:
-            _finish(lease, connection, {"status": "succeeded", "progress": 1.0,
+            _finish(lease, connection, {"status": JobStatus.SUCCEEDED, "progress": 1.0,
                                         "finished_at": at, "error": None})
             connection.execute(sa.insert(RESULTS).values(
                 job_id=lease.job_id, attempt=lease.attempt, worker_id=lease.worker_id,
@@ -308,61 +346,63 @@ def complete(
                     for name, (encoding, shape, data) in arrays.items()
                 ])
             connection.execute(sa.update(RUNS).where(_run_of(lease))
-                               .values(ended_at=at, outcome="succeeded"))
+                               .values(ended_at=at, outcome=RunOutcome.SUCCEEDED))
     except _LeaseLostError:
-        end_run(db, lease, "rejected")
+        end_run(db, lease, RunOutcome.REJECTED)
         return False
     return True
 
 
-def _end(db: Database, lease: Lease, values: dict[str, Any], outcome: str) -> bool:
+def _end(db: Database, lease: Lease, values: dict[str, Any], outcome: RunOutcome) -> bool:
     try:
         with db.writing() as connection:
             _finish(lease, connection, values)
             connection.execute(sa.update(RUNS).where(_run_of(lease))
-                               .values(ended_at=now(), outcome=outcome))
+                               .values(ended_at=clock(db), outcome=outcome))
     except _LeaseLostError:
-        end_run(db, lease, "rejected")
+        end_run(db, lease, RunOutcome.REJECTED)
         return False
     return True
 
 
 def fail(db: Database, lease: Lease, message: str) -> bool:
     """Fail the job at once (a deterministic failure: retrying would fail the same way)."""
-    return _end(db, lease, {"status": "failed", "finished_at": now(), "error": message},
-                "failed")
+    return _end(db, lease, {"status": JobStatus.FAILED, "finished_at": clock(db),
+                            "error": message},
+                RunOutcome.FAILED)
 
 
 def mark_cancelled(db: Database, lease: Lease) -> bool:
     """The run stopped because cancellation was asked."""
-    return _end(db, lease, {"status": "cancelled", "finished_at": now()}, "cancelled")
+    return _end(db, lease, {"status": JobStatus.CANCELLED, "finished_at": clock(db)},
+                RunOutcome.CANCELLED)
 
 
 def release(db: Database, lease: Lease) -> bool:
     """Give the job back to the queue (worker draining); the attempt is not counted. A job
     whose cancellation was asked meanwhile is cancelled instead."""
-    at = now()
+    at = clock(db)
     values = {
-        "status": sa.case((JOBS.c.cancel_requested, "cancelled"), else_="queued"),
+        "status": sa.case((JOBS.c.cancel_requested, JobStatus.CANCELLED), else_=JobStatus.QUEUED),
         "attempts": JOBS.c.attempts - 1, "progress": 0.0,
         "finished_at": sa.case((JOBS.c.cancel_requested, at), else_=None),
     }
-    return _end(db, lease, values, "released")
+    return _end(db, lease, values, RunOutcome.RELEASED)
 
 
 def retry_or_fail(db: Database, lease: Lease, message: str) -> bool:
     """A non-deterministic failure (the run's process died): queue the job again, or fail it
     when it has used its attempts."""
-    at = now()
+    at = clock(db)
     out_of_attempts = JOBS.c.attempts >= JOBS.c.max_attempts
     values = {
-        "status": sa.case((JOBS.c.cancel_requested, "cancelled"), (out_of_attempts, "failed"),
-                          else_="queued"),
+        "status": sa.case((JOBS.c.cancel_requested, JobStatus.CANCELLED),
+                          (out_of_attempts, JobStatus.FAILED), else_=JobStatus.QUEUED),
         "error": sa.case((out_of_attempts, message), else_=None),
         "finished_at": sa.case((JOBS.c.cancel_requested, at), (out_of_attempts, at), else_=None),
         "progress": sa.case((out_of_attempts, JOBS.c.progress), else_=0.0),
     }
-    return _end(db, lease, values, "crashed")
+    return _end(db, lease, values, RunOutcome.CRASHED)
 
 
 @dataclass(frozen=True)
@@ -380,7 +420,7 @@ def worker_seen(
 ) -> None:
     """Record that a worker is alive (upsert), with its latest failed write, if any
     (None: its writes work)."""
-    at = now()
+    at = clock(db)
     values = {"seen_at": at, "write_error": None if write_error is None else write_error.message,
               "write_error_at": None if write_error is None else write_error.at}
     with db.writing() as connection:

@@ -39,9 +39,6 @@ class Settings(BaseSettings):
     max_attempts: int = Field(3, ge=1, description="Runs of a job before it is failed.")
     lease_s: float = Field(30.0, gt=0, description="A claimed job's lease; renewed by heartbeat.")
     heartbeat_s: float = Field(10.0, gt=0, description="Seconds between lease renewals.")
-    heartbeats_enabled: bool = Field(
-        True, description="Renew leases while running. Off only to test that the tests catch it."
-    )
     progress_s: float = Field(0.5, gt=0, description="Seconds between progress writes.")
     poll_s: float = Field(0.02, gt=0, description="Idle worker's wait between queue checks.")
     job_timeout_s: float = Field(6 * 3600.0, gt=0, description="A run is killed after this.")

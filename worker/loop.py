@@ -16,15 +16,16 @@ from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
 from types import FrameType
-from typing import Any
 
 import sqlalchemy as sa
 
 from store import queue
 from store.db import Database, error_message, is_transient
 from store.migrate import upgrade
-from store.models import JOBS
+from store.models import JOBS, JobStatus, RunOutcome
 from store.settings import Settings
+from store.testing import heartbeats_disabled
+from worker.messages import Cancelled, Done, Exit, Failed, Progress, Ready, Run
 from worker.runner import runner_main
 from worker.storage import WriteHealth
 
@@ -43,6 +44,16 @@ RETRY_MAX_S = 2.0
 """Backoff between retries of a run's end that the database did not take (doubling)."""
 REPORT_EVERY_S = 1.0
 """How often a worker tries to write its latest write error into its row while writes fail."""
+
+
+@dataclass(frozen=True)
+class RunEnd:
+    """How a run ended, as the worker will record it: the outcome, the failure's message
+    (``FAILED``, ``CRASHED``), the result (``SUCCEEDED``)."""
+
+    outcome: RunOutcome
+    message: str = ""
+    result: Done | None = None
 
 
 @dataclass
@@ -81,7 +92,7 @@ class Runner:
             theirs.close()
             self.connection = ours
             try:
-                ready = ours.poll(STARTUP_S) and ours.recv() == ("ready",)
+                ready = ours.poll(STARTUP_S) and isinstance(ours.recv(), Ready)
             except (EOFError, OSError):
                 ready = False
             if not ready:
@@ -113,7 +124,7 @@ class Runner:
         """Ask the child to exit, then make sure it did."""
         if self.connection is not None and self.alive():
             with contextlib.suppress(OSError):
-                self.connection.send(("exit",))
+                self.connection.send(Exit())
             if self.process is not None:
                 self.process.join(5)
         self.kill()
@@ -138,6 +149,8 @@ class Worker:
         self._last_requeue = 0.0
         self._last_report = 0.0
         self.storage = WriteHealth(self.id)
+        self.heartbeats = not heartbeats_disabled()
+        """Renew leases while running (off only under the test-only MOCAP_TEST_NO_HEARTBEATS)."""
 
     # -- signals --------------------------------------------------------------------------
     def install_signal_handlers(self) -> None:
@@ -232,7 +245,7 @@ class Worker:
         # A cheap read first, so idle workers do not take SQLite's write lock for nothing.
         with self.db.reading() as connection:
             waiting = connection.execute(
-                sa.select(JOBS.c.id).where(JOBS.c.status == "queued").limit(1)
+                sa.select(JOBS.c.id).where(JOBS.c.status == JobStatus.QUEUED).limit(1)
             ).first()
         if waiting is None:
             return None
@@ -269,17 +282,15 @@ class Worker:
                                 name="heartbeat")
         beat.start()
         try:
-            outcome, payload = self._run(lease, state)
+            end = self._run(lease, state)
             # The heartbeat keeps renewing the lease until the run's end is stored.
-            self._finish_with_retries(lease, state, outcome, payload)
+            self._finish_with_retries(lease, state, end)
         finally:
             state.done.set()
             beat.join()
             self.state = None
 
-    def _finish_with_retries(
-        self, lease: queue.Lease, state: RunState, outcome: str, payload: Any
-    ) -> None:
+    def _finish_with_retries(self, lease: queue.Lease, state: RunState, end: RunEnd) -> None:
         """Record the run's end. A transient database error (a full disk, a read-only or
         locked SQLite file, PostgreSQL unreachable) is retried with backoff for as long as it
         lasts: the outcome, a finished result included, stays in this process's memory, and
@@ -293,24 +304,24 @@ class Worker:
         failures = 0
         while True:
             try:
-                self._finish(lease, state, outcome, payload)
+                self._finish(lease, state, end)
             except sa.exc.SQLAlchemyError as error:
                 failures += 1
                 self.storage.failed(error)
                 if not is_transient(error):
-                    if outcome == "failed":
+                    if end.outcome == RunOutcome.FAILED:
                         log.exception("job %d: the database refused to record its end; its "
                                       "lease will expire", lease.job_id)
                         return
                     log.error("job %d: the database refused to store the run's end (%s): %s",
-                              lease.job_id, outcome, error_message(error))
-                    outcome = "failed"
-                    payload = f"the run's end could not be stored: {error_message(error)}"
+                              lease.job_id, end.outcome, error_message(error))
+                    end = RunEnd(RunOutcome.FAILED,
+                                 f"the run's end could not be stored: {error_message(error)}")
                     continue
                 if failures == 1:
                     log.warning("job %d: the run's end (%s) could not be stored (%s); kept in "
                                 "memory, retrying while the heartbeat holds the lease",
-                                lease.job_id, outcome, error_message(error))
+                                lease.job_id, end.outcome, error_message(error))
                 self._report_storage()
                 time.sleep(delay_s)
                 delay_s = min(2 * delay_s, RETRY_MAX_S)
@@ -322,17 +333,17 @@ class Worker:
             self._report_storage()
             return
 
-    def _run(self, lease: queue.Lease, state: RunState) -> tuple[str, Any]:
-        """Drive the runner; returns ``(outcome, payload)``."""
+    def _run(self, lease: queue.Lease, state: RunState) -> RunEnd:
+        """Drive the runner until the run ends."""
         self.runner.stop.clear()
         try:
             connection = self.runner.ensure()
         except RunnerError as error:
-            return "crashed", str(error)
-        connection.send(("run", lease.spec, self.settings.max_work_units))
+            return RunEnd(RunOutcome.CRASHED, str(error))
+        connection.send(Run(lease.spec, self.settings.max_work_units))
         started = time.monotonic()
         stop_asked_at: float | None = None
-        why_stop = ""
+        why_stop: RunOutcome | None = None
         while True:
             try:
                 ready = connection.poll(0.05)
@@ -341,70 +352,68 @@ class Worker:
                 message = None
                 if self.runner.process is not None:
                     self.runner.process.join(1)
-            if message is not None:
-                kind = message[0]
-                if kind == "progress":
-                    state.progress = message[1] / max(message[2], 1)
-                    continue
-                if kind == "done":
-                    return "done", (message[1], message[2])
-                if kind == "failed":
-                    return "failed", message[1]
-                if kind == "cancelled":
-                    return (why_stop or "cancelled"), None
+            if isinstance(message, Progress):
+                state.progress = message.fraction
+                continue
+            if isinstance(message, Done):
+                return RunEnd(RunOutcome.SUCCEEDED, result=message)
+            if isinstance(message, Failed):
+                return RunEnd(RunOutcome.FAILED, message.message)
+            if isinstance(message, Cancelled):
+                return RunEnd(why_stop or RunOutcome.CANCELLED)
             if not self.runner.alive():
                 code = self.runner.exitcode()
                 self.runner.kill()
-                if why_stop:
-                    return why_stop, None
-                return "crashed", f"the run's process died (exit code {code})"
+                if why_stop is not None:
+                    return RunEnd(why_stop)
+                return RunEnd(RunOutcome.CRASHED, f"the run's process died (exit code {code})")
             # Why to stop, in order of precedence.
             if stop_asked_at is None:
                 if state.lease_lost:
-                    why_stop = "lost"
+                    why_stop = RunOutcome.LOST
                 elif state.cancel_requested:
-                    why_stop = "cancelled"
+                    why_stop = RunOutcome.CANCELLED
                 elif (self.draining.is_set()
                       and state.progress < self.settings.drain_finish_fraction):
-                    why_stop = "released"
-                if why_stop:
+                    why_stop = RunOutcome.RELEASED
+                if why_stop is not None:
                     self.runner.stop.set()
                     stop_asked_at = time.monotonic()
-            elif time.monotonic() - stop_asked_at > STOP_GRACE_S:
+            elif why_stop is not None and time.monotonic() - stop_asked_at > STOP_GRACE_S:
                 self.runner.kill()
-                return why_stop, None
+                return RunEnd(why_stop)
             if time.monotonic() - started > self.settings.job_timeout_s:
                 self.runner.kill()
-                return "timeout", (f"the run exceeded the time limit of "
-                                   f"{self.settings.job_timeout_s:g} s (MOCAP_JOB_TIMEOUT_S)")
+                return RunEnd(RunOutcome.FAILED, f"the run exceeded the time limit of "
+                              f"{self.settings.job_timeout_s:g} s (MOCAP_JOB_TIMEOUT_S)")
 
-    def _finish(self, lease: queue.Lease, state: RunState, outcome: str, payload: Any) -> None:
-        if state.lease_lost and outcome != "done":
-            outcome = "lost"
-        if outcome == "done":
-            summary, arrays = payload
-            if not queue.complete(self.db, lease, summary, arrays):
+    def _finish(self, lease: queue.Lease, state: RunState, end: RunEnd) -> None:
+        outcome = end.outcome
+        if state.lease_lost and outcome != RunOutcome.SUCCEEDED:
+            outcome = RunOutcome.LOST
+        if outcome == RunOutcome.SUCCEEDED and end.result is not None:
+            if not queue.complete(self.db, lease, end.result.summary, end.result.arrays):
                 log.warning("job %d: lease lost; result discarded", lease.job_id)
-        elif outcome == "failed" or outcome == "timeout":
-            queue.fail(self.db, lease, str(payload))
-        elif outcome == "cancelled":
+        elif outcome == RunOutcome.FAILED:
+            queue.fail(self.db, lease, end.message)
+        elif outcome == RunOutcome.CANCELLED:
             queue.mark_cancelled(self.db, lease)
-        elif outcome == "released":
+        elif outcome == RunOutcome.RELEASED:
             queue.release(self.db, lease)
-        elif outcome == "crashed":
-            queue.retry_or_fail(self.db, lease, str(payload))
+        elif outcome == RunOutcome.CRASHED:
+            queue.retry_or_fail(self.db, lease, end.message)
         else:  # lost: another worker owns the job now; write nothing but the run's end
-            queue.end_run(self.db, lease, "lost")
+            queue.end_run(self.db, lease, RunOutcome.LOST)
         log.info("job %d attempt %d: %s", lease.job_id, lease.attempt, outcome)
 
     def _heartbeat(self, lease: queue.Lease, state: RunState) -> None:
         """Write progress every ``progress_s``; renew the lease every ``heartbeat_s`` (unless
-        heartbeats are switched off); notice cancellation and a lost lease."""
+        heartbeats are switched off for a test); notice cancellation and a lost lease."""
         settings = self.settings
         next_renewal = time.monotonic() + settings.heartbeat_s
         failures = 0
         while not state.done.wait(settings.progress_s):
-            renew = settings.heartbeats_enabled and time.monotonic() >= next_renewal
+            renew = self.heartbeats and time.monotonic() >= next_renewal
             try:
                 answer = queue.touch(self.heartbeat_db, lease, progress=state.progress,
                                      lease_s=settings.lease_s if renew else None)

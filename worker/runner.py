@@ -12,39 +12,39 @@ import signal
 import time
 from multiprocessing.connection import Connection
 from multiprocessing.synchronize import Event
-from typing import Any
+
+from worker.messages import Cancelled, Done, Failed, FromRunner, Progress, Ready, Run, ToRunner
 
 PROGRESS_EVERY_S = 0.1
 
 
 def runner_main(connection: Connection, stop: Event, parent_pid: int) -> None:
-    """Serve ``("run", spec_json, max_work_units)`` requests until ``("exit",)`` or EOF.
+    """Serve ``Run`` requests until ``Exit`` or EOF (``worker.messages``).
 
-    Says ``("ready",)`` once the engine is imported and its kernels loaded. Answers
-    ``("progress", done, total)`` while running, then one of ``("done", summary, arrays)``
-    (arrays already encoded for storage), ``("cancelled",)``, ``("failed", message)``
-    (deterministic: the same spec fails the same way)."""
+    Says ``Ready`` once the engine is imported and its kernels loaded. Answers ``Progress``
+    while running, then one of ``Done`` (arrays already encoded for storage), ``Cancelled``,
+    ``Failed`` (deterministic: the same spec fails the same way)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the worker decides how to stop
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     from pydantic import ValidationError
 
-    from engine import Cancelled, RunSpec, SpecError, run, warm_up
+    from engine import Cancelled as EngineCancelled
+    from engine import RunSpec, SpecError, run, warm_up
     from store.arrays import encode_all
 
     warm_up()  # the first job should not pay for loading the compiled kernels
-    connection.send(("ready",))  # imports done: run times start from here
+    connection.send(Ready())  # imports done: run times start from here
 
     def orphaned() -> bool:
         return os.getppid() != parent_pid
 
     while True:
         try:
-            message: tuple[Any, ...] = connection.recv()
+            message: ToRunner = connection.recv()
         except (EOFError, OSError):
             return
-        if message[0] != "run":
+        if not isinstance(message, Run):
             return
-        _, spec_json, max_work_units = message
         last = 0.0
 
         def progress(done: int, total: int) -> None:
@@ -52,26 +52,27 @@ def runner_main(connection: Connection, stop: Event, parent_pid: int) -> None:
             at = time.monotonic()
             if at - last >= PROGRESS_EVERY_S or done == total:
                 last = at
-                connection.send(("progress", done, total))
+                connection.send(Progress(done, total))
 
         def should_stop() -> bool:
             return stop.is_set() or orphaned()
 
+        reply: FromRunner
         try:
-            spec = RunSpec.model_validate(spec_json)
+            spec = RunSpec.model_validate(message.spec)
             result = run(spec, progress=progress, should_stop=should_stop,
-                         max_work_units=max_work_units)
-            reply: tuple[Any, ...] = ("done", result.summary, encode_all(result.arrays))
-        except Cancelled:
-            reply = ("cancelled",)
+                         max_work_units=message.max_work_units)
+            reply = Done(result.summary, encode_all(result.arrays))
+        except EngineCancelled:
+            reply = Cancelled()
         except (BrokenPipeError, EOFError):
             return
         except SpecError as error:
-            reply = ("failed", f"invalid spec: {error.field}: {error.message}")
+            reply = Failed(f"invalid spec: {error.field}: {error.message}")
         except ValidationError as error:
-            reply = ("failed", f"invalid spec: {error}")
+            reply = Failed(f"invalid spec: {error}")
         except Exception as error:  # deterministic engine failure (numerical, ...)
-            reply = ("failed", f"{type(error).__name__}: {error}")
+            reply = Failed(f"{type(error).__name__}: {error}")
         try:
             connection.send(reply)
         except (BrokenPipeError, OSError):

@@ -18,13 +18,12 @@ from api.schemas import (
     JobBody,
     JobOut,
     JobPage,
-    JobStatus,
     Label,
     ResultOut,
     SeriesOut,
 )
 from store import queue
-from store.models import MAX_ID
+from store.models import MAX_ID, JobStatus
 from store.results import load_arrays, load_summary
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], route_class=JsonBodyRoute)
@@ -56,14 +55,14 @@ def submit(
     response.headers["Location"] = f"/jobs/{job_id}"
     if not created:
         response.headers["Idempotent-Replayed"] = "true"
-    status = "queued" if created else services.job_status(db, job_id)
+    status = JobStatus.QUEUED if created else services.job_status(db, job_id)
     return JobAccepted(id=job_id, status=status, url=f"/jobs/{job_id}")
 
 
 @router.get("", response_model=JobPage, dependencies=[Read], responses=problems(401, 422))
 def list_jobs(
     db: DbDep,
-    status: Annotated[JobStatus | None, Query()] = None,
+    status: Annotated[JobStatus | None, Query(description="Only jobs in this status.")] = None,
     batch: Annotated[int | None, Query(ge=1, le=MAX_ID)] = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     cursor: Annotated[str | None, Query(pattern=r"^[0-9]{1,10}$",
@@ -77,10 +76,11 @@ def list_jobs(
 
 @router.get("/{job_id}", response_model=JobOut, dependencies=[Read],
             responses=problems(*READ_ERRORS))
-async def get_job(job_id: JobId, db: DbDep) -> Response:
+def get_job(job_id: JobId, db: DbDep) -> Response:
     """A job's status, progress, attempts, timestamps and error."""
-    # The hot path of polling clients: one indexed read, run on the event loop rather than
-    # hopping to the thread pool, which keeps latency fair under many concurrent clients.
+    # The hot path of polling clients, but a database call: a plain ``def`` runs in the
+    # thread pool, so a slow query (a lock wait, a busy PostgreSQL) holds up this request
+    # only, never the event loop that serves every other one (/health included).
     return Response(services.get_job_json(db, job_id), media_type="application/json")
 
 
@@ -92,10 +92,10 @@ def cancel(job_id: JobId, db: DbDep, response: Response) -> JobOut:
     status = queue.cancel(db, job_id)
     if status is None:
         raise ProblemError(404, f"no job {job_id}", type_="/problems/not-found")
-    if status in ("succeeded", "failed"):
+    if status in (JobStatus.SUCCEEDED, JobStatus.FAILED):
         raise ProblemError(409, f"job {job_id} already {status}", type_="/problems/finished",
                            title="Job already finished")
-    if status == "running":
+    if status == JobStatus.RUNNING:
         response.status_code = 202
     return services.get_job(db, job_id)
 

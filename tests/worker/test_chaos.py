@@ -57,7 +57,7 @@ def chaos(backend: Backend, procs: Processes, *, jobs: int, heartbeats: bool, ki
     0.3 s, a wide margin on a loaded machine; every 20th job runs for seconds."""
     rng = random.Random(seed)
     env = {"MOCAP_LEASE_S": str(lease_s), "MOCAP_HEARTBEAT_S": "0.3", "MOCAP_PROGRESS_S": "0.2",
-           "MOCAP_HEARTBEATS_ENABLED": "true" if heartbeats else "false"}
+           "MOCAP_TEST_NO_HEARTBEATS": "0" if heartbeats else "1"}
     for i in range(jobs):
         body = long_job(frames=long_frames, particles=800, seed=i) if i % 20 == 0 else {
             **TINY_JOB, "seed": i}
