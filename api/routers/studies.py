@@ -1,15 +1,123 @@
-"""/studies/reference: the thesis' own numbers (engine.thesis_reference), read-only."""
+"""/studies: the engine's study definitions (engine.studies.STUDIES, the only ones), a study
+run as a batch, and the thesis' own numbers (engine.thesis_reference), keyed by study name."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter
-from pydantic import BaseModel, Field
+from typing import Annotated, Any
 
-from api.deps import Read
+from fastapi import APIRouter, Path, Response
+from pydantic import BaseModel, ConfigDict, Field
+
+from api import services
+from api.bodies import JsonBodyRoute
+from api.deps import DbDep, Read, SettingsDep, Write
+from api.problems import FieldError, ProblemError
 from api.responses import problems
+from api.schemas import BatchAccepted, BatchBody, JobBody, Label
+from engine.spec import Integer
+from engine.studies import DEFAULT_PRESET, STUDIES, NotASweepError, Study
 from engine.thesis_reference import SOURCE, THESIS_TABLES, ThesisTable
 
-router = APIRouter(prefix="/studies", tags=["studies"])
+router = APIRouter(prefix="/studies", tags=["studies"], route_class=JsonBodyRoute)
+
+LISTING_BASE: dict[str, Any] = {"scene": {"preset": DEFAULT_PRESET}}
+"""The base ``GET /studies`` shows each study's sweep on (a batch uses the caller's base)."""
+
+
+class StudyOut(BaseModel):
+    """A study as ``engine.studies`` defines it, and the batch it runs as."""
+
+    name: str = Field(description="python -m engine study NAME; POST /studies/NAME/batches.")
+    parameter: str = Field(description="The swept quantity (the CLI table's column).")
+    description: str
+    default_repeats: int
+    labels: list[Any] = Field(description="Each sweep point's label, in the sweep's order.")
+    sweep: dict[str, list[Any]] = Field(description=(
+        "Dotted path -> values (their cartesian product, last key fastest, is the points), "
+        "shown on the base {\"scene\": {\"preset\": \"seed-cube\"}}; an object value "
+        "(the beyond study's filter) is the base's object with the point's fields set."))
+    fixed: dict[str, Any] = Field(description="Dotted paths every point sets to one value.")
+    sets: list[str] = Field(description=(
+        "Every path the study sets (sweep and fixed keys): a base's value there is replaced."))
+    thesis_tables: list[int] = Field(description="The thesis tables of this study "
+                                     "(GET /studies/reference).")
+
+
+class StudyList(BaseModel):
+    """Every study of the engine's registry."""
+
+    studies: list[StudyOut]
+
+
+class StudyBatchBody(BaseModel):
+    """A study run as a batch on a base job."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"examples": [{
+            "base": {"scene": {"preset": "seed-cube", "frames": 40},
+                     "filter": {"method": "bootstrap", "particles": 200}, "seed": 0},
+            "repeats": 2,
+        }]},
+    )
+
+    name: Label | None = Field(None, description="The batch's label; default 'study NAME'.")
+    base: JobBody = Field(
+        default_factory=lambda: JobBody.model_validate(LISTING_BASE),
+        description="The job every point starts from (default seed-cube); the study sets its "
+        "paths on it.")
+    repeats: Integer | None = Field(None, ge=1, le=1000, description=(
+        "Runs per point, seeds base.seed + r; default the study's default_repeats."))
+
+
+def _study_out(study: Study) -> StudyOut:
+    sweep = study.as_sweep(LISTING_BASE)
+    return StudyOut(
+        name=study.name, parameter=study.parameter, description=study.description,
+        default_repeats=study.default_repeats, labels=sweep.labels, sweep=sweep.sweep,
+        fixed=sweep.fixed, sets=[*sweep.sweep, *sweep.fixed],
+        thesis_tables=[t.table for t in THESIS_TABLES if t.study == study.name],
+    )
+
+
+@router.get("", response_model=StudyList, dependencies=[Read], responses=problems(401))
+def studies() -> StudyList:
+    """The engine's studies (`engine.studies.STUDIES`, their only definition): what each
+    sweeps, the values it fixes, its points' labels and its thesis tables."""
+    return StudyList(studies=[_study_out(study) for study in STUDIES.values()])
+
+
+StudyName = Annotated[str, Path(max_length=100, description="A study name (GET /studies).")]
+
+
+@router.post("/{name}/batches", status_code=202, response_model=BatchAccepted,
+             dependencies=[Write], responses=problems(401, 404, 413, 422))
+def run_as_batch(name: StudyName, body: StudyBatchBody, response: Response, db: DbDep,
+                 settings: SettingsDep) -> BatchAccepted:
+    """Queue study NAME as a batch on `base` (`Study.as_sweep`): the batch's `base` is yours
+    with the study's fixed paths set, its `sweep` the study's, `repeats` x points jobs, as
+    `POST /batches` with that body (the same validation, the same table at `GET
+    /batches/{id}`, the same numbers as `python -m engine study NAME`)."""
+    study = STUDIES.get(name)
+    if study is None:
+        raise ProblemError(404, f"no study {name!r}; the studies are {', '.join(STUDIES)}",
+                           type_="/problems/not-found")
+    base = body.base.model_dump(mode="json", exclude_none=True)
+    try:
+        sweep = study.as_sweep(base)
+    except NotASweepError as error:
+        raise ProblemError(422, str(error), type_="/problems/invalid-request",
+                           title="Invalid request", errors=[FieldError(
+                               field="base", pointer="#/base", rule="study_sweep",
+                               message=str(error))]) from None
+    batch = BatchBody(
+        name=body.name or f"study {name}", base=JobBody.model_validate(sweep.base),
+        sweep=sweep.sweep,
+        repeats=study.default_repeats if body.repeats is None else body.repeats,
+    )
+    batch_id, count = services.create_batch(db, settings, batch)
+    response.headers["Location"] = f"/batches/{batch_id}"
+    return BatchAccepted(id=batch_id, job_count=count, url=f"/batches/{batch_id}")
 
 
 class ReferencePoint(BaseModel):
