@@ -155,7 +155,8 @@ TUNED_GRID: list[dict[str, float]] = [
     for accel in (50.0, 150.0, 400.0, 1000.0)
     for angular, spin in ((20.0, 2.0), (60.0, 16.0))
 ]
-"""The hand-tuned fixed-noise settings tried on every scene; the best is "tuned"."""
+"""The hand-tuned fixed-noise settings tried on every scene (including the spec's defaults 150,
+20, 2); the best is "tuned"."""
 DIVERGED_FACTOR = 5.0
 """A fixed-noise run diverged when its worst-marker ERM exceeds this times the tuned one."""
 
@@ -193,7 +194,7 @@ def robustness_row(drawn: RobustnessScene, particles: int, seed: int) -> dict[st
     base = {"method": "rigid", "particles": particles}
     grid = []
     for setting in TUNED_GRID:
-        result = _run(drawn.scene, {**base, **setting}, seed)
+        result = _run(drawn.scene, {**base, "rigid_noise": "fixed", **setting}, seed)
         grid.append(
             (
                 worst_erm_mm(result.arrays["estimates_m"], drawn.truth_m),
@@ -216,13 +217,9 @@ def robustness_row(drawn: RobustnessScene, particles: int, seed: int) -> dict[st
     given = _run(recording, {**base, "prior_mean_m": drawn.truth_m[0].tolist()}, seed)
     learned_mm = worst_erm_mm(learned.arrays["estimates_m"], drawn.truth_m)
     given_mm = worst_erm_mm(given.arrays["estimates_m"], drawn.truth_m)
+    # Every fixed-noise run of the grid (it holds the spec's default setting, the "fixed" run).
     diverged = [(mm, flagged) for mm, flagged, _ in grid if mm > DIVERGED_FACTOR * tuned_mm]
-    fixed_default_mm, fixed_flagged = (
-        worst["fixed"],
-        runs["fixed"].summary["inconsistent_frame_count"],
-    )
-    if fixed_default_mm > DIVERGED_FACTOR * tuned_mm:
-        diverged.append((fixed_default_mm, fixed_flagged))
+    fixed_default_mm = worst["fixed"]
     return {
         "scene": drawn.name,
         "markers": int(drawn.truth_m.shape[1]),
