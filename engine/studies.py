@@ -71,6 +71,11 @@ class Study:
     description: str
     default_repeats: int = 1
 
+    def paths(self) -> list[str]:
+        """Every dotted path some point sets, in order of appearance (a base's value there is
+        replaced; its other fields stay)."""
+        return list(dict.fromkeys(k for _, o in self.points for k in _flatten(o)))
+
     def as_sweep(self, base: dict[str, Any] | None = None) -> StudySweep:
         """The study as ``{base, sweep}`` of a batch, on ``base`` (default: seed-cube): the
         paths every point sets to one value move into the base, the others become the sweep.

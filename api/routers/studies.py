@@ -38,7 +38,9 @@ class StudyOut(BaseModel):
         "(the beyond study's filter) is the base's object with the point's fields set."))
     fixed: dict[str, Any] = Field(description="Dotted paths every point sets to one value.")
     sets: list[str] = Field(description=(
-        "Every path the study sets (sweep and fixed keys): a base's value there is replaced."))
+        "Every dotted path the study sets: a base's value there is replaced, its other "
+        "fields stay (the beyond study sets filter.method and filter.smoother, not "
+        "filter.particles)."))
     thesis_tables: list[int] = Field(description="The thesis tables of this study "
                                      "(GET /studies/reference).")
 
@@ -75,7 +77,7 @@ def _study_out(study: Study) -> StudyOut:
     return StudyOut(
         name=study.name, parameter=study.parameter, description=study.description,
         default_repeats=study.default_repeats, labels=sweep.labels, sweep=sweep.sweep,
-        fixed=sweep.fixed, sets=[*sweep.sweep, *sweep.fixed],
+        fixed=sweep.fixed, sets=study.paths(),
         thesis_tables=[t.table for t in THESIS_TABLES if t.study == study.name],
     )
 

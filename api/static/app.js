@@ -7,13 +7,6 @@ const MAX_POINTS = 2000;
 const TERMINAL = new Set(["succeeded", "failed", "cancelled"]);
 const COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
   "#7f7f7f", "#bcbd22", "#17becf"];
-const STUDIES = {
-  noise: { "scene.noise_std_rad": [Math.PI / 90, Math.PI / 180, Math.PI / 540, Math.PI / 900] },
-  particles: { "filter.particles": [100, 500, 1000, 5000, 10000, 50000] },
-  obstacles: { "scene.preset": ["seed-cube-1-obstacle", "seed-cube-2-obstacles", "seed-cube"] },
-  cameras: { "scene.preset": ["seed-cube", "seed-cube-6-cams", "seed-cube-7-cams",
-    "corridor-5-cams", "corridor-6-cams", "corridor-7-cams"] },
-};
 
 const DEFAULT_PRESET = "seed-cube";  // the thesis' scene
 const PARTICLE_METHODS = new Set(["bootstrap", "sis", "regularized", "rigid"]);
@@ -253,18 +246,47 @@ async function showSubmit() {
       location.hash = `#/jobs/${accepted.id}`;
     } catch (error) { jobForm.querySelector(".error").textContent = error.message; }
   });
+  studyFormFrom(studyForm, await api("/studies"));
+}
+
+/* The study form, built from GET /studies (engine.studies.STUDIES, the only definition of a
+   study): one option per study; a field whose path the study sets itself (its sweep or fixed
+   paths, e.g. the compare study's filter.method) is disabled while that study is chosen. The
+   server turns the study into the batch (POST /studies/{name}/batches). */
+function studyFormFrom(studyForm, listing) {
+  const choice = studyForm.querySelector("[name=study]");
+  const described = studyForm.querySelector(".study-description");
+  const byName = new Map(listing.studies.map((s) => [s.name, s]));
+  for (const study of listing.studies) {
+    const tables = study.thesis_tables.length ? ` (thesis table ${study.thesis_tables.join(", ")})` : "";
+    choice.add(new Option(`${study.name}${tables}`, study.name));
+  }
+  const covered = (sets, path) => sets.some((key) => path === key || path.startsWith(`${key}.`));
+  const chosen = () => {
+    const study = byName.get(choice.value);
+    if (!study) return;
+    described.textContent = `${study.description}; ${study.labels.length} points.`;
+    for (const input of studyForm.querySelectorAll("[data-path]")) {
+      input.disabled = covered(study.sets, input.dataset.path);
+    }
+    studyForm.querySelector("[name=repeats]").value = String(study.default_repeats);
+  };
+  choice.addEventListener("change", chosen);
+  chosen();
   studyForm.addEventListener("submit", async (event) => {
     event.preventDefault();
-    const f = new FormData(studyForm);
+    const f = new FormData(studyForm);  // disabled fields are left out: the study sets them
+    const filter = {};
+    if (f.has("method")) filter.method = f.get("method");
+    if (f.has("particles")) filter.particles = Number(f.get("particles"));
     const body = {
-      name: `study ${f.get("study")} (${f.get("method")})`,
-      base: { scene: { preset: "seed-cube" },
-        filter: { method: f.get("method"), particles: Number(f.get("particles")) }, seed: 0 },
-      sweep: STUDIES[f.get("study")],
+      name: `study ${f.get("study")}${f.has("method") ? ` (${f.get("method")})` : ""}`,
+      base: { scene: { preset: DEFAULT_PRESET }, filter, seed: 0 },
       repeats: Number(f.get("repeats")),
     };
     try {
-      const accepted = await api("/batches", { method: "POST", body: JSON.stringify(body) });
+      const accepted = await api(`/studies/${encodeURIComponent(f.get("study"))}/batches`,
+        { method: "POST", body: JSON.stringify(body) });
       location.hash = `#/batches/${accepted.id}`;
     } catch (error) { studyForm.querySelector(".error").textContent = error.message; }
   });

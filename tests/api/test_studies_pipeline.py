@@ -113,11 +113,13 @@ def test_get_studies_serves_the_engine_registry(service: httpx.Client) -> None:
         assert entry["sweep"] == sweep.sweep and entry["fixed"] == sweep.fixed
         assert entry["labels"] == sweep.labels and entry["parameter"] == study.parameter
         assert entry["description"] == study.description
-        assert entry["sets"] == [*sweep.sweep, *sweep.fixed]
+        assert entry["sets"] == study.paths()
         assert entry["thesis_tables"] == [t.table for t in THESIS_TABLES if t.study == name]
     assert served["noise"]["thesis_tables"] == [2]
     assert served["particles"]["thesis_tables"] == [3, 4]
     assert served["obstacles"]["fixed"] == {"scene.noise_std_rad": math.pi / 540}
+    assert served["beyond"]["sets"] == ["scene.preset", "scene.noise_std_rad", "filter.method",
+                                        "filter.smoother", "filter.motion_model"]
 
 
 def test_a_study_batch_refuses_bad_input_naming_the_field(service: httpx.Client) -> None:

@@ -142,6 +142,8 @@ def test_the_obstacles_study_runs_at_the_thesis_noise_whatever_the_base():
 def test_a_beyond_method_is_swept_as_the_filter_object_over_the_base():
     sweep = STUDIES["beyond"].as_sweep(default_base(123))
     assert list(sweep.sweep) == ["scene.preset", "scene.noise_std_rad", "filter"]
+    assert STUDIES["beyond"].paths() == ["scene.preset", "scene.noise_std_rad", "filter.method",
+                                         "filter.smoother", "filter.motion_model"]
     assert sweep.sweep["filter"][2] == {"particles": 123, "method": "bootstrap",
                                         "motion_model": "constant_velocity", "smoother": "ffbsi"}
 
