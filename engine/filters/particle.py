@@ -180,6 +180,9 @@ class MarkerClouds:
     whose every particle likelihood underflows is flagged degenerate; the log domain still
     ranks its particles, so no weight becomes NaN. A non-finite likelihood skips the update.
     With ``regularised``, resampled particles are jittered by the optimal Gaussian kernel.
+    The step hands the weighted cloud to its collectors (``OutputBuffers.collect``, and
+    ``history.save`` once a smoother called ``record_history``); with ``ess_fraction`` inf,
+    random-walk motion and multinomial resampling it is ``reference.bootstrap_step``.
     """
 
     def __init__(
