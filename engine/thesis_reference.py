@@ -7,8 +7,9 @@ section 4.4): the bootstrap SIR filter with multinomial resampling and the rando
 5000 particles and noise pi/180 unless swept, on a 201-frame cube scene whose camera and obstacle
 coordinates the thesis does not give (this project's presets are its reconstruction).
 
-Each table is keyed by the sweep field a batch uses (``scene.noise_std_rad``,
-``filter.particles``, ``scene.preset``) and carries, per swept value, the per-marker numbers
+Each table names its study (``engine.studies.STUDIES``: ``noise``, ``particles``, ``cameras``)
+and is keyed by that study's sweep field (``scene.noise_std_rad``, ``filter.particles``,
+``scene.preset``) and carries, per swept value, the per-marker numbers
 (M1 .. M8) under this project's result field names (``mean_error_mm``, ``std_error_mm``,
 ``p_within_100mm`` as a fraction) or a scalar (``runtime_s``).
 """
@@ -17,6 +18,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+
+from engine.studies import STUDIES
 
 SOURCE = (
     "Magister thesis (2015, Universite Mohamed Khider, Biskra), 'Etude d'un systeme de capture "
@@ -48,10 +51,16 @@ class ThesisTable:
 
     table: int
     study: str
-    parameter: str
     title: str
     conditions: str
     points: tuple[ThesisPoint, ...]
+
+    @property
+    def parameter(self) -> str:
+        """The sweep field the table is against: its study's (``engine.studies.STUDIES``, the
+        one definition), e.g. ``scene.noise_std_rad`` for the noise study."""
+        (key,) = STUDIES[self.study].as_sweep().sweep
+        return key
 
     @property
     def metrics(self) -> tuple[str, ...]:
@@ -143,7 +152,6 @@ THESIS_TABLES: tuple[ThesisTable, ...] = (
     ThesisTable(
         table=2,
         study="noise",
-        parameter="scene.noise_std_rad",
         title="thesis table 2: error and P(<= 100 mm) against bearing noise",
         conditions="bootstrap, multinomial, random walk 0.1 m, 5000 particles",
         points=tuple(
@@ -162,7 +170,6 @@ THESIS_TABLES: tuple[ThesisTable, ...] = (
     ThesisTable(
         table=3,
         study="particles",
-        parameter="filter.particles",
         title="thesis table 3: error against the particle count",
         conditions="bootstrap, multinomial, random walk 0.1 m, noise pi/180",
         points=tuple(
@@ -173,7 +180,6 @@ THESIS_TABLES: tuple[ThesisTable, ...] = (
     ThesisTable(
         table=4,
         study="particles",
-        parameter="filter.particles",
         title="thesis table 4: run time against the particle count (MATLAB)",
         conditions="bootstrap, noise pi/180, 201 frames, the thesis' MATLAB on its PC",
         points=tuple(
@@ -184,7 +190,6 @@ THESIS_TABLES: tuple[ThesisTable, ...] = (
     ThesisTable(
         table=5,
         study="cameras",
-        parameter="scene.preset",
         title="thesis table 5: error against the number of cameras",
         conditions="bootstrap, 5000 particles, pi/180; 5/6/7 cameras as corridor-5/6/7-cams",
         points=tuple(

@@ -178,4 +178,6 @@ def test_thesis_tables_name_a_study_and_one_of_its_sweep_keys():
     """The thesis reference and the studies share their names (one definition each)."""
     for table in THESIS_TABLES:
         assert table.study in STUDIES, table.table
-        assert table.parameter in STUDIES[table.study].as_sweep().sweep, table.table
+        sweep = STUDIES[table.study].as_sweep().sweep
+        assert list(sweep) == [table.parameter], table.table  # the study's own sweep field
+        assert all(p.value in sweep[table.parameter] for p in table.points), table.table
