@@ -41,12 +41,12 @@ def main() -> None:
     scene = base.scene.model_dump(mode="json")
     recording = bearings_only_scene(scene, first.arrays["bearings_rad"])
     print(f"seed-cube, {particles} particles, median of {repeats}")
-    print("case | scene | filter s | x fixed | worst ERM mm")
+    print("case | scene | filter s | x fixed (median of per-repeat ratios) | worst ERM mm")
     for label, sc in (("truth", scene), ("bearings-only", recording)):
-        reference = None
-        for name, fields in CASES:
-            times, erms = [], []
-            for r in range(repeats):
+        times: dict[str, list[float]] = {name: [] for name, _ in CASES}
+        erms: dict[str, list[float]] = {name: [] for name, _ in CASES}
+        for r in range(repeats):  # the cases interleaved, so that load drifts hit them alike
+            for name, fields in CASES:
                 spec = RunSpec.model_validate(
                     {
                         "scene": sc,
@@ -56,11 +56,15 @@ def main() -> None:
                     }
                 )
                 result = run(spec)
-                times.append(result.summary["filter_runtime_s"])
-                erms.append(worst_erm_mm(result.arrays["estimates_m"], truth))
-            t = statistics.median(times)
-            reference = reference or t
-            print(f"{name} | {label} | {t:.3f} | {t / reference:.2f} | {np.mean(erms):.1f}")
+                times[name].append(result.summary["filter_runtime_s"])
+                erms[name].append(worst_erm_mm(result.arrays["estimates_m"], truth))
+        reference = times[CASES[0][0]]
+        for name, _ in CASES:
+            ratio = statistics.median(t / f for t, f in zip(times[name], reference, strict=True))
+            print(
+                f"{name} | {label} | {statistics.median(times[name]):.3f} | {ratio:.2f} | "
+                f"{np.mean(erms[name]):.1f}"
+            )
 
 
 if __name__ == "__main__":

@@ -17,7 +17,9 @@ model, a wrong layout) fails it frame after frame.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.stats import chi2
@@ -44,15 +46,20 @@ def bearing_nis(
     h = np.stack([-d[..., 1], d[..., 0]], axis=-1) / r2[..., None]  # (M, C, 2)
     innovation = wrap_angle(bearings_rad - np.arctan2(d[..., 1], d[..., 0]))
     observed = ~np.isnan(bearings_rad)
-    total, dof = 0.0, 0
-    for m in np.flatnonzero(observed.any(axis=1)):
-        cams = observed[m]
-        hm = h[m, cams]
-        s = hm @ covariance_m2[m] @ hm.T + np.diag(noise_std_rad[cams] ** 2)
-        nu = innovation[m, cams]
-        total += float(nu @ np.linalg.solve(s, nu))
-        dof += int(cams.sum())
-    return total, dof
+    # Unmeasured bearings: a zero row of H and a zero innovation, so S stays block-diagonal and
+    # they add nothing; all markers' C x C systems are then solved at once.
+    h = h * observed[..., None]
+    nu = np.where(observed, innovation, 0.0)
+    s = np.einsum("mci,mij,mdj->mcd", h, covariance_m2, h) + np.diag(noise_std_rad**2)
+    total = float(np.sum(nu * np.linalg.solve(s, nu[..., None])[..., 0]))
+    return total, int(observed.sum())
+
+
+@lru_cache(maxsize=4096)
+def nis_threshold(dof: int) -> float:
+    """The NIS above which a frame with ``dof`` bearings is inconsistent: the chi-square
+    quantile of 1 - CONSISTENCY_ALPHA (infinite when nothing was measured)."""
+    return float(chi2.isf(CONSISTENCY_ALPHA, dof)) if dof > 0 else math.inf
 
 
 def nis_tail_probability(nis: FloatArray, dof: FloatArray) -> FloatArray:

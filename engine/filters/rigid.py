@@ -24,13 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from engine.consistency import (
-    CONSISTENCY_ALPHA,
-    LOST_AFTER_FRAMES,
-    ConsistencyTrace,
-    bearing_nis,
-    nis_tail_probability,
-)
+from engine.consistency import LOST_AFTER_FRAMES, ConsistencyTrace, bearing_nis, nis_threshold
 from engine.errors import SpecError
 from engine.filters.adaptive_noise import AdaptiveNoise, prior_spread_multipliers
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
@@ -103,6 +97,7 @@ class PoseCloud:
         self.nis, self.dof = np.zeros(frames), np.zeros(frames)
         self.lost_frames = 0  # consecutive inconsistent frames
         self.predicted_m = np.zeros((markers.size, 2))  # the last predicted marker means
+        self.triangulated_m: FloatArray | None = None
         self.reinitialise_when_lost = self.noise is not None
         self.reinitialised_frames: list[int] = []
         self.layout: OnlineLayout | None = None
@@ -180,7 +175,7 @@ class PoseCloud:
         )
         self.nis[frame], self.dof[frame] = nis, dof
         self.predicted_m = mean
-        inconsistent = bool(nis_tail_probability(np.array(nis), np.array(dof)) < CONSISTENCY_ALPHA)
+        inconsistent = nis > nis_threshold(dof)
         self.lost_frames = self.lost_frames + 1 if inconsistent else 0
         return self.lost_frames >= LOST_AFTER_FRAMES
 
@@ -189,13 +184,9 @@ class PoseCloud:
         (``fit_pose``), velocities around the cloud's mean with the prior spreads, the noise
         levels afresh; False (nothing done) unless re-initialisation is on, >= 2 markers are
         triangulated and the prediction misses them (``REINIT_MISS_FACTOR``)."""
-        from engine.run import triangulate  # engine.run imports the filters
-
         if not self.reinitialise_when_lost:
             return False
-        points = triangulate(
-            self.problem.bearings_rad[frame : frame + 1, self.markers], self.problem.cameras_m
-        )[0]
+        points = self.triangulated(frame)
         seen = ~np.isnan(points[:, 0])
         if seen.sum() < 2:
             return False
@@ -228,15 +219,21 @@ class PoseCloud:
         self.reinitialised_frames.append(frame)
         return True
 
+    def triangulated(self, frame: int) -> FloatArray:
+        """The rigid markers triangulated at ``frame`` ``(M_r, 2)``, NaN where fewer than two
+        cameras saw one (all frames computed on first use)."""
+        if self.triangulated_m is None:
+            from engine.run import triangulate  # engine.run imports the filters
+
+            bearings = self.problem.bearings_rad[:, self.markers]
+            self.triangulated_m = triangulate(bearings, self.problem.cameras_m)
+        return self.triangulated_m[frame]
+
     def learn_layout(self, frame: int, weights: FloatArray) -> None:
         """Update the learnt layout with this frame's triangulated markers, mapped into the body
         frame by the posterior mean pose (``OnlineLayout``)."""
-        from engine.run import triangulate  # engine.run imports the filters
-
         assert self.layout is not None
-        points = triangulate(
-            self.problem.bearings_rad[frame : frame + 1, self.markers], self.problem.cameras_m
-        )[0]
+        points = self.triangulated(frame)
         centre = weights @ self.poses[:, :2]
         theta = math.atan2(weights @ np.sin(self.poses[:, 2]), weights @ np.cos(self.poses[:, 2]))
         self.layout.update(points, centre, theta)
