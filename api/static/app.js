@@ -17,6 +17,10 @@ const colour = (m) => COLOURS[m % COLOURS.length];
 
 function later(fn, ms) { const t = setTimeout(fn, ms); timers.push(t); return t; }
 function clearTimers() { timers.forEach(clearTimeout); timers = []; }
+/* Each view polls while it is shown. route() starts a new view: a poll whose answer comes
+   after that (its fetch was in flight) must neither draw nor re-arm its timer. */
+let viewNumber = 0;
+function currentView() { const shown = viewNumber; return () => shown === viewNumber; }
 
 /* ---------------- token ----------------
    With MOCAP_READ_TOKEN / MOCAP_API_TOKEN set, every call needs `Authorization: Bearer`. The
@@ -199,9 +203,10 @@ function showJobs() {
   form.addEventListener("change", () => load(false));
   more.addEventListener("click", () => load(true));
   const problem = root.querySelector(".error");
+  const shown = currentView();
   const poll = () => load(false).then(() => { problem.textContent = ""; })
     .catch((error) => { problem.textContent = error.status === 401 ? "" : error.message; })
-    .finally(() => later(poll, 2000));
+    .finally(() => { if (shown()) later(poll, 2000); });
   poll();
 }
 
@@ -301,11 +306,14 @@ function showJob(id) {
   const detail = root.querySelector(".detail");
   const cancel = root.querySelector(".cancel");
   cancel.addEventListener("click", () => api(`/jobs/${id}/cancel`, { method: "POST" }));
+  const shown = currentView();
   async function poll() {
     let job;
     try { job = await api(`/jobs/${id}`); } catch (error) {
-      detail.textContent = error.message; return;
+      if (shown()) detail.textContent = error.message;
+      return;
     }
+    if (!shown()) return;  // left while the answer was on its way
     status.textContent = job.status; status.className = `status ${job.status}`;
     bar.value = job.progress;
     detail.textContent = job.error ? `— ${job.error}` : `attempt ${job.attempts}`;
@@ -718,12 +726,16 @@ function showBatch(id) {
       clearTimers(); poll();
     } catch (error) { cancelled.textContent = error.message; cancel.disabled = false; }
   });
+  const shown = currentView();
   async function poll() {
     let batch;
     try { batch = await api(`/batches/${id}`); } catch (error) {
-      root.querySelector(".counts").textContent = error.message; return;
+      if (shown()) root.querySelector(".counts").textContent = error.message;
+      return;
     }
+    if (!shown()) return;  // left while the answer was on its way
     reference = await loadReference();
+    if (!shown()) return;
     cancel.hidden = batch.done;
     if (batch.name) root.querySelector(".batch-title").textContent = `Batch ${id}: ${batch.name}`;
     const counts = Object.entries(batch.counts).map(([s, n]) => `${n} ${s}`).join(", ");
@@ -862,6 +874,7 @@ function studyPlot(root, batch, metric, reference) {
 /* ---------------- routing ---------------- */
 function route() {
   clearTimers();
+  viewNumber += 1;
   const hash = location.hash || "#/";
   let match;
   if ((match = hash.match(/^#\/jobs\/(\d+)/))) showJob(Number(match[1]));
