@@ -18,10 +18,12 @@ from tests.service.fixtures import Backend, Processes, wait_for
 TIMEOUT_MS = 90_000
 
 
-@pytest.fixture(scope="module")
-def service(sqlite_backend: Backend, session_procs: Processes) -> str:
-    url = session_procs.server(sqlite_backend)
-    session_procs.worker(sqlite_backend, concurrency=1)
+@pytest.fixture
+def service(sqlite_backend: Backend, procs: Processes) -> str:
+    """A server and a worker of this test only (stopped at its end: no worker left to run
+    the next modules' jobs)."""
+    url = procs.server(sqlite_backend)
+    procs.worker(sqlite_backend, concurrency=1)
     return url
 
 
