@@ -140,4 +140,7 @@ def test_a_study_batch_refuses_bad_input_naming_the_field(service: httpx.Client)
         fields = [e["field"] for e in bad.json()["errors"]]
         assert field in fields, (body, fields)
         assert all({"field", "pointer", "rule", "message"} <= set(e) for e in bad.json()["errors"])
+    not_json = service.post("/studies/noise/batches", content=b"repeats=2",
+                            headers={"content-type": "text/plain"})
+    assert not_json.status_code == 415 and "application/json" in not_json.json()["detail"]
     assert service.get("/jobs").json()["items"] == []  # nothing was queued

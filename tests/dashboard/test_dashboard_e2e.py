@@ -15,6 +15,7 @@ import httpx
 import pytest
 from matplotlib.image import imread
 
+from engine.studies import STUDIES
 from figures.render import DPI
 from tests.dashboard.browser import ARTIFACTS
 from tests.service.fixtures import Backend, Processes, wait_for
@@ -162,6 +163,10 @@ def test_noise_study_from_the_form_against_the_thesis_table_2(service: str, page
     form.locator("[name=repeats]").fill("1")
     form.locator("button[type=submit]").click()
     pg.wait_for_url("**/#/batches/*", timeout=TIMEOUT_MS)
+    batch_id = int(pg.url.rsplit("/", 1)[1])
+    batch = httpx.get(f"{service}/batches/{batch_id}", timeout=30).json()
+    assert batch["sweep"] == STUDIES["noise"].as_sweep().sweep  # the engine's study, not a copy
+    assert batch["repeats"] == 1 and batch["name"] == "study noise (bootstrap)"
     counts = pg.locator(".counts")
     wait_for(lambda: "4 succeeded" in counts.inner_text(), timeout_s=120)
     plot = pg.locator("#study-plot")
