@@ -41,7 +41,7 @@ from engine.filters.particle import (
     run_clouds,
     weighted_moments,
 )
-from engine.geometry import FloatArray
+from engine.geometry import BoolArray, FloatArray
 from engine.resampling import RESAMPLERS
 from engine.spec import FilterSpec
 
@@ -107,7 +107,7 @@ class PoseCloud:
             seen_at_0 = (~np.isnan(problem.bearings_rad[0, markers])).sum(axis=1) >= 2
             weight = np.where(seen_at_0, PRIOR_LAYOUT_FRAMES, 0.0)
             if pilot_layout is not None:  # the pilot pass's layout, weighed as its samples
-                self.offsets_m = pilot_layout.offsets_m.copy()
+                self.offsets_m = in_prior_frame(pilot_layout.offsets_m, self.offsets_m, seen_at_0)
                 weight = np.maximum(weight, pilot_layout.count)
             self.layout = OnlineLayout(self.offsets_m, weight)
             self.offsets_m = self.layout.offsets_m  # updated in place as the layout is learnt
@@ -390,6 +390,19 @@ def rigid_clouds(
     if free.size:
         clouds.append(MarkerClouds(problem, spec, free_rng, np.inf, markers=free))
     return clouds
+
+
+def in_prior_frame(learnt_m: FloatArray, prior_m: FloatArray, fit: BoolArray) -> FloatArray:
+    """The learnt offsets ``(M, 2)`` moved rigidly onto the prior's body frame (the frame-0
+    configuration ``prior_m``, fitted on the markers ``fit``): the pilot's body frame follows
+    its own pose estimates, so the main pass's prior pose (c, 0) would otherwise start off by
+    the pilot's frame-0 pose error."""
+    if fit.sum() < 2:
+        return learnt_m.copy()
+    centre, theta, _ = fit_pose(learnt_m[fit], prior_m[fit])
+    c, s = np.cos(theta), np.sin(theta)
+    moved: FloatArray = centre + learnt_m @ np.array([[c, s], [-s, c]])
+    return moved
 
 
 PILOT_PARTICLE_FRACTION = 4

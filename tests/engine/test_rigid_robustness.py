@@ -13,7 +13,7 @@ from engine import RunSpec, run
 from engine.filters import FilterHooks, TrackingProblem
 from engine.filters.layout import fit_pose
 from engine.filters.particle import run_clouds
-from engine.filters.rigid import rigid_clouds
+from engine.filters.rigid import in_prior_frame, rigid_clouds
 from engine.robustness import robustness_scenes
 from engine.spec import FilterSpec
 
@@ -275,3 +275,14 @@ def test_study_robustness_prints_the_issue_targets(tmp_path):
     (row,) = json.loads(out.read_text())["rows"]
     assert row["tuned_mm"] <= row["fixed_default_mm"]  # the grid holds the default setting
     assert row["diverged_flagged"] <= row["diverged_fixed_runs"]
+
+
+def test_pilot_layout_is_moved_onto_the_prior_body_frame():
+    """A learnt layout expressed in a rotated, shifted frame comes back onto the prior's frame
+    (fitted on the markers measured at frame 0); the others follow the same motion."""
+    rng = np.random.default_rng(3)
+    prior = rng.uniform(-0.4, 0.4, (6, 2))
+    c, s = np.cos(0.7), np.sin(0.7)
+    learnt = (prior - [0.3, -0.1]) @ np.array([[c, s], [-s, c]]).T
+    fit = np.array([True, True, True, True, False, False])
+    np.testing.assert_allclose(in_prior_frame(learnt, prior, fit), prior, atol=1e-12)
