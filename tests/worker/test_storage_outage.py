@@ -72,8 +72,8 @@ def _outage_mid_run(
     begin()
     during(url, job_id)
     clean_run = run(RunSpec.model_validate(BODY))  # meanwhile
-    wait_for(lambda: _logged(procs, f"job {job_id}: the run's end (done) could not be stored"),
-             120)
+    wait_for(lambda: _logged(
+        procs, f"job {job_id}: the run's end (succeeded) could not be stored"), 120)
     wait_for(lambda: _lease_expired(backend, job_id), 3 * LEASE_S)
     time.sleep(LEASE_S)  # a second worker's requeue would be due by now
     assert job(backend, job_id)["status"] == "running"
