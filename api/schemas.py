@@ -11,6 +11,7 @@ from pydantic_core import PydanticCustomError
 
 from engine.limits import WORK_UNITS_FORMULA
 from engine.spec import MAX_SEED, Integer, RunSpec
+from engine.summary import RunSummary
 from store.models import JobStatus
 
 MAX_LABEL_CHARS = 200
@@ -136,70 +137,12 @@ class JobPage(BaseModel):
     next_cursor: str | None = Field(description="Pass as ?cursor= for the next page.")
 
 
-class MarkerSummary(BaseModel):
-    """One marker's metrics (one ``p_within_{r}mm`` and ``posterior_mass_within_{r}mm`` per
-    radius)."""
-
-    model_config = ConfigDict(extra="allow")
-
-    marker: int
-    mean_error_mm: float | None
-    std_error_mm: float | None
-    max_error_mm: float | None
-    rmse_mm: float | None
-    p_within_100mm: float | None = None
-    posterior_mass_within_100mm: float | None = None
-    max_occluded_cameras: int | None = None
-    unobservable_frames: int | None = Field(
-        None, description="Evaluated frames in which the marker is not observable (no two "
-        "seeing cameras' lines of sight cross at min_crossing_angle_deg or more).",
-    )
-
-
-class ResultOut(BaseModel):
-    """A finished job's summary."""
-
-    model_config = ConfigDict(extra="allow")
+class ResultOut(RunSummary):
+    """A finished job's summary: the engine's ``RunSummary`` (``engine.summary``: per-marker
+    ``MarkerStats`` with flat ``p_within_{r}mm`` / ``posterior_mass_within_{r}mm`` and the
+    nested ``smoothed`` object, the checks, runtimes) and the job's id."""
 
     job_id: int
-    markers: list[MarkerSummary]
-    hypothesis_holds: bool = Field(
-        description="The thesis' count check: every marker seen by >= 2 cameras in every "
-        "evaluated frame (it counts cameras; observable_holds checks their geometry)."
-    )
-    hypothesis_violations: list[int] = Field(
-        description="Frames where the thesis' count check fails (some marker seen by fewer "
-        "than 2 cameras)."
-    )
-    observable_holds: bool | None = Field(
-        None, description="The geometric check: in every evaluated frame, every marker is seen "
-        "by two cameras whose lines of sight cross at min_crossing_angle_deg or more (the "
-        "truth's geometry, else the estimates'). None for results stored before it existed."
-    )
-    observability_violations: list[int] | None = Field(
-        None, description="Frames where some marker is not observable."
-    )
-    min_crossing_angle_deg: float | None = Field(
-        None, description="The spec's crossing-angle threshold of the observability check."
-    )
-    inconsistent_frames: list[int] | None = Field(
-        None, description="Frames whose bearings failed the filter's consistency test (the "
-        "normalised innovation squared against the filter's prediction, chi-square tail below "
-        "consistency.alpha; engine.consistency). None for results stored before it existed."
-    )
-    inconsistent_frame_count: int | None = Field(
-        None, description="len(inconsistent_frames); many: motion faster than the model?"
-    )
-    consistency: dict[str, Any] | None = Field(
-        None, description="The test's statistic, alpha, inconsistent_fraction and the frames "
-        "where the rigid filter re-initialised from triangulation (reinitialised_frames)."
-    )
-    rigid: dict[str, Any] | None = Field(
-        None, description="Rigid filter: rigid_noise and the noise levels its posterior used "
-        "(median, max), rigid_layout and the layout (per marker: offset_m, std_mm, samples), "
-        "reinitialised_frames."
-    )
-    runtime_s: float | None
 
 
 class MarkerSeries(BaseModel):

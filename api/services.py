@@ -17,7 +17,7 @@ from engine.spec import MAX_SEED
 from store import batches, queue
 from store.db import Database
 from store.models import BATCHES, JOBS, TERMINAL_STATUSES, JobStatus
-from store.results import load_summaries
+from store.results import load_run_summaries
 from store.settings import Settings
 
 
@@ -309,7 +309,7 @@ def batch_state(
     finished = sum(n for s, n in counts.items() if s in TERMINAL_STATUSES)
     table = None
     if finished:  # finished jobs never change: their results can be read apart
-        summaries = load_summaries(db, [j[0] for j in jobs if j[2] == JobStatus.SUCCEEDED])
+        summaries = load_run_summaries(db, [j[0] for j in jobs if j[2] == JobStatus.SUCCEEDED])
         table = batches.aggregate(
             batches.sweep_points(batch.sweep),
             [(int(j[1]), str(j[2]), summaries.get(int(j[0]))) for j in jobs],

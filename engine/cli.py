@@ -31,6 +31,7 @@ from engine.robustness import ROBUSTNESS_STUDY, robustness_command
 from engine.run import check_runnable, run
 from engine.spec import FilterSpec, RunSpec
 from engine.studies import STUDIES, check_study, run_study
+from engine.summary import RunSummary
 from engine.ungm import add_ungm_parser, int_at_least
 
 _PI_FRACTION = re.compile(r"^\s*(?:(\d*\.?\d+)\s*\*?\s*)?pi\s*(?:/\s*(\d*\.?\d+))?\s*$")
@@ -228,84 +229,92 @@ def print_table(rows: Sequence[dict[str, Any]], columns: Sequence[tuple[str, str
         print("  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True)))
 
 
-def print_run_summary(summary: dict[str, Any]) -> None:
+def print_run_summary(summary: RunSummary) -> None:
     """The per-marker table of a run's summary (ERM, std, max, P(<= r), occluded and
     unobservable frames), the thesis' count check and the observability check, one line each,
     and the runtimes (what ``python -m engine run`` prints)."""
     print(
-        f"{summary['method']} ({summary['resampling']}), {summary['particles']} particles, "
-        f"{summary['frames']} frames, {summary['marker_count']} markers, "
-        f"{summary['camera_count']} cameras, seed {summary['seed']}"
+        f"{summary.method} ({summary.resampling}), {summary.particles} particles, "
+        f"{summary.frames} frames, {summary.marker_count} markers, "
+        f"{summary.camera_count} cameras, seed {summary.seed}"
     )
-    radius = summary["radii_mm"][0]
-    p_key = f"p_within_{radius:g}mm"
-    smoothed_p_key = f"smoothed_{p_key}"
-    rows = [
-        {
-            **m,
-            p_key: None if m[p_key] is None else 100 * m[p_key],
-            smoothed_p_key: None if m.get(smoothed_p_key) is None else 100 * m[smoothed_p_key],
-        }
-        for m in summary["markers"]
-    ]
+    radius = summary.radii_mm[0]
+
+    def percent(value: float | None) -> float | None:
+        return None if value is None else 100 * value
+
+    rows = []
+    for m in summary.markers:
+        row = m.model_dump(exclude={"smoothed", "p_within", "posterior_mass_within"})
+        row["p_within"] = percent(m.p_within_at(radius))
+        if m.smoothed is not None:
+            row |= {
+                "smoothed_mean_error_mm": m.smoothed.mean_error_mm,
+                "smoothed_max_error_mm": m.smoothed.max_error_mm,
+                "smoothed_p_within": percent(m.smoothed.p_within_at(radius)),
+            }
+        rows.append(row)
     columns = [
         ("marker", "marker", 0),
         ("mean_error_mm", "ERM mm", 1),
         ("std_error_mm", "std mm", 1),
         ("max_error_mm", "max mm", 1),
-        (p_key, f"P(<={radius:g}mm) %", 1),
+        ("p_within", f"P(<={radius:g}mm) %", 1),
     ]
-    if summary.get("smoother", "none") != "none":
+    if summary.smoother_ran:
         columns += [
             ("smoothed_mean_error_mm", "smoothed ERM mm", 1),
             ("smoothed_max_error_mm", "smoothed max mm", 1),
-            (smoothed_p_key, f"smoothed P(<={radius:g}mm) %", 1),
+            ("smoothed_p_within", f"smoothed P(<={radius:g}mm) %", 1),
         ]
-    if summary.get("has_truth"):
+    if summary.has_truth:
         columns += [("rmse_mm", "RMSE mm", 1), ("pcrb_rmse_mm", "PCRB mm", 1)]
     columns.append(("max_occluded_cameras", "max occluded", 0))
-    if "observable_holds" in summary:
+    if summary.observable_holds is not None:
         columns.append(("unobservable_frames", "unobservable frames", 0))
     print_table(rows, columns)
     for line in check_lines(summary):
         print(line)
-    if summary["degenerate_frames"]:
+    if summary.degenerate_frames:
         print(
-            f"degenerate updates (likelihood underflow) in {len(summary['degenerate_frames'])} "
+            f"degenerate updates (likelihood underflow) in {len(summary.degenerate_frames)} "
             "frames"
         )
-    inconsistent = inconsistency_message(summary)
+    inconsistent = inconsistency_message(summary.to_json())
     if inconsistent is not None:
         print(inconsistent)
-    smoother_s = summary.get("smoother_runtime_s")
+    smoother_s = summary.smoother_runtime_s
     print(
-        f"simulation {summary['simulation_runtime_s']:.3f} s, "
-        f"filter {summary['filter_runtime_s']:.3f} s"
-        + ("" if smoother_s is None else f", smoother ({summary['smoother']}) {smoother_s:.3f} s")
+        f"simulation {_seconds(summary.simulation_runtime_s)} s, "
+        f"filter {_seconds(summary.filter_runtime_s)} s"
+        + ("" if smoother_s is None else f", smoother ({summary.smoother}) {smoother_s:.3f} s")
     )
-    pcrb = summary.get("pcrb")
-    if pcrb is not None:
-        print(f"PCRB ({pcrb['motion_model']}): {pcrb['note']}")
+    if summary.pcrb is not None:
+        print(f"PCRB ({summary.pcrb.motion_model}): {summary.pcrb.note}")
+
+
+def _seconds(value: float | None) -> str:
+    return "?" if value is None else f"{value:.3f}"
 
 
 def _frames(frames: list[int]) -> str:
     return ", ".join(map(str, frames[:20])) + (" ..." if len(frames) > 20 else "")
 
 
-def check_lines(summary: dict[str, Any]) -> list[str]:
+def check_lines(summary: RunSummary) -> list[str]:
     """The thesis' count check and the geometric observability check, one line each."""
-    violations = summary["hypothesis_violations"]
-    if summary["hypothesis_holds"]:
+    violations = summary.hypothesis_violations
+    if summary.hypothesis_holds:
         lines = ["hypothesis, the thesis' count check (every marker seen by >= 2 cameras in "
                  "every frame): holds"]
     else:
         lines = [f"hypothesis, the thesis' count check (>= 2 cameras): BROKEN in "
                  f"{len(violations)} frames: {_frames(violations)}"]
-    if "observable_holds" not in summary:  # a result from before the check existed
+    if summary.observable_holds is None:  # a result from before the check existed
         return lines
-    angle_deg = f"{summary['min_crossing_angle_deg']:g}"
-    unobservable = summary["observability_violations"]
-    if summary["observable_holds"]:
+    angle_deg = f"{summary.min_crossing_angle_deg or 0:g}"
+    unobservable = summary.observability_violations or []
+    if summary.observable_holds:
         lines.append(f"observability (every marker seen by 2 cameras whose lines of sight "
                      f"cross at >= {angle_deg} deg, in every frame): holds")
     else:
@@ -320,7 +329,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     check_writable("--json", args.json)
     with progress_bar("filtering", not args.quiet) as update:
         result = run(spec, progress=update)
-    print_run_summary(result.summary)
+    print_run_summary(result.run_summary)
     if args.json:
         write_json("--json", args.json, result.to_json(include_arrays=True))
     return 0

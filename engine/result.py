@@ -1,14 +1,17 @@
-"""The result of a run: a JSON summary and named arrays, with the API's field names."""
+"""The result of a run: its typed summary (``engine.summary.RunSummary``) and named arrays,
+with the API's field names."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 
 from engine.geometry import FloatArray
+from engine.summary import RunSummary
 
 ARRAY_AXES: dict[str, str] = {
     "truth_m": "(T, M, 2) true positions, NaN where unknown",
@@ -41,10 +44,17 @@ ARRAY_AXES: dict[str, str] = {
 
 @dataclass(frozen=True)
 class RunResult:
-    """``summary`` is JSON-ready (no NaN: unknown numbers are None); ``arrays`` per ARRAY_AXES."""
+    """``run_summary`` is the typed summary (no NaN: unknown numbers are None), ``summary`` its
+    JSON (the field names users see); ``arrays`` per ARRAY_AXES."""
 
-    summary: dict[str, Any]
+    run_summary: RunSummary
     arrays: dict[str, np.ndarray] = field(repr=False)
+
+    @cached_property
+    def summary(self) -> dict[str, Any]:
+        """The summary's JSON: ``RunSummary.to_json()`` (flat ``p_within_{r}mm``, nested
+        ``smoothed``)."""
+        return self.run_summary.to_json()
 
     def to_json(self, include_arrays: bool = True) -> dict[str, Any]:
         """The summary, plus every array as nested lists (NaN -> None) when asked."""

@@ -26,7 +26,6 @@ from engine.metrics import (
     marker_statistics,
     observability_violations,
     observable_markers,
-    radius_key,
 )
 from engine.motion_models import MOTION_MODELS
 from engine.pcrb import pcrb_series_mm, rmse_bound_mm
@@ -41,6 +40,7 @@ from engine.smoothing import (
     history_bytes,
 )
 from engine.spec import FilterSpec, RunSpec
+from engine.summary import ErrorStats, MarkerStats, RunSummary, normal_radius
 
 MEASUREMENT_STREAM, FILTER_STREAM = 0, 1
 
@@ -261,7 +261,7 @@ def run(
         smoother_runtime_s,
     )
     if scene.truth_m is not None:
-        require_finite_metrics(result.summary)
+        require_finite_metrics(result.run_summary)
     return result
 
 
@@ -291,18 +291,18 @@ FINITE_METRICS = ("mean_error_mm", "std_error_mm", "max_error_mm", "rmse_mm")
 """Per-marker metrics that a marker with evaluated frames must have as finite numbers."""
 
 
-def require_finite_metrics(summary: dict[str, Any]) -> None:
+def require_finite_metrics(summary: RunSummary) -> None:
     """``NonFiniteResult`` naming the marker and metric that is not a finite number although
     the marker was evaluated (its squares or sums overflowed)."""
-    for row in summary["markers"]:
-        if not row.get("frames_evaluated"):
+    for row in summary.markers:
+        if not row.frames_evaluated:
             continue
         for key in FINITE_METRICS:
-            value = row.get(key)
+            value = getattr(row, key)
             if value is None or not math.isfinite(value):
                 raise NonFiniteResult(
-                    f"{key} of marker {row['marker']} is {value} over its "
-                    f"{row['frames_evaluated']} evaluated frames: the errors overflow double "
+                    f"{key} of marker {row.marker} is {value} over its "
+                    f"{row.frames_evaluated} evaluated frames: the errors overflow double "
                     "precision, no metric can be computed"
                 )
 
@@ -372,36 +372,46 @@ def assemble_result(
     )
     rows = marker_statistics(errors, spec.radii_mm)
     smoothed_errors = None
+    smoothed_stats: list[ErrorStats | None] = [None] * markers
     if smoothed is not None:
         smoothed_errors = error_series_mm(smoothed.estimates_m, truth)
-        for row, smoothed_row in zip(
-            rows, marker_statistics(smoothed_errors, spec.radii_mm), strict=True
-        ):
-            row |= {
-                f"smoothed_{key}": value
-                for key, value in smoothed_row.items()
-                if key not in ("marker", "frames_evaluated")
-            }
+        smoothed_stats = [
+            ErrorStats.model_validate(row)
+            for row in marker_statistics(smoothed_errors, spec.radii_mm)
+        ]
     mass_means = mass.marker_means() if mass is not None else None
-    for m, row in enumerate(rows):
-        for r, radius in enumerate(spec.radii_mm):
-            value = None if mass_means is None else finite_or_none(mass_means[r, m])
-            row[f"posterior_mass_within_{radius_key(radius)}"] = value
-        row["max_occluded_cameras"] = int(not_seeing[evaluated[:, m], m].max(initial=0))
-        row["unobservable_frames"] = int((evaluated[:, m] & ~observable[:, m]).sum())
-        row["degenerate_frames"] = int(output.degenerate[:, m].sum())
-        row["mean_ess"] = float(output.ess[:, m].mean())
     pcrb, pcrb_smoothed, pcrb_info = None, None, None
     if scene.truth_m is not None:
         pcrb, pcrb_smoothed, pcrb_info = bound_of_run(spec, scene, capture)
         filtered_bound, smoothed_bound = rmse_bound_mm(pcrb), rmse_bound_mm(pcrb_smoothed)
-    for m, row in enumerate(rows):
-        row["pcrb_rmse_mm"] = None if pcrb is None else finite_or_none(filtered_bound[m])
-        row["smoothed_pcrb_rmse_mm"] = None if pcrb is None else finite_or_none(smoothed_bound[m])
+    marker_stats = [
+        MarkerStats.model_validate(
+            row
+            | {
+                "posterior_mass_within": {
+                    normal_radius(radius): (
+                        None if mass_means is None else finite_or_none(mass_means[r, m])
+                    )
+                    for r, radius in enumerate(spec.radii_mm)
+                },
+                "max_occluded_cameras": int(not_seeing[evaluated[:, m], m].max(initial=0)),
+                "unobservable_frames": int((evaluated[:, m] & ~observable[:, m]).sum()),
+                "degenerate_frames": int(output.degenerate[:, m].sum()),
+                "mean_ess": float(output.ess[:, m].mean()),
+                "pcrb_rmse_mm": None if pcrb is None else finite_or_none(filtered_bound[m]),
+                "smoothed_pcrb_rmse_mm": (
+                    None if pcrb is None else finite_or_none(smoothed_bound[m])
+                ),
+                "smoothed": smoothed_stats[m],
+            }
+        )
+        for m, row in enumerate(rows)
+    ]
     violations = hypothesis_violations(capture.visible, evaluated)
     unobservable = observability_violations(observable, evaluated)
     undefined = np.argwhere(capture.undefined)
-    summary: dict[str, Any] = {
+    consistency = consistency_of(spec, scene, capture, output)
+    summary = RunSummary.model_validate({
         "method": spec.filter.method,
         "particles": spec.filter.particles,
         "resampling": spec.filter.resampling,
@@ -411,7 +421,7 @@ def assemble_result(
         "camera_count": scene.cameras,
         "radii_mm": list(spec.radii_mm),
         "has_truth": scene.truth_m is not None,
-        "markers": rows,
+        "markers": marker_stats,
         "hypothesis_holds": not violations,
         "hypothesis_violations": violations,
         "observable_holds": not unobservable,
@@ -428,12 +438,9 @@ def assemble_result(
         "smoother": spec.filter.smoother,
         "smoother_info": None if smoothed is None else smoothed.info,
         "smoother_runtime_s": smoother_runtime_s,
-    }
-    consistency = consistency_of(spec, scene, capture, output)
-    summary |= consistency.summary()
-    rigid_info = getattr(output, "rigid", None)
-    if rigid_info is not None:
-        summary["rigid"] = rigid_info
+        **consistency.summary(),
+        "rigid": getattr(output, "rigid", None),
+    })
     arrays: dict[str, np.ndarray] = {
         "truth_m": truth,
         "estimates_m": output.estimates_m,
@@ -461,7 +468,7 @@ def assemble_result(
     if cloud.cloud_m is not None:
         arrays["cloud_frames"] = cloud.frames
         arrays["cloud_m"] = cloud.cloud_m
-    return RunResult(summary=summary, arrays=arrays)
+    return RunResult(run_summary=summary, arrays=arrays)
 
 
 def bound_of_run(

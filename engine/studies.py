@@ -30,6 +30,7 @@ from engine.comparison import COMPARE_POINTS
 from engine.errors import SpecError
 from engine.run import check_runnable, run
 from engine.spec import RunSpec
+from engine.summary import MarkerStats, RunSummary
 from engine.sweeps import Overrides, SweepJob, apply_overrides, expand, mean_std, sweep_points
 
 Progress = Callable[[int, int], None]
@@ -213,60 +214,77 @@ def run_study(
     base = base or default_base(particles)
     sweep = study.as_sweep({**base, "seed": seed})
     jobs = sweep.jobs(repeats)
-    summaries: list[list[dict[str, Any]]] = [[] for _ in sweep.labels]
+    summaries: list[list[RunSummary]] = [[] for _ in sweep.labels]
     for done, job in enumerate(jobs, start=1):
-        summaries[job.point].append(run(RunSpec.model_validate(job.body)).summary)
+        summaries[job.point].append(run(RunSpec.model_validate(job.body)).run_summary)
         if progress is not None:
             progress(done, len(jobs))
     return [_aggregate(study, label, s) for label, s in zip(sweep.labels, summaries, strict=True)]
 
 
-FILTERED_KEYS = (
-    "mean_error_mm",
-    "max_error_mm",
-    "p_within_100mm",
-    "rmse_mm",
-    "pcrb_rmse_mm",
-    "unobservable_frames",
-)
-SMOOTHED_KEYS = (
-    "smoothed_mean_error_mm",
-    "smoothed_max_error_mm",
-    "smoothed_p_within_100mm",
-    "smoothed_rmse_mm",
-    "smoothed_pcrb_rmse_mm",
-)
+STUDY_RADIUS_MM = 100.0
+"""The radius of a study table's P(error <= r) columns (``p_within_100mm``)."""
 
 
-def _ratio(numerator: float | None, denominator: float | None) -> float | None:
+def _filtered_columns(row: MarkerStats) -> dict[str, float | int | None]:
+    """A study table's per-marker columns of a run's filtered estimates."""
+    return {
+        "mean_error_mm": row.mean_error_mm,
+        "max_error_mm": row.max_error_mm,
+        "p_within_100mm": row.p_within_at(STUDY_RADIUS_MM),
+        "rmse_mm": row.rmse_mm,
+        "pcrb_rmse_mm": row.pcrb_rmse_mm,
+        "unobservable_frames": row.unobservable_frames,
+    }
+
+
+def _smoothed_marker_columns(row: MarkerStats) -> dict[str, float | int | None]:
+    """The same for the smoothed estimates (``row.smoothed``; None where it has none)."""
+    smoothed = row.smoothed
+    return {
+        "smoothed_mean_error_mm": None if smoothed is None else smoothed.mean_error_mm,
+        "smoothed_max_error_mm": None if smoothed is None else smoothed.max_error_mm,
+        "smoothed_p_within_100mm": (
+            None if smoothed is None else smoothed.p_within_at(STUDY_RADIUS_MM)
+        ),
+        "smoothed_rmse_mm": None if smoothed is None else smoothed.rmse_mm,
+        "smoothed_pcrb_rmse_mm": row.smoothed_pcrb_rmse_mm,
+    }
+
+
+def _ratio(numerator: float | int | None, denominator: float | int | None) -> float | None:
     if numerator is None or denominator is None or not denominator > 0:
         return None
     return numerator / denominator
 
 
-def _marker_entry(summaries: list[dict[str, Any]], m: int, smoothed: bool) -> dict[str, Any]:
+def _marker_entry(summaries: list[RunSummary], m: int, smoothed: bool) -> dict[str, Any]:
     """Means and stds across repeats of one marker's fields; the RMSE / PCRB ratio is taken
     per run (each run's truth has its own bound) and then averaged."""
     entry: dict[str, Any] = {"marker": m + 1}
-    rows = [s["markers"][m] for s in summaries]
-    for key in FILTERED_KEYS + (SMOOTHED_KEYS if smoothed else ()):
-        entry[key], entry[f"{key}_std"] = mean_std([r.get(key) for r in rows])
+    rows = [
+        _filtered_columns(s.markers[m]) | (_smoothed_marker_columns(s.markers[m]) if smoothed
+                                            else {})
+        for s in summaries
+    ]
+    for key in rows[0]:
+        entry[key], entry[f"{key}_std"] = mean_std([r[key] for r in rows])
     ratios = [("rmse_pcrb_ratio", "rmse_mm", "pcrb_rmse_mm")]
     if smoothed:
         ratios.append(("smoothed_rmse_pcrb_ratio", "smoothed_rmse_mm", "smoothed_pcrb_rmse_mm"))
     for name, num, den in ratios:
         entry[name], entry[f"{name}_std"] = mean_std(
-            [_ratio(r.get(num), r.get(den)) for r in rows]
+            [_ratio(r[num], r[den]) for r in rows]
         )
     return entry
 
 
-def _aggregate(study: Study, value: Any, summaries: list[dict[str, Any]]) -> dict[str, Any]:
-    smoothed = any(s.get("smoother", "none") != "none" for s in summaries)
+def _aggregate(study: Study, value: Any, summaries: list[RunSummary]) -> dict[str, Any]:
+    smoothed = any(s.smoother_ran for s in summaries)
     markers = [
-        _marker_entry(summaries, m, smoothed) for m in range(len(summaries[0]["markers"]))
+        _marker_entry(summaries, m, smoothed) for m in range(len(summaries[0].markers))
     ]
-    runtime, runtime_std = mean_std([s["filter_runtime_s"] for s in summaries])
+    runtime, runtime_std = mean_std([s.filter_runtime_s for s in summaries])
     columns = value if isinstance(value, dict) else {study.parameter: value}
     label = " ".join(str(v) for v in columns.values())
     erms = [m["mean_error_mm"] for m in markers if m["mean_error_mm"] is not None]
@@ -282,11 +300,11 @@ def _aggregate(study: Study, value: Any, summaries: list[dict[str, Any]]) -> dic
         "min_p_within_100mm": min(probabilities, default=None),
         "max_error_mm": max(maxima, default=None),
         "markers": markers,
-        "hypothesis_holds": all(s["hypothesis_holds"] for s in summaries),
-        "hypothesis_violation_frames": max(len(s["hypothesis_violations"]) for s in summaries),
-        "observable_holds": all(s["observable_holds"] for s in summaries),
+        "hypothesis_holds": all(s.hypothesis_holds for s in summaries),
+        "hypothesis_violation_frames": max(len(s.hypothesis_violations) for s in summaries),
+        "observable_holds": all(s.observable_holds for s in summaries),
         "observability_violation_frames": max(
-            len(s["observability_violations"]) for s in summaries
+            len(s.observability_violations or []) for s in summaries
         ),
         "filter_runtime_s": runtime,
         "filter_runtime_s_std": runtime_std,
@@ -299,17 +317,17 @@ def _aggregate(study: Study, value: Any, summaries: list[dict[str, Any]]) -> dic
 
 
 def _smoothed_columns(
-    summaries: list[dict[str, Any]], markers: list[dict[str, Any]]
+    summaries: list[RunSummary], markers: list[dict[str, Any]]
 ) -> dict[str, Any]:
     """Row-level smoothed columns: worst ERM, mean ERM, min P(<= 100 mm), max error, ratio."""
 
     def values(key: str) -> list[float]:
         return [m[key] for m in markers if m[key] is not None]
 
-    runtime, runtime_std = mean_std([s.get("smoother_runtime_s") for s in summaries])
+    runtime, runtime_std = mean_std([s.smoother_runtime_s for s in summaries])
     erms = values("smoothed_mean_error_mm")
     return {
-        "smoother": summaries[0].get("smoother"),
+        "smoother": summaries[0].smoother,
         "worst_smoothed_mean_error_mm": max(erms, default=None),
         "average_smoothed_mean_error_mm": float(np.mean(erms)) if erms else None,
         "min_smoothed_p_within_100mm": min(values("smoothed_p_within_100mm"), default=None),

@@ -14,6 +14,7 @@ from matplotlib.figure import Figure
 
 from engine.scene import build_scene
 from engine.spec import RunSpec
+from engine.summary import RunSummary
 
 Arrays = dict[str, np.ndarray]
 MAX_POINTS = 2000
@@ -34,7 +35,7 @@ def _colours(markers: int) -> list[Any]:
     return [cmap(i % 10 if markers <= 10 else i / max(1, markers - 1)) for i in range(markers)]
 
 
-def scene_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Figure:
+def scene_figure(spec: RunSpec, arrays: Arrays, summary: RunSummary) -> Figure:
     """Cameras, obstacles, true and estimated marker paths (the thesis' fig. 4.5 / 4.10)."""
     scene = build_scene(spec.scene)
     truth, estimates = arrays["truth_m"], arrays["estimates_m"]
@@ -76,14 +77,14 @@ def scene_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Figu
     ax.set_ylabel("y (m)")
     ax.set_title(
         f"Scene: {scene.cameras} cameras, {len(scene.obstacles_m)} obstacles, "
-        f"{summary.get('method', '')}"
+        f"{summary.method or ''}"
     )
     ax.legend(loc="upper right", fontsize="small")
     ax.grid(alpha=0.3)
     return figure
 
 
-def trajectories_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Figure:
+def trajectories_figure(spec: RunSpec, arrays: Arrays, summary: RunSummary) -> Figure:
     """x and y of every marker over frames, truth (solid) against estimate (dashed)."""
     truth, estimates = arrays["truth_m"], arrays["estimates_m"]
     keep = _thin(truth.shape[0])
@@ -121,9 +122,9 @@ def _marker_series(values: np.ndarray) -> tuple[Figure, Any]:
     return figure, ax
 
 
-def errors_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Figure:
+def errors_figure(spec: RunSpec, arrays: Arrays, summary: RunSummary) -> Figure:
     """Per-marker Euclidean error over frames with the first radius (the thesis' 4.21-4.30)."""
-    radius = float(summary.get("radii_mm", [100.0])[0])
+    radius = float(summary.radii_mm[0])
     figure, ax = _marker_series(arrays["errors_mm"])
     ax.axhline(radius, color="black", linestyle=":", label=f"{radius:g} mm")
     ax.set_xlabel("frame")
@@ -134,7 +135,7 @@ def errors_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Fig
     return figure
 
 
-def chronogram_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Figure:
+def chronogram_figure(spec: RunSpec, arrays: Arrays, summary: RunSummary) -> Figure:
     """Markers x frames, shade = cameras not seeing the marker (the thesis' 4.7, 4.29), with
     both 2-camera checks marked distinctly: the frames breaking the thesis' count check (red
     triangles, top row), the frames where some marker is not observable (purple ticks, second
@@ -155,7 +156,7 @@ def chronogram_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) ->
         origin="lower",
         extent=(-0.5, frames - 0.5, 0.5, markers + 0.5),
     )
-    broken = summary.get("hypothesis_violations", [])
+    broken = summary.hypothesis_violations
     if broken:
         ax.scatter(
             broken,
@@ -167,7 +168,7 @@ def chronogram_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) ->
             clip_on=False,
             label="count check broken: < 2 cameras see a marker",
         )
-    unobservable = summary.get("observability_violations", [])
+    unobservable = summary.observability_violations or []
     if unobservable:
         ax.scatter(
             unobservable,
@@ -178,7 +179,7 @@ def chronogram_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) ->
             s=30,
             clip_on=False,
             label="not observable: no 2 lines of sight cross at >= "
-            f"{summary.get('min_crossing_angle_deg', 0):g} deg",
+            f"{summary.min_crossing_angle_deg or 0:g} deg",
         )
     observable = arrays.get("observable")
     if observable is not None:
@@ -219,19 +220,20 @@ def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
     return [(int(a), int(b - a)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
-def ess_figure(spec: RunSpec, arrays: Arrays, summary: dict[str, Any]) -> Figure:
+def ess_figure(spec: RunSpec, arrays: Arrays, summary: RunSummary) -> Figure:
     """Effective sample size per marker over frames."""
     figure, ax = _marker_series(arrays["ess"])
     ax.set_yscale("log")
     ax.set_xlabel("frame")
     ax.set_ylabel("effective sample size")
-    ax.set_title(f"ESS ({summary.get('particles', '?')} particles)")
+    ax.set_title(f"ESS ({summary.particles or '?'} particles)")
     ax.legend(ncol=5, fontsize="small")
     ax.grid(alpha=0.3, which="both")
     return figure
 
 
-RunFigure = Callable[[RunSpec, Arrays, dict[str, Any]], Figure]
+RunFigure = Callable[[RunSpec, Arrays, RunSummary], Figure]
+"""A figure of a run: its spec, its arrays and its typed summary (``engine.summary``)."""
 
 RUN_FIGURES: dict[str, RunFigure] = {
     "scene": scene_figure,

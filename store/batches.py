@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from engine.summary import MarkerStats, RunSummary, flat_name
 from engine.sweeps import SweepJob, expand, mean_std, set_path, sweep_points
 
 __all__ = [
@@ -42,12 +43,18 @@ def point_indices(sweep: Mapping[str, Sequence[Any]], point: int) -> dict[str, i
     return indices
 
 
+def _columns(stats: MarkerStats, radii_mm: list[float]) -> dict[str, float | None]:
+    """A marker's batch-table values: ERM and P(error <= r) per radius (flat names)."""
+    return {"mean_error_mm": stats.mean_error_mm} | {
+        flat_name("p_within", r): stats.p_within.get(r) for r in radii_mm}
+
+
 def aggregate(
     points: list[dict[str, Any]],
-    jobs: list[tuple[int, str, dict[str, Any] | None]],
+    jobs: list[tuple[int, str, RunSummary | None]],
 ) -> list[dict[str, Any]]:
     """One row per sweep point: its parameters, job counts, and per marker the mean and
-    (sample) std across repeats of ``mean_error_mm`` (ERM) and every ``p_within_*`` field, and
+    (sample) std across repeats of ``mean_error_mm`` (ERM) and every ``p_within_{r}mm``, and
     of ``runtime_s``. ``jobs`` is ``(sweep_point, status, summary or None)``."""
     rows = []
     for index, params in enumerate(points):
@@ -57,17 +64,17 @@ def aggregate(
             "point": index, "params": params, "jobs": len(mine), "succeeded": len(summaries),
         }
         row["runtime_s_mean"], row["runtime_s_std"] = mean_std(
-            [s.get("runtime_s") for s in summaries])
+            [s.runtime_s for s in summaries])
         markers: list[dict[str, Any]] = []
         if summaries:
-            fields = ["mean_error_mm", *sorted(
-                k for k in summaries[0]["markers"][0] if k.startswith("p_within_"))]
-            for m, first in enumerate(summaries[0]["markers"]):
-                entry: dict[str, Any] = {"marker": first["marker"]}
-                for name in fields:
-                    values = [s["markers"][m].get(name) if m < len(s["markers"]) else None
-                              for s in summaries]
-                    entry[f"{name}_mean"], entry[f"{name}_std"] = mean_std(values)
+            radii = sorted(summaries[0].markers[0].p_within, key=lambda r: flat_name("p_within", r))
+            for m, first in enumerate(summaries[0].markers):
+                entry: dict[str, Any] = {"marker": first.marker}
+                values = [_columns(s.markers[m], radii) if m < len(s.markers) else {}
+                          for s in summaries]
+                for name in _columns(first, radii):
+                    entry[f"{name}_mean"], entry[f"{name}_std"] = mean_std(
+                        [v.get(name) for v in values])
                 markers.append(entry)
         row["markers"] = markers
         rows.append(row)

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 import sqlalchemy as sa
 
+from engine.summary import RunSummary
 from store.arrays import decode
 from store.db import Database
 from store.models import ARRAYS, RESULTS
@@ -22,8 +23,30 @@ def load_summary(db: Database, job_id: int) -> dict[str, Any] | None:
     return None if summary is None else dict(summary)
 
 
+def load_run_summary(db: Database, job_id: int) -> RunSummary | None:
+    """The stored summary of a succeeded job as the engine's typed model (a summary stored
+    before the model existed is read leniently: ``engine.summary``), or None."""
+    summary = load_summary(db, job_id)
+    return None if summary is None else RunSummary.model_validate(summary)
+
+
+def load_served_summary(db: Database, job_id: int) -> dict[str, Any] | None:
+    """The stored summary as the API serves it: ``RunSummary``'s JSON (a summary stored before
+    the nested ``smoothed`` object comes back in the current form), or None."""
+    summary = load_run_summary(db, job_id)
+    return None if summary is None else summary.to_json()
+
+
+def load_run_summaries(db: Database, job_ids: Iterable[int]) -> dict[int, RunSummary]:
+    """Stored summaries by job id, typed (``load_run_summary``)."""
+    return {
+        job_id: RunSummary.model_validate(summary)
+        for job_id, summary in load_summaries(db, job_ids).items()
+    }
+
+
 def load_summaries(db: Database, job_ids: Iterable[int]) -> dict[int, dict[str, Any]]:
-    """Stored summaries by job id."""
+    """Stored summaries by job id, as stored."""
     ids = list(job_ids)
     if not ids:
         return {}

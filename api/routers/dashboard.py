@@ -29,7 +29,7 @@ from engine.thesis_reference import reference_values
 from figures import FORMATS, RUN_FIGURES, render, study_figure
 from figures.study_figure import Reference
 from store.models import MAX_ID
-from store.results import load_arrays, load_summary
+from store.results import load_arrays, load_run_summary, load_served_summary
 
 STATIC_DIR = Path(__file__).resolve().parents[1] / "static"
 BatchId = Annotated[int, FastApiPath(ge=1, le=MAX_ID, description="The batch's id.")]
@@ -107,7 +107,7 @@ def overview(
     cameras-not-seeing maxima over the bin (so short spikes and occlusions stay visible).
     The series endpoints and their CSV keep every frame."""
     services.require_succeeded(db, job_id)
-    summary = load_summary(db, job_id) or {}
+    summary = load_served_summary(db, job_id) or {}
     arrays = load_arrays(db, job_id, OVERVIEW_ARRAYS + OPTIONAL_OVERVIEW_ARRAYS)
     built = build_scene(_run_spec(db, job_id).scene)
     frames = int(arrays["errors_mm"].shape[0])
@@ -191,7 +191,10 @@ async def job_figure(
 
     def draw() -> bytes:
         services.require_succeeded(db, job_id)
-        summary = load_summary(db, job_id) or {}
+        summary = load_run_summary(db, job_id)
+        if summary is None:  # succeeded implies a result (same transaction)
+            raise ProblemError(409, f"job {job_id} has no stored result",
+                               type_="/problems/no-result")
         arrays = load_arrays(
             db,
             job_id,

@@ -24,7 +24,7 @@ from api.schemas import (
 )
 from store import queue
 from store.models import MAX_ID, JobStatus
-from store.results import load_arrays, load_summary
+from store.results import load_arrays, load_run_summary
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], route_class=JsonBodyRoute)
 
@@ -103,12 +103,14 @@ def cancel(job_id: JobId, db: DbDep, response: Response) -> JobOut:
 @router.get("/{job_id}/result", response_model=ResultOut, dependencies=[Read],
             responses=problems(401, 404, 409, 422))
 def result(job_id: JobId, db: DbDep) -> Response:
-    """The summary: per-marker metrics, the hypothesis check, runtimes. 409 until succeeded."""
+    """The summary (the engine's ``RunSummary``): per-marker metrics (``smoothed``: the
+    smoother's, nested), the hypothesis check, runtimes. 409 until succeeded."""
     services.require_succeeded(db, job_id)
-    summary = load_summary(db, job_id)
+    summary = load_run_summary(db, job_id)  # a summary stored before RunSummary: converted
     if summary is None:  # succeeded implies a result (same transaction); be safe anyway
         raise ProblemError(409, f"job {job_id} has no stored result", type_="/problems/no-result")
-    return Response(orjson.dumps({"job_id": job_id, **summary}), media_type="application/json")
+    return Response(orjson.dumps({"job_id": job_id, **summary.to_json()}),
+                    media_type="application/json")
 
 
 def _series(kind: str, job_id: int, db: DbDep, request: Request, format_: str | None) -> Response:

@@ -381,9 +381,9 @@ function summaryTable(root, result) {
   const bound = result.markers.some((m) => m.pcrb_rmse_mm !== undefined && m.pcrb_rmse_mm !== null);
   const observability = result.markers.some((m) => m.unobservable_frames !== undefined);
   const columns = [["marker", (m) => `M${m.marker}`], ["ERM (mm)", (m) => fmt(m.mean_error_mm)]];
-  if (smoothed) columns.push(["ERM smoothed (mm)", (m) => fmt(m.smoothed_mean_error_mm)]);
+  if (smoothed) columns.push(["ERM smoothed (mm)", (m) => fmt(m.smoothed?.mean_error_mm)]);
   columns.push(["std (mm)", (m) => fmt(m.std_error_mm)], ["P(≤100 mm)", (m) => pct(m.p_within_100mm)]);
-  if (smoothed) columns.push(["P smoothed", (m) => pct(m.smoothed_p_within_100mm)]);
+  if (smoothed) columns.push(["P smoothed", (m) => pct(m.smoothed?.p_within_100mm)]);
   if (bound) {
     columns.push(["RMSE (mm)", (m) => fmt(m.rmse_mm)], ["PCRB (mm)", (m) => fmt(m.pcrb_rmse_mm)]);
   }

@@ -77,7 +77,7 @@ def test_summary_and_occlusions_carry_both_checks(
     assert {"observable_holds", "observability_violations", "min_crossing_angle_deg"} <= set(
         fields
     )
-    assert "unobservable_frames" in schema["MarkerSummary"]["properties"]
+    assert "unobservable_frames" in schema["MarkerStats"]["properties"]
 
 
 @pytest.mark.parametrize("value", [0, 90.5, "5", True])

@@ -63,8 +63,8 @@ def test_job_page_says_what_ran_and_shows_the_smoother_and_the_bound(
                      .locator("td").all_inner_texts(), strict=True))
     marker = result["markers"][0]
     assert first["ERM (mm)"] == f"{marker['mean_error_mm']:.1f}"
-    assert first["ERM smoothed (mm)"] == f"{marker['smoothed_mean_error_mm']:.1f}"
-    assert first["P smoothed"] == f"{100 * marker['smoothed_p_within_100mm']:.1f} %"
+    assert first["ERM smoothed (mm)"] == f"{marker['smoothed']['mean_error_mm']:.1f}"
+    assert first["P smoothed"] == f"{100 * marker['smoothed']['p_within_100mm']:.1f} %"
     assert first["PCRB (mm)"] == f"{marker['pcrb_rmse_mm']:.1f}"
 
     # Error plot: filtered lines, the 100 mm line and the PCRB; the smoothed curves on demand.

@@ -19,6 +19,7 @@ from engine.run import (
 )
 from engine.scene import build_scene
 from engine.spec import CubeBody, RandomWalkMotion, SceneSpec
+from engine.summary import RunSummary
 
 BASE = {"scene": {"preset": "seed-cube", "frames": 20}, "filter": {"particles": 50}}
 HUGE = 1e300
@@ -190,13 +191,18 @@ def test_a_spec_beyond_the_limits_fails_instead_of_succeeding_with_null_metrics(
         run(huge)  # was: "succeeded" with every ERM null
 
 
+def _summary(row: dict) -> RunSummary:
+    return RunSummary.model_validate(
+        {"markers": [row], "hypothesis_holds": True, "hypothesis_violations": []})
+
+
 def test_overflowing_metrics_are_an_error():
-    require_finite_metrics({"markers": [{"marker": 1, "frames_evaluated": 0,
-                                         **dict.fromkeys(FINITE_METRICS)}]})
+    require_finite_metrics(_summary({"marker": 1, "frames_evaluated": 0,
+                                     **dict.fromkeys(FINITE_METRICS)}))
     row = {"marker": 2, "frames_evaluated": 20, "mean_error_mm": 1e300,
            "std_error_mm": math.inf, "max_error_mm": 1e301, "rmse_mm": math.inf}
     with pytest.raises(NonFiniteResult, match="std_error_mm of marker 2 is inf"):
-        require_finite_metrics({"markers": [row]})
+        require_finite_metrics(_summary(row))
 
 
 def test_a_non_finite_estimate_where_the_truth_is_known_is_an_error():

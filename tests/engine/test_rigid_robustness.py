@@ -187,8 +187,8 @@ def test_adaptive_noise_with_the_smoothers():
         result = run(RunSpec.model_validate(spec))
         assert result.summary["rigid"]["rigid_noise"] == "adaptive"
         rows = result.summary["markers"]
-        assert all(m["smoothed_rmse_mm"] < m["rmse_mm"] for m in rows)
-        assert min(m["smoothed_p_within_100mm"] for m in rows) >= 0.9
+        assert all(m["smoothed"]["rmse_mm"] < m["rmse_mm"] for m in rows)
+        assert min(m["smoothed"]["p_within_100mm"] for m in rows) >= 0.9
 
 
 def test_bearings_only_learned_layout_nears_the_true_layout_run():

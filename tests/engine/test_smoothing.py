@@ -182,7 +182,7 @@ def test_smoother_leaves_the_filter_untouched_and_is_deterministic(method, smoot
     assert summary["smoother_info"]["memory_bytes"] > 0
     for row in summary["markers"]:
         for key in ("mean_error_mm", "std_error_mm", "max_error_mm", "rmse_mm", "p_within_100mm"):
-            assert row[f"smoothed_{key}"] is not None
+            assert row["smoothed"][key] is not None
     json.dumps(smoothed.to_json(), allow_nan=False)
     assert "smoothed_estimates_m" not in plain.arrays and plain.summary["smoother"] == "none"
 
@@ -195,7 +195,7 @@ def test_smoothing_beats_filtering_through_the_corridor():
     }
     for markers in rows.values():
         filtered = np.mean([m["rmse_mm"] for m in markers])
-        smoothed = np.mean([m["smoothed_rmse_mm"] for m in markers])
+        smoothed = np.mean([m["smoothed"]["rmse_mm"] for m in markers])
         assert smoothed < 0.8 * filtered
 
 
@@ -264,7 +264,7 @@ def test_cli_runs_a_smoother(capsys, tmp_path):
     assert "smoothed ERM mm" in printed and "smoother (ffbsi)" in printed
     result = json.loads(path.read_text())
     assert result["smoother_info"]["trajectories"] == 20
-    assert result["markers"][0]["smoothed_p_within_100mm"] is not None
+    assert result["markers"][0]["smoothed"]["p_within_100mm"] is not None
     assert "smoothed_errors_mm" in result["arrays"]
     assert main(["run", "--method", "kf", "--smoother", "ffbsi", "--frames", "10", "--quiet"]) == 2
 
@@ -313,9 +313,11 @@ def test_rigid_smoother_fills_the_corridor_better_than_the_filter(smoother):
         }
     )
     rows = run(spec).summary["markers"]
-    assert all(m["smoothed_rmse_mm"] < m["rmse_mm"] for m in rows)
-    assert max(m["smoothed_max_error_mm"] for m in rows) < max(m["max_error_mm"] for m in rows)
-    assert min(m["smoothed_p_within_100mm"] for m in rows) >= 0.9
+    assert all(m["smoothed"]["rmse_mm"] < m["rmse_mm"] for m in rows)
+    assert max(m["smoothed"]["max_error_mm"] for m in rows) < max(
+        m["max_error_mm"] for m in rows
+    )
+    assert min(m["smoothed"]["p_within_100mm"] for m in rows) >= 0.9
 
 
 def test_smoother_honours_the_stop_check():

@@ -11,7 +11,7 @@ from figures.run_figures import UNOBSERVABLE_COLOUR
 def _chronogram(spec_dict):
     spec = RunSpec.model_validate(spec_dict)
     result = run(spec)
-    return result, RUN_FIGURES["chronogram"](spec, result.arrays, result.summary)
+    return result, RUN_FIGURES["chronogram"](spec, result.arrays, result.run_summary)
 
 
 def test_unobservable_frames_and_cells_are_marked_apart_from_count_violations():

@@ -23,7 +23,7 @@ def stored():
         }
     )
     result = run(spec)
-    return spec, result.arrays, result.summary
+    return spec, result.arrays, result.run_summary
 
 
 @pytest.mark.parametrize("name", sorted(RUN_FIGURES))
@@ -58,7 +58,7 @@ def test_scene_figure_draws_cameras_obstacles_and_paths(stored):
 def test_chronogram_marks_broken_frames(stored):
     figure = RUN_FIGURES["chronogram"](*stored)
     marks = figure.axes[0].collections[0].get_offsets()
-    assert len(marks) == len(stored[2]["hypothesis_violations"]) > 0
+    assert len(marks) == len(stored[2].hypothesis_violations) > 0
 
 
 def test_study_figure_log_axis_mean_band_and_thesis_reference():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+from engine.summary import RunSummary
 from store.batches import (
     aggregate,
     expand,
@@ -35,9 +36,11 @@ def test_cartesian_product_times_repeats_with_distinct_seeds() -> None:
     assert base == {"scene": {"preset": "seed-cube"}, "filter": {"particles": 10}, "seed": 5}
 
 
-def _summary(error: float, p: float, runtime: float) -> dict:
-    return {"runtime_s": runtime,
-            "markers": [{"marker": 1, "mean_error_mm": error, "p_within_100mm": p}]}
+def _summary(error: float, p: float, runtime: float) -> RunSummary:
+    return RunSummary.model_validate({
+        "runtime_s": runtime, "hypothesis_holds": True, "hypothesis_violations": [],
+        "markers": [{"marker": 1, "mean_error_mm": error, "std_error_mm": 0.0,
+                     "max_error_mm": error, "rmse_mm": error, "p_within_100mm": p}]})
 
 
 def test_aggregate_means_and_stds_across_repeats() -> None:
