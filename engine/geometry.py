@@ -1,6 +1,7 @@
 """Plane geometry of the capture: bearings, angle wrapping, segment crossing, fields of view.
 
 All functions broadcast over leading axes; points are ``(..., 2)`` arrays in metres.
+``occluded`` is the one occlusion interface the simulation calls (whatever the occluders).
 """
 
 from __future__ import annotations
@@ -83,6 +84,22 @@ def occluded_by_obstacles(
     for start, end in obstacles_m:
         occluded |= segments_intersect(pts, cameras_m, start, end)
     return occluded
+
+
+def occluded(points_m: FloatArray, cameras_m: FloatArray, occluders_m: FloatArray) -> BoolArray:
+    """Whether the sight line camera -> point is cut by an occluder: ``(..., M, C)``.
+
+    The one occlusion interface of the simulation: points ``(..., M, D)``, camera positions
+    ``(C, D)``, occluders as the scene's dimension has them (in the plane: segments
+    ``(K, 2, 2)``, their end points). Only planar segments exist today; the 3D occluders (boxes,
+    polygons) are added here, by the shape of ``occluders_m``, without touching the callers.
+    """
+    if points_m.shape[-1] != 2 or occluders_m.shape[1:] != (2, 2):
+        raise ValueError(
+            f"occluders {occluders_m.shape} for points of dimension {points_m.shape[-1]}: only "
+            "planar segments (K, 2, 2) are implemented"
+        )
+    return occluded_by_obstacles(points_m, cameras_m, occluders_m)
 
 
 def in_field_of_view(

@@ -6,14 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine.geometry import (
-    BoolArray,
-    FloatArray,
-    bearings,
-    in_field_of_view,
-    occluded_by_obstacles,
-    wrap_angle,
-)
+from engine.geometry import BoolArray, FloatArray, occluded, wrap_angle
 from engine.scene import Scene
 
 
@@ -43,23 +36,20 @@ def simulate_capture(scene: Scene, rng: np.random.Generator) -> Capture:
     """
     truth = scene.truth_m
     assert truth is not None, "simulation needs a truth"
-    known = ~(np.isnan(truth[..., 0]) | np.isnan(truth[..., 1]))
+    sensor = scene.sensor
+    known = np.asarray(~np.isnan(truth).any(axis=-1))
     safe_truth = np.where(known[..., None], truth, 0.0)
-    true_bearings = bearings(safe_truth, scene.cameras_m)
+    true_bearings = sensor.project(safe_truth)
     undefined = np.isnan(true_bearings) & known[..., None]
-    distance = np.linalg.norm(safe_truth[..., :, None, :] - scene.cameras_m, axis=-1)
-    occluded = (
-        occluded_by_obstacles(safe_truth, scene.cameras_m, scene.obstacles_m) & known[..., None]
-    )
-    in_view = in_field_of_view(np.nan_to_num(true_bearings), scene.heading_rad, scene.fov_rad)
-    visible = known[..., None] & ~occluded & ~undefined & in_view & (distance <= scene.max_range_m)
+    hidden = occluded(safe_truth, sensor.positions_m, scene.obstacles_m) & known[..., None]
+    visible = known[..., None] & ~hidden & sensor.visible(safe_truth)
     # Noise and dropout are drawn for every (frame, marker, camera) so that the draws of one
     # cell never depend on what another cell saw.
-    noise = rng.standard_normal(true_bearings.shape) * scene.noise_std_rad
+    noise = rng.standard_normal(true_bearings.shape) * sensor.noise_std
     dropped = rng.random(true_bearings.shape) < scene.dropout_p
     visible &= ~dropped
     measured = np.where(visible, wrap_angle(np.nan_to_num(true_bearings) + noise), np.nan)
-    return Capture(bearings_rad=measured, occluded=occluded, visible=visible, undefined=undefined)
+    return Capture(bearings_rad=measured, occluded=hidden, visible=visible, undefined=undefined)
 
 
 def recorded_capture(scene: Scene) -> Capture:

@@ -38,27 +38,40 @@ from __future__ import annotations
 import numpy as np
 
 from engine.geometry import BoolArray, FloatArray
+from engine.sensors import BearingCamera, Sensor
+
+
+def measurement_information(truth_m: FloatArray, sensor: Sensor, visible: BoolArray) -> FloatArray:
+    """Position Fisher information of each frame's measurements ``(T, M, P, P)`` (P = the
+    sensor's dimension; 1/m^2 for bearings).
+
+    truth_m ``(T, M, P)`` (NaN: unknown, no information), visible ``(T, M, C)``:
+    J = sum_c [visible] G_c^T G_c / sigma_c^2 with G_c = dh_c/dx ``(prod(Z), P)`` the sensor's
+    Jacobian at the truth (independent components of std sigma_c); a camera whose Jacobian is
+    not finite there (the point on it) contributes nothing.
+    """
+    known = np.asarray(np.isfinite(truth_m).all(axis=-1))
+    safe = np.where(known[..., None], truth_m, 0.0)
+    g = sensor.jacobian(safe)  # (T, M, C, *Z, P)
+    finite = np.isfinite(g).reshape(*g.shape[:3], -1).all(axis=-1)
+    usable = visible & known[..., None] & finite
+    g = np.where(usable.reshape(*usable.shape, *[1] * (g.ndim - 3)), g, 0.0)
+    w = np.where(usable, 1.0 / sensor.noise_std**2, 0.0)
+    if g.ndim == 4:  # scalar measurements (bearings): (T, M, C, P)
+        info: FloatArray = np.einsum("tmc,tmci,tmcj->tmij", w, g, g)
+    else:
+        g = g.reshape(*g.shape[:3], -1, g.shape[-1])
+        info = np.einsum("tmc,tmczi,tmczj->tmij", w, g, g)
+    return info
 
 
 def bearing_information(
     truth_m: FloatArray, cameras_m: FloatArray, noise_std_rad: FloatArray, visible: BoolArray
 ) -> FloatArray:
-    """Position Fisher information of each frame's bearings ``(T, M, 2, 2)`` in 1/m^2.
-
-    truth_m ``(T, M, 2)`` (NaN: unknown, no information), cameras_m ``(C, 2)``, noise_std_rad
-    ``(C,)``, visible ``(T, M, C)``: J = sum_c [visible] g_c g_c^T / sigma_c^2,
-    g_c = (-dy, dx) / r^2 with (dx, dy) = x - camera_c, r^2 = dx^2 + dy^2.
-    """
-    known = np.asarray(np.isfinite(truth_m).all(axis=-1))
-    safe = np.where(known[..., None], truth_m, 0.0)
-    d = safe[..., None, :] - cameras_m  # (T, M, C, 2)
-    r2 = d[..., 0] ** 2 + d[..., 1] ** 2
-    usable = visible & known[..., None] & (r2 > 0.0)
-    r2 = np.where(usable, r2, 1.0)
-    g = np.stack([-d[..., 1], d[..., 0]], axis=-1) / r2[..., None]  # (T, M, C, 2)
-    w = np.where(usable, 1.0 / noise_std_rad**2, 0.0)
-    info: FloatArray = np.einsum("tmc,tmci,tmcj->tmij", w, g, g)
-    return info
+    """``measurement_information`` of bearing cameras at ``cameras_m`` ``(C, 2)``, noise
+    ``(C,)`` rad: J = sum_c [visible] g_c g_c^T / sigma_c^2, g_c = (-dy, dx) / r^2."""
+    sensor = BearingCamera(positions_m=cameras_m, noise_std_rad=noise_std_rad)
+    return measurement_information(truth_m, sensor, visible)
 
 
 def _symmetrise(P: FloatArray) -> FloatArray:
@@ -72,7 +85,7 @@ def information_recursion(
 
     F, Q, P0 ``(D, D)``; info ``(T, M, 2, 2)`` the position information J_z of each frame.
     """
-    frames, markers = info.shape[:2]
+    frames, markers, p = info.shape[:3]
     d = F.shape[0]
     eye = np.eye(d)
     filtered = np.empty((frames, markers, d, d))
@@ -81,7 +94,7 @@ def information_recursion(
     for k in range(frames):
         P_pred = P if k == 0 else _symmetrise(F @ P @ F.T + Q)
         A = np.broadcast_to(eye, (markers, d, d)).copy()
-        A[:, :, :2] += P_pred[:, :, :2] @ info[k]  # I + P̄ E J_z E^T
+        A[:, :, :p] += P_pred[:, :, :p] @ info[k]  # I + P̄ E J_z E^T
         P = _symmetrise(np.asarray(np.linalg.solve(A, P_pred), dtype=float))
         predicted[k], filtered[k] = P_pred, P
     return filtered, predicted
@@ -105,11 +118,11 @@ def tichavsky_recursion(
 ) -> FloatArray:
     """The literal recursion J_{k+1} = D22 - D21 (J_k + D11)^{-1} D12 (Q invertible), returning
     the information matrices ``(T, M, D, D)``; a reference for ``information_recursion``."""
-    d = F.shape[0]
+    d, p = F.shape[0], info.shape[-1]
     Qi = np.linalg.inv(Q)
     D11, D12 = F.T @ Qi @ F, -F.T @ Qi
-    E = np.zeros((d, 2))
-    E[:2, :2] = np.eye(2)
+    E = np.zeros((d, p))
+    E[:p, :p] = np.eye(p)
     frames, markers = info.shape[:2]
     out = np.empty((frames, markers, d, d))
     J = np.linalg.inv(P0) + E @ info[0] @ E.T
@@ -121,10 +134,38 @@ def tichavsky_recursion(
     return out
 
 
-def position_rmse_bound_mm(P: FloatArray) -> FloatArray:
-    """sqrt(P_xx + P_yy) in mm for stacked state covariances ``(..., D, D)`` in m^2."""
-    trace = P[..., 0, 0] + P[..., 1, 1]
+def position_rmse_bound_mm(P: FloatArray, dimension: int = 2) -> FloatArray:
+    """sqrt(trace of the position block) (P_xx + P_yy in the plane) in mm for stacked state
+    covariances ``(..., D, D)`` in m^2 whose first ``dimension`` components are the position."""
+    trace = P[..., 0, 0]
+    for i in range(1, dimension):
+        trace = trace + P[..., i, i]
     return np.asarray(1000.0 * np.sqrt(np.maximum(trace, 0.0)))
+
+
+def sensor_pcrb_series_mm(
+    truth_m: FloatArray,
+    sensor: Sensor,
+    visible: BoolArray,
+    F: FloatArray,
+    Q: FloatArray,
+    P0: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """Filtering and smoothing bounds on the RMS position error, ``(T, M)`` each in mm, for
+    the measurements of ``sensor`` (truth ``(T, M, P)``, P the sensor's dimension).
+
+    NaN where the truth is unknown (no error is computed there either); the recursion still
+    runs through those frames (prediction only).
+    """
+    info = measurement_information(truth_m, sensor, visible)
+    filtered, predicted = information_recursion(F, Q, P0, info)
+    smoothed = smoothing_recursion(F, filtered, predicted)
+    known = np.isfinite(truth_m).all(axis=-1)
+    p = truth_m.shape[-1]
+    return (
+        np.where(known, position_rmse_bound_mm(filtered, p), np.nan),
+        np.where(known, position_rmse_bound_mm(smoothed, p), np.nan),
+    )
 
 
 def pcrb_series_mm(
@@ -136,19 +177,9 @@ def pcrb_series_mm(
     Q: FloatArray,
     P0: FloatArray,
 ) -> tuple[FloatArray, FloatArray]:
-    """Filtering and smoothing bounds on the RMS position error, ``(T, M)`` each in mm.
-
-    NaN where the truth is unknown (no error is computed there either); the recursion still
-    runs through those frames (prediction only).
-    """
-    info = bearing_information(truth_m, cameras_m, noise_std_rad, visible)
-    filtered, predicted = information_recursion(F, Q, P0, info)
-    smoothed = smoothing_recursion(F, filtered, predicted)
-    known = np.isfinite(truth_m).all(axis=-1)
-    return (
-        np.where(known, position_rmse_bound_mm(filtered), np.nan),
-        np.where(known, position_rmse_bound_mm(smoothed), np.nan),
-    )
+    """``sensor_pcrb_series_mm`` of bearing cameras at ``cameras_m`` ``(C, 2)``."""
+    sensor = BearingCamera(positions_m=cameras_m, noise_std_rad=noise_std_rad)
+    return sensor_pcrb_series_mm(truth_m, sensor, visible, F, Q, P0)
 
 
 def rmse_bound_mm(series_mm: FloatArray) -> FloatArray:

@@ -9,6 +9,7 @@ import numpy as np
 from engine.body_motion import marker_truth
 from engine.errors import NonFiniteResult
 from engine.geometry import FloatArray
+from engine.sensors import BearingCamera
 from engine.spec import SceneSpec
 
 
@@ -49,6 +50,22 @@ class Scene:
     def cameras(self) -> int:
         """C."""
         return int(self.cameras_m.shape[0])
+
+    @property
+    def dimension(self) -> int:
+        """D, the dimension of positions (2: the planar scene; the cameras' coordinates)."""
+        return int(self.cameras_m.shape[-1])
+
+    @property
+    def sensor(self) -> BearingCamera:
+        """The scene's cameras as their measurement model (``engine.sensors``)."""
+        return BearingCamera(
+            positions_m=self.cameras_m,
+            noise_std_rad=self.noise_std_rad,
+            heading_rad=self.heading_rad,
+            fov_rad=self.fov_rad,
+            max_range_m=self.max_range_m,
+        )
 
 
 def _nullable(values: object) -> FloatArray:

@@ -15,6 +15,7 @@ import numpy as np
 
 from engine.errors import Cancelled
 from engine.geometry import BoolArray, FloatArray
+from engine.sensors import BearingCamera
 from engine.spec import FilterSpec
 
 
@@ -37,6 +38,16 @@ class TrackingProblem:
         """(T, M, C)."""
         t, m, c = self.bearings_rad.shape
         return t, m, c
+
+    @property
+    def dimension(self) -> int:
+        """D, the dimension of marker positions (from the prior's positions ``(M, D)``)."""
+        return int(self.prior_mean_m.shape[-1])
+
+    @property
+    def sensor(self) -> BearingCamera:
+        """The cameras as their measurement model (``engine.sensors``): what filters call."""
+        return BearingCamera(positions_m=self.cameras_m, noise_std_rad=self.noise_std_rad)
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,5 @@
-"""Extended and iterated extended Kalman filters for bearing-only marker tracking.
+"""Extended and iterated extended Kalman filters for marker tracking, written against the
+problem's sensor (``engine.sensors``: h, its Jacobian, the residual); the planar bearing camera:
 
 EKF (the thesis' algorithm 2), per marker, with the cameras that see it stacked
 (see ``engine.filters.gaussian`` for the masking of the others)::
@@ -28,15 +29,17 @@ import numpy as np
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.gaussian import (
     accept_update,
-    bearing_jacobian,
-    bearing_update_inputs,
     joseph,
     kalman_gain,
     masked_noise,
     masked_residual,
+    measurement_rows,
     run_gaussian_filter,
+    sensor_jacobian,
+    sensor_update_inputs,
 )
 from engine.geometry import BoolArray, FloatArray
+from engine.sensors import BearingCamera, Sensor
 from engine.spec import FilterSpec
 
 
@@ -48,32 +51,36 @@ def _linearised_gain(
     return kalman_gain(PHt, H @ PHt + R)
 
 
-def iterated_bearing_update(
+def iterated_update(
     x_pred: FloatArray,
     P_pred: FloatArray,
-    z_rad: FloatArray,
-    cameras_m: FloatArray,
-    noise_std_rad: FloatArray,
+    z: FloatArray,
+    sensor: Sensor,
     iterations: int,
     tolerance_m: float,
 ) -> tuple[FloatArray, FloatArray, BoolArray]:
-    """One frame's (iterated) EKF update of every marker: x̄ ``(M, D)``, P̄ ``(M, D, D)``,
-    bearings ``(M, C)`` (NaN = not observed). Returns (x, P, degenerate ``(M,)``)."""
-    d = x_pred.shape[-1]
-    degenerate = np.zeros(x_pred.shape[0], dtype=bool)
+    """One frame's (iterated) EKF update of every marker under ``sensor``: x̄ ``(M, D)``,
+    P̄ ``(M, D, D)``, measurements ``(M, C, *Z)`` (NaN = not observed). Returns
+    (x, P, degenerate ``(M,)``)."""
+    d, p = x_pred.shape[-1], sensor.dimension
+    markers = x_pred.shape[0]
+    degenerate = np.zeros(markers, dtype=bool)
     x_i = x_pred
-    active = np.ones(x_pred.shape[0], dtype=bool)
-    K = np.zeros((*z_rad.shape[:1], d, z_rad.shape[1]))
-    H = np.zeros((*z_rad.shape, d))
-    R = masked_noise(noise_std_rad, np.zeros(z_rad.shape, dtype=bool))
+    active = np.ones(markers, dtype=bool)
+    noise = measurement_rows(sensor, sensor.noise_std)
+    rows = noise.shape[-1]
+    K = np.zeros((markers, d, rows))
+    H = np.zeros((markers, rows, d))
+    R = masked_noise(noise, np.zeros((markers, rows), dtype=bool))
     for _ in range(iterations):
-        used, close, dx, dy = bearing_update_inputs(z_rad, x_i[:, :2], cameras_m)
+        points = x_i[:, :p]
+        used, close = sensor_update_inputs(sensor, z, points)
         degenerate |= close.any(axis=-1) & active
-        H_i = bearing_jacobian(dx, dy, used, d)
-        R_i = masked_noise(noise_std_rad, used)
+        H_i = sensor_jacobian(sensor, points, used, d)
+        R_i = masked_noise(noise, measurement_rows(sensor, used))
         K_i, singular = _linearised_gain(P_pred, H_i, R_i)
         degenerate |= singular & active
-        residual = masked_residual(z_rad, np.arctan2(dy, dx), used)
+        residual = masked_residual(sensor, z, sensor.project(points), used)
         residual -= np.einsum("mcd,md->mc", H_i, x_pred - x_i)
         x_next = x_pred + np.einsum("mdc,mc->md", K_i, residual)
         K = np.where(active[:, None, None], K_i, K)
@@ -88,15 +95,30 @@ def iterated_bearing_update(
     return x, P, degenerate | fell_back
 
 
+def iterated_bearing_update(
+    x_pred: FloatArray,
+    P_pred: FloatArray,
+    z_rad: FloatArray,
+    cameras_m: FloatArray,
+    noise_std_rad: FloatArray,
+    iterations: int,
+    tolerance_m: float,
+) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """``iterated_update`` with bearing cameras at ``cameras_m`` ``(C, 2)`` (bearings
+    ``(M, C)``)."""
+    sensor = BearingCamera(positions_m=cameras_m, noise_std_rad=noise_std_rad)
+    return iterated_update(x_pred, P_pred, z_rad, sensor, iterations, tolerance_m)
+
+
 def ekf(
     problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
 ) -> FilterOutput:
     """Extended Kalman filter (algorithm 2) on the bearings, all cameras of a frame stacked."""
 
+    sensor = problem.sensor
+
     def update(k: int, x: FloatArray, P: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
-        return iterated_bearing_update(
-            x, P, problem.bearings_rad[k], problem.cameras_m, problem.noise_std_rad, 1, 0.0
-        )
+        return iterated_update(x, P, problem.bearings_rad[k], sensor, 1, 0.0)
 
     return run_gaussian_filter(problem, spec, rng, hooks, update)
 
@@ -107,10 +129,11 @@ def iekf(
     """Iterated EKF: Gauss-Newton iterations of the update (``iekf_iterations``,
     ``iekf_tolerance_m``)."""
 
+    sensor = problem.sensor
+
     def update(k: int, x: FloatArray, P: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
-        return iterated_bearing_update(
-            x, P, problem.bearings_rad[k], problem.cameras_m, problem.noise_std_rad,
-            spec.iekf_iterations, spec.iekf_tolerance_m,
+        return iterated_update(
+            x, P, problem.bearings_rad[k], sensor, spec.iekf_iterations, spec.iekf_tolerance_m
         )
 
     return run_gaussian_filter(problem, spec, rng, hooks, update)

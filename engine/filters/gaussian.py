@@ -14,16 +14,18 @@ Motion, linear-Gaussian::
 Frame 0 is not predicted: the prior N((prior_mean_m, 0...), P0) is updated with frame 0's
 measurements, exactly as the particle filters do.
 
-Measurement of the bearing-only scene: camera c at (x_c, y_c) measures
-h_c(x) = atan2(y - y_c, x - x_c) + v_c, v_c ~ N(0, sigma_c²); residuals are wrapped to (-pi, pi].
-The cameras that see a marker are updated *together* (one stacked update with the observed
-rows only). To keep markers vectorised when they are seen by different cameras, an unobserved
-camera's row is masked: its innovation and Jacobian / sigma-point residuals are 0 and its
-innovation variance is 1, which makes S block-diagonal and its gain column exactly 0, so the
-result equals the update with the observed rows alone.
+Measurement: the problem's sensor (``TrackingProblem.sensor``, an ``engine.sensors`` record; in
+the planar scene the bearing camera h_c(x) = atan2(y - y_c, x - x_c) + v_c, v_c ~ N(0, sigma_c²),
+residuals wrapped to (-pi, pi]) gives h, its Jacobian and the residual; the first P = D_scene
+state components are the position it measures. A camera's measurement components are stacked
+as rows (one row per bearing). The cameras that see a marker are updated *together* (one
+stacked update with the observed rows only). To keep markers vectorised when they are seen by
+different cameras, an unobserved camera's row is masked: its innovation and Jacobian /
+sigma-point residuals are 0 and its innovation variance is 1, which makes S block-diagonal and
+its gain column exactly 0, so the result equals the update with the observed rows alone.
 
 Posterior samples for observers: ``gaussian_samples`` fixed standard-normal draws eps
-``(S, M, 2)`` (drawn once from the filter's Generator) are mapped to x + L eps with L the
+``(S, M, P)`` (drawn once from the filter's Generator) are mapped to x + L eps with L the
 Cholesky factor of the position covariance, all with weight 1/S; the reported ESS is S.
 """
 
@@ -31,18 +33,19 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar, cast
 
 import numpy as np
 
 from engine.errors import SpecError
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
-from engine.geometry import BoolArray, FloatArray, wrap_angle
+from engine.geometry import BoolArray, FloatArray
 from engine.motion_models import MOTION_MODELS
+from engine.sensors import CAMERA_CLEARANCE_M as CAMERA_CLEARANCE_M  # re-exported
+from engine.sensors import Sensor
 from engine.spec import FilterSpec
 
-CAMERA_CLEARANCE_M = 1e-9
-"""A camera closer than this to the point a bearing is linearised at has no usable bearing."""
+RowArray = TypeVar("RowArray", FloatArray, BoolArray)
 
 SINGULAR_RCOND = 1e-12
 """An innovation covariance whose correlation matrix has an eigenvalue below this is singular."""
@@ -62,11 +65,11 @@ class LinearMotion:
         return int(self.F.shape[0])
 
     def prior(self, mean_m: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Stacked prior: means ``(M, D)`` (position from ``mean_m`` ``(M, 2)``, other components
+        """Stacked prior: means ``(M, D)`` (position from ``mean_m`` ``(M, P)``, other components
         0) and covariances ``(M, D, D)`` = P0."""
         markers, d = mean_m.shape[0], self.state_dim
         x = np.zeros((markers, d))
-        x[:, :2] = mean_m
+        x[:, : mean_m.shape[1]] = mean_m
         P = np.broadcast_to(self.P0, (markers, d, d)).copy()
         return x, P
 
@@ -174,29 +177,24 @@ def accept_update(
     return x, P, ~good
 
 
-def bearing_offsets(
-    positions_m: FloatArray, cameras_m: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """(dx, dy) = position - camera, each ``(..., M, C)``, for positions ``(..., M, 2)``."""
-    dx = positions_m[..., 0, None] - cameras_m[:, 0]
-    dy = positions_m[..., 1, None] - cameras_m[:, 1]
-    return dx, dy
+def observed_cameras(z: FloatArray) -> BoolArray:
+    """Which cameras measured each marker: ``(M, C)`` from one frame's measurements
+    ``(M, C, *Z)`` (NaN = not seen)."""
+    return np.asarray(~np.isnan(z.reshape(*z.shape[:2], -1)).any(axis=-1))
 
 
-def camera_too_close(dx: FloatArray, dy: FloatArray) -> BoolArray:
-    """Whether the linearisation point sits on the camera (bearing undefined there)."""
-    return np.hypot(dx, dy) <= CAMERA_CLEARANCE_M
+def measurement_rows(sensor: Sensor, per_camera: RowArray) -> RowArray:
+    """A per-camera array ``(..., C)`` repeated for each of a measurement's components, so that
+    it lines up with the stacked rows ``(..., C * prod(Z))`` (unchanged for scalar bearings)."""
+    size = int(np.prod(sensor.measurement_shape))
+    return per_camera if size == 1 else cast(RowArray, np.repeat(per_camera, size, axis=-1))
 
 
-def wrapped_residual(measured_rad: FloatArray, predicted_rad: FloatArray) -> FloatArray:
-    """wrap(z - h) in (-pi, pi]."""
-    return wrap_angle(measured_rad - predicted_rad)
-
-
-def masked_noise(noise_std_rad: FloatArray, used: BoolArray) -> FloatArray:
-    """Diagonal measurement covariance ``(M, C, C)``: sigma_c² where camera c is used, 1 where
-    masked (its row of H / of the residuals is 0, so the 1 only keeps S invertible)."""
-    variance = np.where(used, noise_std_rad**2, 1.0)
+def masked_noise(noise_std: FloatArray, used: BoolArray) -> FloatArray:
+    """Diagonal measurement covariance ``(M, R, R)`` of the stacked rows: sigma² where the row's
+    camera is used, 1 where masked (its row of H / of the residuals is 0, so the 1 only keeps S
+    invertible). noise_std and used are per row (``measurement_rows``)."""
+    variance = np.where(used, noise_std**2, 1.0)
     return variance[..., :, None] * np.eye(used.shape[-1])
 
 
@@ -208,26 +206,30 @@ class GaussianTrack:
         hooks: FilterHooks,
     ) -> None:
         frames, markers, _ = problem.shape
+        p = self.dimension = problem.dimension
         self.hooks = hooks
         self.samples = spec.gaussian_samples
-        self.estimates = np.empty((frames, markers, 2))
-        self.covariances = np.empty((frames, markers, 2, 2))
+        self.estimates = np.empty((frames, markers, p))
+        self.covariances = np.empty((frames, markers, p, p))
         self.degenerate = np.zeros((frames, markers), dtype=bool)
-        self._eps = rng.standard_normal((self.samples, markers, 2)) if hooks.observers else None
+        self._eps = rng.standard_normal((self.samples, markers, p)) if hooks.observers else None
         self._weights = np.full((self.samples, markers), 1.0 / self.samples)
 
     def record(self, k: int, x: FloatArray, P: FloatArray, degenerate: BoolArray) -> None:
         """Store frame k's posterior (position part of x ``(M, D)``, P ``(M, D, D)``), observe it,
         and report the frame done."""
-        self.estimates[k] = x[:, :2]
-        self.covariances[k] = P[:, :2, :2]
+        p = self.dimension
+        self.estimates[k] = x[:, :p]
+        self.covariances[k] = P[:, :p, :p]
         self.degenerate[k] |= degenerate
         if self._eps is not None:  # P is positive definite here (accept_update checked it)
-            L, _ = safe_cholesky(P[:, :2, :2])  # lower: x + L eps, written out for 2 x 2
-            e0, e1 = self._eps[..., 0], self._eps[..., 1]
+            L, _ = safe_cholesky(P[:, :p, :p])  # lower: x + L eps, written out row by row
             positions = np.empty_like(self._eps)
-            positions[..., 0] = x[:, 0] + L[:, 0, 0] * e0
-            positions[..., 1] = x[:, 1] + L[:, 1, 0] * e0 + L[:, 1, 1] * e1
+            for i in range(p):
+                row = x[:, i] + L[:, i, 0] * self._eps[..., 0]
+                for j in range(1, i + 1):
+                    row += L[:, i, j] * self._eps[..., j]
+                positions[..., i] = row
             self.hooks.observe(k, positions, self._weights)
         self.hooks.frame_done(k, self.estimates.shape[0])
 
@@ -266,31 +268,39 @@ def run_gaussian_filter(
     return track.output()
 
 
-def bearing_update_inputs(
-    z_rad: FloatArray, positions_m: FloatArray, cameras_m: FloatArray
-) -> tuple[BoolArray, BoolArray, FloatArray, FloatArray]:
-    """For one frame's bearings ``(M, C)`` linearised at positions ``(M, 2)``: which cameras are
-    used (observed and not on top of the point), which were observed but too close,
-    and the offsets (dx, dy) ``(M, C)``."""
-    observed = ~np.isnan(z_rad)
-    dx, dy = bearing_offsets(positions_m, cameras_m)
-    close = camera_too_close(dx, dy) & observed
-    return observed & ~close, close, dx, dy
+def sensor_update_inputs(
+    sensor: Sensor, z: FloatArray, positions_m: FloatArray
+) -> tuple[BoolArray, BoolArray]:
+    """For one frame's measurements ``(M, C, *Z)`` linearised at positions ``(M, P)``: which
+    cameras are used (observed and linearisable there) and which were observed but singular
+    (``sensor.singular``: the update leaves them out and flags the marker), each ``(M, C)``."""
+    observed = observed_cameras(z)
+    close = sensor.singular(positions_m) & observed
+    return observed & ~close, close
 
 
-def bearing_jacobian(dx: FloatArray, dy: FloatArray, used: BoolArray, state_dim: int) -> FloatArray:
-    """H ``(M, C, D)``: dh_c/dx = -dy / r², dh_c/dy = dx / r² (0 beyond the position and in
-    unused rows)."""
-    r2 = np.where(used, dx * dx + dy * dy, 1.0)
-    H = np.zeros((*dx.shape, state_dim))
-    H[..., 0] = np.where(used, -dy / r2, 0.0)
-    H[..., 1] = np.where(used, dx / r2, 0.0)
+def sensor_jacobian(
+    sensor: Sensor, positions_m: FloatArray, used: BoolArray, state_dim: int
+) -> FloatArray:
+    """H ``(M, R, D)`` of the stacked rows (R = C prod(Z)): the sensor's Jacobian in the
+    position components (the first P of the state), 0 beyond them and in unused rows."""
+    markers, p = positions_m.shape
+    J = sensor.jacobian(positions_m).reshape(markers, -1, p)
+    rows = measurement_rows(sensor, used)
+    H = np.zeros((*J.shape[:2], state_dim))
+    H[..., :p] = np.where(rows[..., None], J, 0.0)
     return H
 
 
-def masked_residual(z_rad: FloatArray, predicted_rad: FloatArray, used: BoolArray) -> FloatArray:
-    """wrap(z - h) where used, 0 elsewhere (``(M, C)``)."""
-    return np.where(used, wrapped_residual(np.where(used, z_rad, 0.0), predicted_rad), 0.0)
+def masked_residual(
+    sensor: Sensor, z: FloatArray, predicted: FloatArray, used: BoolArray
+) -> FloatArray:
+    """The stacked rows ``(M, R)`` of ``sensor.residual(z, h)`` where the camera is used, 0
+    elsewhere."""
+    markers = z.shape[0]
+    rows = measurement_rows(sensor, used)
+    z_rows, h_rows = z.reshape(markers, -1), predicted.reshape(markers, -1)
+    return np.where(rows, sensor.residual(np.where(rows, z_rows, 0.0), h_rows), 0.0)
 
 
 def joseph(P_pred: FloatArray, K: FloatArray, H: FloatArray, R: FloatArray) -> FloatArray:

@@ -22,7 +22,6 @@ from engine.compiled import kernel
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.collectors import NO_HISTORY, CloudHistory, HistoryCollector, OutputBuffers
 from engine.filters.collectors import weighted_moments as weighted_moments  # re-exported
-from engine.filters.likelihood import bearing_log_likelihood
 from engine.geometry import BoolArray, FloatArray
 from engine.motion_models import MOTION_MODELS
 from engine.resampling import RESAMPLERS
@@ -32,7 +31,7 @@ LOG_UNDERFLOW = float(np.log(np.finfo(float).tiny))
 """Below this log-likelihood a weight underflows to zero in the linear domain."""
 
 LogLikelihood = Callable[[int, FloatArray], FloatArray]
-"""``log_likelihood(k, positions (N, M', 2)) -> (N, M')`` for the markers a cloud tracks."""
+"""``log_likelihood(k, positions (N, M', D)) -> (N, M')`` for the markers a cloud tracks."""
 
 
 def normalise_log_weights(log_weights: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -92,18 +91,16 @@ def effective_sample_size(weights: FloatArray) -> FloatArray:
     return ess
 
 
-def bearing_likelihood_of(problem: TrackingProblem, markers: NDArray[np.intp]) -> LogLikelihood:
-    """The bearing log-likelihood of frame k's measurements of ``markers`` in ``problem``."""
+def sensor_likelihood_of(problem: TrackingProblem, markers: NDArray[np.intp]) -> LogLikelihood:
+    """The log-likelihood of frame k's measurements of ``markers`` under the problem's sensor
+    (``problem.sensor.log_likelihood``)."""
+    sensor = problem.sensor
 
     def log_likelihood(frame: int, positions_m: FloatArray) -> FloatArray:
-        return bearing_log_likelihood(
-            positions_m,
-            problem.bearings_rad[frame, markers],
-            problem.cameras_m,
-            problem.noise_std_rad,
-        )
+        return sensor.log_likelihood(positions_m, problem.bearings_rad[frame, markers])
 
     return log_likelihood
+
 
 
 def gather_rows(states: FloatArray, ancestors: NDArray[np.intp]) -> FloatArray:
@@ -201,7 +198,8 @@ class MarkerClouds:
         self.ess_fraction, self.regularised = ess_fraction, regularised
         self.model = MOTION_MODELS[spec.motion_model](spec, problem.frame_period_s)
         self.resample = RESAMPLERS[spec.resampling]
-        self.log_likelihood = log_likelihood or bearing_likelihood_of(problem, self.markers)
+        self.log_likelihood = log_likelihood or sensor_likelihood_of(problem, self.markers)
+        self.dimension = problem.dimension
         self.states = self.model.sample_prior(
             problem.prior_mean_m[self.markers], spec.prior_std_m, self.n, rng
         )
@@ -218,7 +216,7 @@ class MarkerClouds:
     def step(self, frame: int, out: OutputBuffers) -> tuple[FloatArray, FloatArray]:
         if frame > 0:
             self.states = self.model.propagate(self.states, self.rng)
-        positions = self.states[..., :2]
+        positions = self.states[..., : self.dimension]
         log_lik = self.log_likelihood(frame, positions)
         best = column_max(log_lik)  # NaN or +-inf anywhere in a column shows here
         self.log_weights, weights = normalise_log_weights(
@@ -272,8 +270,8 @@ def run_clouds(
         if single:
             positions, weights = parts[0]
         else:
-            n = parts[0][0].shape[0]
-            positions, weights = np.empty((n, markers, 2)), np.empty((n, markers))
+            n, d = parts[0][0].shape[0], parts[0][0].shape[-1]
+            positions, weights = np.empty((n, markers, d)), np.empty((n, markers))
             for cloud, (p, w) in zip(clouds, parts, strict=True):
                 positions[:, cloud.markers], weights[:, cloud.markers] = p, w
         hooks.observe(k, positions, weights)
@@ -292,9 +290,9 @@ def run_particle_filter(
 ) -> FilterOutput:
     """Per-marker SIS resampling when ESS < ess_fraction * N (see ``MarkerClouds``).
 
-    ``log_likelihood(k, positions (N, M, 2)) -> (N, M)`` defaults to the bearing likelihood of
-    ``problem``; passing another measurement model reuses the same filter (the tests do, with a
-    linear-Gaussian one, against an exact Kalman filter).
+    ``log_likelihood(k, positions (N, M, D)) -> (N, M)`` defaults to the likelihood of
+    ``problem``'s sensor; passing another measurement model reuses the same filter (the tests
+    do, with a linear-Gaussian one, against an exact Kalman filter).
     """
     cloud = MarkerClouds(
         problem, spec, rng, ess_fraction, log_likelihood=log_likelihood, regularised=regularised

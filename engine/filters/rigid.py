@@ -29,7 +29,6 @@ from engine.errors import SpecError
 from engine.filters.adaptive_noise import AdaptiveNoise, prior_spread_multipliers
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.layout import OnlineLayout, fit_pose
-from engine.filters.likelihood import bearing_log_likelihood
 from engine.filters.particle import (
     LOG_UNDERFLOW,
     Cloud,
@@ -68,6 +67,7 @@ class PoseCloud:
         self.n = spec.particles
         self.dt = problem.frame_period_s
         self.problem = problem
+        self.sensor = problem.sensor
         self.resample = RESAMPLERS[spec.resampling]
         layout = problem.prior_mean_m[markers]
         centre = layout.mean(axis=0)
@@ -287,11 +287,8 @@ class PoseCloud:
         positions = self.marker_positions()
         if self.consistency_check(frame, positions) and self.reinitialise(frame):
             positions = self.marker_positions()
-        log_lik = bearing_log_likelihood(
-            positions,
-            self.problem.bearings_rad[frame, cols],
-            self.problem.cameras_m,
-            self.problem.noise_std_rad,
+        log_lik = self.sensor.log_likelihood(
+            positions, self.problem.bearings_rad[frame, cols]
         ).sum(axis=1)
         best = log_lik.max()
         finite = bool(np.isfinite(best))

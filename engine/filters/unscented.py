@@ -1,4 +1,6 @@
-"""Unscented Kalman filter (the thesis' algorithm 3) for bearing-only marker tracking.
+"""Unscented Kalman filter (the thesis' algorithm 3) for marker tracking, written against the
+problem's sensor (``engine.sensors``: h, the residual, the mean of measurement samples); with
+the planar bearing camera:
 
 Scaled sigma points of van der Merwe (2004) for a state of dimension n, with
 lambda = alpha² (n + kappa) - n::
@@ -30,16 +32,17 @@ from engine.errors import SpecError
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.gaussian import (
     accept_update,
-    bearing_offsets,
-    camera_too_close,
     kalman_gain,
     linear_motion,
     masked_noise,
     masked_residual,
+    measurement_rows,
+    observed_cameras,
     run_gaussian_filter,
     safe_cholesky,
 )
-from engine.geometry import BoolArray, FloatArray, wrap_angle
+from engine.geometry import BoolArray, FloatArray
+from engine.sensors import BearingCamera, Sensor
 from engine.spec import FilterSpec
 
 
@@ -70,11 +73,35 @@ def sigma_points(x: FloatArray, P: FloatArray, lam: float) -> tuple[FloatArray, 
     return np.concatenate([centre, centre + columns, centre - columns], axis=1), repaired
 
 
-def angle_mean(Z_rad: FloatArray, Wm: FloatArray) -> FloatArray:
-    """Weighted mean of angles ``(M, 2n + 1, C)`` over the sigma-point axis, taken relative to
-    the central point so that values straddling ±pi average correctly: ``(M, C)``."""
-    ref = Z_rad[:, 0]
-    return wrap_angle(ref + np.einsum("i,mic->mc", Wm, wrap_angle(Z_rad - ref[:, None])))
+def unscented_update(
+    x_pred: FloatArray,
+    P_pred: FloatArray,
+    z: FloatArray,
+    sensor: Sensor,
+    weights: tuple[FloatArray, FloatArray, float],
+) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """One frame's UKF update of every marker under ``sensor`` (x̄ ``(M, D)``, P̄ ``(M, D, D)``,
+    measurements ``(M, C, *Z)``). Returns (x, P, degenerate ``(M,)``)."""
+    Wm, Wc, lam = weights
+    markers, samples = x_pred.shape[0], 2 * x_pred.shape[-1] + 1
+    X, repaired = sigma_points(x_pred, P_pred, lam)
+    points = X[..., : sensor.dimension]  # (M, 2n + 1, P): the sample axis as the marker axis
+    observed = observed_cameras(z)
+    close = sensor.singular(points).any(axis=1) & observed
+    used = observed & ~close
+    rows = measurement_rows(sensor, used)
+    Z = sensor.project(points)  # (M, 2n + 1, C, *Z)
+    z_mean = sensor.sample_mean(Z, Wm)
+    spread = sensor.residual(Z, z_mean[:, None]).reshape(markers, samples, -1)
+    dZ = np.where(rows[:, None, :], spread, 0.0)
+    weighted = np.swapaxes(dZ * Wc[:, None], -1, -2)  # (M, R, 2n + 1)
+    S = weighted @ dZ + masked_noise(measurement_rows(sensor, sensor.noise_std), rows)
+    Pxz = np.swapaxes(X - x_pred[:, None, :], -1, -2) @ np.swapaxes(weighted, -1, -2)
+    K, singular = kalman_gain(Pxz, S)
+    x_new = x_pred + np.einsum("mdc,mc->md", K, masked_residual(sensor, z, z_mean, used))
+    P_new = P_pred - K @ S @ np.swapaxes(K, -1, -2)
+    x, P, fell_back = accept_update(x_pred, P_pred, x_new, P_new)
+    return x, P, close.any(axis=-1) | repaired | singular | fell_back
 
 
 def unscented_bearing_update(
@@ -85,25 +112,10 @@ def unscented_bearing_update(
     noise_std_rad: FloatArray,
     weights: tuple[FloatArray, FloatArray, float],
 ) -> tuple[FloatArray, FloatArray, BoolArray]:
-    """One frame's UKF update of every marker (x̄ ``(M, D)``, P̄ ``(M, D, D)``, bearings
-    ``(M, C)``). Returns (x, P, degenerate ``(M,)``)."""
-    Wm, Wc, lam = weights
-    X, repaired = sigma_points(x_pred, P_pred, lam)
-    dx, dy = bearing_offsets(X[..., :2], cameras_m)  # (M, 2n + 1, C)
-    observed = ~np.isnan(z_rad)
-    close = camera_too_close(dx, dy).any(axis=1) & observed
-    used = observed & ~close
-    Z = np.arctan2(dy, dx)
-    z_mean = angle_mean(Z, Wm)
-    dZ = np.where(used[:, None, :], wrap_angle(Z - z_mean[:, None, :]), 0.0)
-    weighted = np.swapaxes(dZ * Wc[:, None], -1, -2)  # (M, C, 2n + 1)
-    S = weighted @ dZ + masked_noise(noise_std_rad, used)
-    Pxz = np.swapaxes(X - x_pred[:, None, :], -1, -2) @ np.swapaxes(weighted, -1, -2)
-    K, singular = kalman_gain(Pxz, S)
-    x_new = x_pred + np.einsum("mdc,mc->md", K, masked_residual(z_rad, z_mean, used))
-    P_new = P_pred - K @ S @ np.swapaxes(K, -1, -2)
-    x, P, fell_back = accept_update(x_pred, P_pred, x_new, P_new)
-    return x, P, close.any(axis=-1) | repaired | singular | fell_back
+    """``unscented_update`` with bearing cameras at ``cameras_m`` ``(C, 2)`` (bearings
+    ``(M, C)``)."""
+    sensor = BearingCamera(positions_m=cameras_m, noise_std_rad=noise_std_rad)
+    return unscented_update(x_pred, P_pred, z_rad, sensor, weights)
 
 
 def ukf(
@@ -113,10 +125,9 @@ def ukf(
     ``ukf_kappa``)."""
     d = linear_motion(spec, problem.frame_period_s).state_dim
     weights = merwe_weights(d, spec.ukf_alpha, spec.ukf_beta, spec.ukf_kappa)
+    sensor = problem.sensor
 
     def update(k: int, x: FloatArray, P: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
-        return unscented_bearing_update(
-            x, P, problem.bearings_rad[k], problem.cameras_m, problem.noise_std_rad, weights
-        )
+        return unscented_update(x, P, problem.bearings_rad[k], sensor, weights)
 
     return run_gaussian_filter(problem, spec, rng, hooks, update)

@@ -6,6 +6,7 @@ import pytest
 from engine.geometry import (
     bearings,
     in_field_of_view,
+    occluded,
     occluded_by_obstacles,
     segments_intersect,
     wrap_angle,
@@ -73,3 +74,20 @@ def test_occlusion_of_a_wall_between_camera_and_marker():
     assert occluded.shape == (2, 1, 2)
     assert occluded[0, 0].tolist() == [True, False]
     assert occluded[1, 0].tolist() == [False, False]
+
+
+def test_occluded_is_the_segment_test_for_planar_scenes():
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-5.0, 5.0, (6, 4, 2))
+    cameras = rng.uniform(-8.0, 8.0, (3, 2))
+    walls = rng.uniform(-5.0, 5.0, (4, 2, 2))
+    hidden = occluded(points, cameras, walls)
+    assert hidden.shape == (6, 4, 3)
+    np.testing.assert_array_equal(hidden, occluded_by_obstacles(points, cameras, walls))
+    assert hidden.any() and not hidden.all()
+    assert not occluded(points, cameras, np.zeros((0, 2, 2))).any()  # no occluders
+
+
+def test_occluded_names_what_is_not_implemented():
+    with pytest.raises(ValueError, match="only planar segments"):
+        occluded(np.zeros((1, 1, 3)), np.ones((2, 3)), np.zeros((0, 2, 2)))
