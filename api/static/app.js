@@ -320,7 +320,7 @@ function showJob(id) {
     cancel.hidden = TERMINAL.has(job.status);
     if (job.name) root.querySelector(".job-title").textContent = `Job ${id}: ${job.name}`;
     if (!root.querySelector(".run-table tbody").rows.length) runTable(root, job.spec);
-    if (job.status === "succeeded") await drawResult(id, root);
+    if (job.status === "succeeded") await drawResult(id, root, shown);
     else if (!TERMINAL.has(job.status)) later(poll, 800);
   }
   poll();
@@ -358,9 +358,10 @@ function runTable(root, spec) {
   }
 }
 
-async function drawResult(id, root) {
+async function drawResult(id, root, shown) {
   // One downsampled response (at most MAX_POINTS frame bins) keeps big jobs responsive.
   const ov = await api(`/jobs/${id}/overview?max_frames=${MAX_POINTS}`);
+  if (!shown()) return;  // the job's page was left while the answer was on its way
   const result = ov.summary;
   root.querySelector(".result").hidden = false;
   summaryTable(root, result);
