@@ -68,8 +68,11 @@ class BearingCamera:
         return dx, dy
 
     def project(self, points_m: FloatArray) -> FloatArray:
-        """Bearings ``(..., M, C)`` in (-pi, pi] of points ``(..., M, 2)``; NaN on a camera."""
-        return bearings(points_m, self.positions_m)
+        """Bearings ``(..., M, C)`` in (-pi, pi] of points ``(..., M, 2)``; NaN on a camera.
+
+        C-ordered whatever the points' strides: the UKF's sums over sigma points (einsum) run
+        in memory order, so the layout fixes their rounding."""
+        return np.ascontiguousarray(bearings(points_m, self.positions_m))
 
     def jacobian(self, points_m: FloatArray) -> FloatArray:
         """dh_c/d(x, y) = (-dy, dx) / r^2: ``(..., M, C, 2)`` (non-finite on a camera)."""
