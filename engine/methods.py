@@ -1,0 +1,59 @@
+"""What each filter method supports: its kind, its motion models and its smoothers.
+
+Pure data, one definition. ``engine.spec`` reads it for its ``Literal`` names and
+``engine.filters.FILTERS`` (the method records) for what a record accepts; it imports nothing
+of the engine, so neither of them imports the other through it.
+
+Adding a method: one ``CAPABILITIES`` entry here and its record in ``engine.filters.FILTERS``
+(the contract test ``tests/engine/test_filters_contract.py`` then runs it with every motion
+model and smoother it declares, and checks that the others are refused).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, get_args
+
+MethodName = Literal["bootstrap", "sis", "regularized", "rigid", "kf", "ekf", "iekf", "ukf", "grid"]
+MotionModelName = Literal["random_walk", "constant_velocity"]
+SmootherName = Literal["none", "ffbsi", "fixed_lag", "rts"]
+MethodKind = Literal["particle", "gaussian", "grid"]
+"""'particle': weighted clouds (``Cloud``); 'gaussian': a Kalman-family update per frame;
+'grid': the one-dimensional grid filter (no MOCAP scene)."""
+
+MOTION_MODEL_NAMES: tuple[str, ...] = get_args(MotionModelName)
+SMOOTHER_NAMES: tuple[str, ...] = get_args(SmootherName)
+PARTICLE_SMOOTHERS: tuple[str, ...] = ("ffbsi", "fixed_lag")
+GAUSSIAN_SMOOTHERS: tuple[str, ...] = ("rts",)
+
+
+@dataclass(frozen=True)
+class MethodCapabilities:
+    """A method's kind, the per-marker motion models it runs under and the smoothers (besides
+    'none') that can follow it."""
+
+    kind: MethodKind
+    motion_models: tuple[str, ...]
+    smoothers: tuple[str, ...]
+
+
+_PARTICLE = MethodCapabilities("particle", MOTION_MODEL_NAMES, PARTICLE_SMOOTHERS)
+_GAUSSIAN = MethodCapabilities("gaussian", MOTION_MODEL_NAMES, GAUSSIAN_SMOOTHERS)
+
+CAPABILITIES: dict[str, MethodCapabilities] = {
+    "bootstrap": _PARTICLE,
+    "sis": _PARTICLE,
+    "regularized": _PARTICLE,
+    # The pose's own motion is engine.motion_models.PoseMotion; the motion model names the
+    # per-marker model of the markers outside the body.
+    "rigid": _PARTICLE,
+    "kf": _GAUSSIAN,
+    "ekf": _GAUSSIAN,
+    "iekf": _GAUSSIAN,
+    "ukf": _GAUSSIAN,
+    # Its own scalar model (engine.filters.scalar); 'random_walk' is only the spec's default.
+    "grid": MethodCapabilities("grid", ("random_walk",), ()),
+}
+
+METHOD_NAMES: tuple[str, ...] = get_args(MethodName)
+assert set(METHOD_NAMES) == set(CAPABILITIES), "one capability entry per method name"
