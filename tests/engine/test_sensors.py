@@ -3,11 +3,16 @@ is the derivative of the projection, the log-likelihood is the Gaussian one writ
 visibility agrees with the projection; and the filters' problem hands out a registry member."""
 
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import pytest
 
 from engine.filters.base import TrackingProblem
+from engine.filters.extended import iterated_update
+from engine.filters.unscented import merwe_weights, unscented_update
+from engine.pcrb import measurement_information
 from engine.presets import preset_scene
 from engine.scene import build_scene
 from engine.sensors import SENSORS, BearingCamera, Sensor
@@ -28,6 +33,82 @@ EXAMPLES: dict[str, Callable[[], Sensor]] = {"bearing": _bearing_example}
 """A sensor of each registered kind, with cameras of unequal noise and limited views."""
 
 
+@dataclass(frozen=True)
+class PairedBearings:
+    """Test-only sensor with two-component measurements (the shape a pixel centroid has):
+    camera c is a pair of bearing cameras a_c, b_c of equal noise, z_c = (h_a(x), h_b(x)).
+    It is 2C bearing cameras interleaved (a_0, b_0, a_1, b_1, ...), which the filters must
+    reproduce: it exercises their handling of a measurement with several components."""
+
+    kind: ClassVar[str] = "paired-bearings"
+    measurement_shape: ClassVar[tuple[int, ...]] = (2,)
+
+    a: BearingCamera
+    b: BearingCamera
+
+    @property
+    def positions_m(self) -> np.ndarray:
+        return self.a.positions_m
+
+    @property
+    def dimension(self) -> int:
+        return 2
+
+    @property
+    def cameras(self) -> int:
+        return self.a.cameras
+
+    @property
+    def noise_std(self) -> np.ndarray:
+        return self.a.noise_std_rad
+
+    def project(self, points_m):
+        return np.stack([self.a.project(points_m), self.b.project(points_m)], axis=-1)
+
+    def jacobian(self, points_m):
+        return np.stack([self.a.jacobian(points_m), self.b.jacobian(points_m)], axis=-2)
+
+    def singular(self, points_m):
+        return self.a.singular(points_m) | self.b.singular(points_m)
+
+    def visible(self, points_m):
+        return self.a.visible(points_m) & self.b.visible(points_m)
+
+    def residual(self, measured, predicted):
+        return self.a.residual(measured, predicted)
+
+    def sample_mean(self, samples, weights):
+        return np.stack(
+            [self.a.sample_mean(samples[..., j], weights) for j in range(2)], axis=-1
+        )
+
+    def log_likelihood(self, positions_m, measured):
+        return self.a.log_likelihood(positions_m, measured[..., 0]) + self.b.log_likelihood(
+            positions_m, measured[..., 1]
+        )
+
+    def interleaved(self) -> BearingCamera:
+        """The same 2C cameras as one bearing camera set, rows in the same order."""
+        positions = np.stack([self.a.positions_m, self.b.positions_m], axis=1).reshape(-1, 2)
+        return BearingCamera(positions_m=positions, noise_std_rad=np.repeat(self.noise_std, 2))
+
+
+def _paired_example() -> PairedBearings:
+    first = _bearing_example()
+    second = BearingCamera(
+        positions_m=np.array([[7.0, 5.0], [-6.0, 6.5], [1.0, -8.0]]),
+        noise_std_rad=first.noise_std_rad,
+        heading_rad=np.array([-2.4, 0.0, 1.6]),
+        fov_rad=np.full(3, 2 * np.pi),
+        max_range_m=np.full(3, np.inf),
+    )
+    return PairedBearings(first, second)
+
+
+CONTRACT_CASES: dict[str, Callable[[], Sensor]] = {**EXAMPLES, "paired": _paired_example}
+"""Every registered kind, and the test-only two-component sensor."""
+
+
 def test_every_registered_sensor_has_a_contract_example():
     assert set(EXAMPLES) == set(SENSORS)
     for kind, make in EXAMPLES.items():
@@ -42,9 +123,9 @@ def _points(sensor: Sensor, shape: tuple[int, ...], seed: int = 0) -> np.ndarray
     return rng.uniform(-4.0, 4.0, (*shape, sensor.dimension))
 
 
-@pytest.fixture(params=sorted(EXAMPLES))
+@pytest.fixture(params=sorted(CONTRACT_CASES))
 def sensor(request: pytest.FixtureRequest) -> Sensor:
-    return EXAMPLES[request.param]()
+    return CONTRACT_CASES[request.param]()
 
 
 def test_shapes_follow_the_measurement_shape(sensor: Sensor):
@@ -99,7 +180,8 @@ def test_visible_agrees_with_the_projection(sensor: Sensor):
     cameras = np.arange(sensor.cameras)
     assert not sensor.visible(on_cameras)[cameras, 0, cameras].any()
     assert sensor.singular(on_cameras)[cameras, 0, cameras].all()
-    assert np.isnan(sensor.project(on_cameras)[cameras, 0, cameras]).all()
+    undefined = np.isnan(sensor.project(on_cameras)[cameras, 0, cameras])
+    assert undefined.reshape(sensor.cameras, -1).any(axis=-1).all()
 
 
 def test_residual_and_sample_mean_of_equal_measurements(sensor: Sensor):
@@ -142,3 +224,48 @@ def test_scenes_and_problems_hand_out_registered_sensors():
     assert problem.dimension == 2
     assert isinstance(problem.sensor, SENSORS[problem.sensor.kind])
     np.testing.assert_array_equal(problem.sensor.noise_std, scene.noise_std_rad)
+
+
+def _paired_frame(seed: int):
+    """A paired sensor, one frame's measurements of 4 markers (marker 1 unseen by pair 2),
+    and a Gaussian prediction of 4-dimensional states (position, velocity)."""
+    rng = np.random.default_rng(seed)
+    sensor = _paired_example()
+    truth = rng.uniform(-3.0, 3.0, (4, 2))
+    z = sensor.project(truth) + sensor.noise_std[:, None] * rng.standard_normal((4, 3, 2))
+    z[1, 2] = np.nan
+    x = np.concatenate([truth + 0.05 * rng.standard_normal((4, 2)), np.zeros((4, 2))], axis=1)
+    A = rng.standard_normal((4, 4, 4))
+    P = 1e-3 * A @ np.swapaxes(A, -1, -2) + 1e-3 * np.eye(4)
+    return sensor, z, x, P
+
+
+@pytest.mark.parametrize("iterations", [1, 5])
+def test_the_ekf_update_of_a_multi_component_sensor_is_that_of_its_rows(iterations):
+    sensor, z, x, P = _paired_frame(6)
+    got = iterated_update(x, P, z, sensor, iterations, 0.0)
+    flat = iterated_update(x, P, z.reshape(4, -1), sensor.interleaved(), iterations, 0.0)
+    np.testing.assert_allclose(got[0], flat[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got[1], flat[1], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(got[2], flat[2])
+    assert not np.allclose(got[0], x)  # the update moved the states
+
+
+def test_the_ukf_update_of_a_multi_component_sensor_is_that_of_its_rows():
+    sensor, z, x, P = _paired_frame(7)
+    weights = merwe_weights(4, 1e-3, 2.0, 0.0)
+    got = unscented_update(x, P, z, sensor, weights)
+    flat = unscented_update(x, P, z.reshape(4, -1), sensor.interleaved(), weights)
+    np.testing.assert_allclose(got[0], flat[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got[1], flat[1], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(got[2], flat[2])
+
+
+def test_the_fisher_information_of_a_multi_component_sensor_is_that_of_its_rows():
+    sensor = _paired_example()
+    truth = _points(sensor, (6, 3), seed=8)
+    visible = np.random.default_rng(9).random((6, 3, 3)) < 0.7
+    got = measurement_information(truth, sensor, visible)
+    flat = measurement_information(truth, sensor.interleaved(), np.repeat(visible, 2, axis=-1))
+    np.testing.assert_allclose(got, flat, rtol=1e-12)
+    assert got.shape == (6, 3, 2, 2) and (got[visible.any(axis=-1)] != 0).any()
