@@ -1,4 +1,5 @@
-"""Bearing-only measurement likelihood, compiled over particles, markers and cameras.
+"""Bearing-only measurement likelihood, compiled over particles, markers and cameras: the
+kernel of ``engine.sensors.BearingCamera.log_likelihood``, which is what the filters call.
 
 The library ``atan2`` is an opaque call that keeps a loop scalar; ``atan2`` here is arithmetic
 and selects only, so the compiler vectorises the likelihood over particles.
