@@ -64,6 +64,8 @@ class _RadiusKeyed(BaseModel):
     model_config = ConfigDict(extra="ignore")
 
     RADIUS_FIELDS: ClassVar[tuple[str, ...]] = ()
+    LEADING_FIELDS: ClassVar[tuple[str, ...]] = ()
+    """Fields serialised first (a subclass's identifiers before the inherited statistics)."""
 
     @model_validator(mode="before")
     @classmethod
@@ -95,8 +97,10 @@ class _RadiusKeyed(BaseModel):
         data = handler(self)
         if not isinstance(data, dict) or not self.RADIUS_FIELDS:
             return data
-        out: dict[str, Any] = {}
+        out: dict[str, Any] = {key: data[key] for key in self.LEADING_FIELDS if key in data}
         for key, value in data.items():
+            if key in out:
+                continue
             if key in self.RADIUS_FIELDS:
                 for radius, item in getattr(self, key).items():
                     out[flat_name(key, radius)] = item
@@ -151,6 +155,7 @@ class MarkerStats(ErrorStats):
     radius; ``smoothed``: the smoother's statistics)."""
 
     RADIUS_FIELDS: ClassVar[tuple[str, ...]] = ("p_within", "posterior_mass_within")
+    LEADING_FIELDS: ClassVar[tuple[str, ...]] = ("marker", "frames_evaluated")
 
     marker: int = Field(description="1-based marker number.")
     frames_evaluated: int | None = Field(None, description="Frames with a truth.")
