@@ -29,7 +29,7 @@ from engine.presets import PRESETS
 from engine.resampling import RESAMPLERS
 from engine.robustness import ROBUSTNESS_STUDY, robustness_command
 from engine.run import check_runnable, run
-from engine.spec import FilterSpec, RunSpec
+from engine.spec import FilterSpec, RunSpec, method_fields
 from engine.studies import STUDIES, check_study, run_study
 from engine.summary import RunSummary
 from engine.ungm import add_ungm_parser, int_at_least
@@ -173,6 +173,10 @@ def read_spec_file(path: str) -> dict[str, Any]:
 def _spec_from_args(args: argparse.Namespace) -> RunSpec:
     data = read_spec_file(args.spec) if args.spec else {"scene": {"preset": args.preset}}
     data = {**data}
+    if args.method is not None and isinstance(data.get("filter"), dict):
+        # --method replaces the spec file's method: the file's fields that method does not
+        # take do not apply (a flag that sets one is still an error).
+        data["filter"] = method_fields({**data["filter"], "method": args.method})
     for dest, path in RUN_FLAGS:
         value = getattr(args, dest, None)
         if value is None:
@@ -449,7 +453,7 @@ def _ungm_command(ungm_handler: Callable[[argparse.Namespace], int]) -> Any:
 
     def handler(args: argparse.Namespace) -> int:
         FilterSpec.model_validate(
-            {key: getattr(args, dest) for dest, key in UNGM_FLAGS}
+            {"method": "ukf", **{key: getattr(args, dest) for dest, key in UNGM_FLAGS}}
         )
         check_writable("--json", args.json)
         try:

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from engine.run import run
-from engine.spec import RunSpec
+from engine.spec import RunSpec, method_fields
 
 COMPARE_PRESETS = ("seed-cube", "corridor-5-cams", "corridor-7-cams")
 COMPARE_METHODS = ("ekf", "ukf", "bootstrap")
@@ -67,7 +67,8 @@ def compare_study(
     progress: Callable[[int, int], None] | None = None,
 ) -> list[dict[str, Any]]:
     """The comparison table (list of row dicts); ``frames`` shortens the presets (tests),
-    ``filter_overrides`` are extra FilterSpec fields for every method (e.g. a prior offset),
+    ``filter_overrides`` are extra FilterSpec fields for every method (e.g. a prior offset;
+    each method gets those it takes, and ``particles`` only where it takes it),
     ``progress(runs_done, runs)`` is called after every run."""
     if repeats < 1:
         raise ValueError("repeats must be >= 1")
@@ -82,8 +83,8 @@ def compare_study(
             for r in range(repeats):
                 spec = RunSpec.model_validate({
                     "scene": scene,
-                    "filter": {**(filter_overrides or {}), "method": method,
-                               "particles": particles},
+                    "filter": method_fields({**(filter_overrides or {}), "method": method,
+                                             "particles": particles}),
                     "seed": seed + r,
                 })
                 runs.append(_run_measures(spec))

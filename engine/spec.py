@@ -9,19 +9,26 @@ Validation errors name the field (pydantic's ``loc``) and the rule broken.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Union
 
 from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    GetJsonSchemaHandler,
+    SerializerFunctionWrapHandler,
     Strict,
+    TypeAdapter,
+    ValidationError,
     ValidatorFunctionWrapHandler,
     WrapValidator,
+    create_model,
     field_validator,
+    model_serializer,
     model_validator,
 )
-from pydantic_core import PydanticCustomError
+from pydantic.json_schema import JsonSchemaValue
+from pydantic_core import CoreSchema, PydanticCustomError
 
 from engine.errors import SpecError
 from engine.limits import (
@@ -45,6 +52,9 @@ from engine.limits import (
     MIN_FRAME_PERIOD_S,
     MIN_FRAMES,
 )
+from engine.methods import CAPABILITIES, METHOD_NAMES
+from engine.methods import MethodName as _MethodLiteral
+from engine.methods import MotionModelName as _MotionModelLiteral
 
 MAX_SEED = 2**63 - 1
 """Seeds are 63-bit: every JSON stack (and the API's) carries them exactly."""
@@ -81,6 +91,37 @@ Length = Annotated[float, Field(gt=0, le=MAX_DISTANCE_M)]
 Angle = Annotated[float, Field(ge=-MAX_ANGLE_RAD, le=MAX_ANGLE_RAD)]
 Factor = Annotated[float, Field(ge=-MAX_FACTOR, le=MAX_FACTOR)]
 BearingNoise = Annotated[float, Field(gt=0, le=MAX_BEARING_NOISE_STD_RAD)]
+
+
+def _one_of(
+    field: str, template: str = "unknown {field} {got}; expected one of {expected}"
+) -> WrapValidator:
+    """The error of a name outside its Literal, by default "unknown {field} 'x'; expected one
+    of 'a', 'b' or 'c'"."""
+
+    def check(value: Any, handler: ValidatorFunctionWrapHandler) -> Any:
+        try:
+            return handler(value)
+        except ValidationError as error:
+            expected = [e["ctx"]["expected"] for e in error.errors() if "ctx" in e]
+            raise PydanticCustomError(
+                "literal_error", template,
+                {"field": field, "got": repr(value), "expected": ", ".join(expected)},
+            ) from None
+
+    return WrapValidator(check)
+
+
+METHODS = METHOD_NAMES
+"""The estimators' names (``engine.methods``; the keys of ``engine.filters.FILTERS``)."""
+MethodName = Annotated[_MethodLiteral, _one_of("method")]
+DEFAULT_METHOD: Literal["bootstrap"] = "bootstrap"
+ResamplerName = Annotated[
+    Literal["multinomial", "residual", "stratified", "systematic"], _one_of("resampling")
+]
+"""The keys of ``engine.resampling.RESAMPLERS`` (a test keeps them equal)."""
+MotionModelName = Annotated[_MotionModelLiteral, _one_of("motion_model")]
+"""The keys of ``engine.motion_models.MOTION_MODELS`` (``engine.methods``)."""
 
 
 class _Spec(BaseModel):
@@ -419,15 +460,29 @@ def _deep_merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, An
 
 
 class FilterSpec(_Spec):
-    """The estimator and its parameters (fields unused by the chosen method are ignored)."""
+    """The estimator and its parameters: every field of every method, with its default.
 
-    method: str = Field("bootstrap", description="A name in engine.filters.FILTERS.")
+    Input is validated by the chosen method's own model (``FILTER_METHOD_SPECS``): a field the
+    method does not take is an error naming it (rule ``not_used_by_method``), and the JSON
+    schema is the union of those models, discriminated by ``method`` (default ``bootstrap``).
+    The validated record carries every field (the unused ones at their defaults), so the
+    engine reads ``spec.particles`` etc. without caring which model checked it; it serialises
+    to its method's fields only, so a dumped spec validates again.
+    """
+
+    method: MethodName = Field(
+        DEFAULT_METHOD, description="The estimator (engine.filters.FILTERS)."
+    )
     particles: Integer = Field(5000, gt=0, description="Number of particles N.")
-    resampling: str = Field("multinomial", description="A name in engine.resampling.RESAMPLERS.")
+    resampling: ResamplerName = Field(
+        "multinomial", description="The resampling scheme (engine.resampling.RESAMPLERS)."
+    )
     ess_threshold: float = Field(
         0.5, gt=0, le=1, description="SIS resamples when ESS < ess_threshold * N."
     )
-    motion_model: str = Field("random_walk", description="A name in engine.motion_models.")
+    motion_model: MotionModelName = Field(
+        "random_walk", description="The motion model (engine.motion_models.MOTION_MODELS)."
+    )
     process_noise_m: Length = Field(0.1, description="Random-walk step std per frame.")
     prior_std_m: Length = 0.05
     prior_offset_m: Point = (0.0, 0.0)
@@ -528,32 +583,154 @@ class FilterSpec(_Spec):
         "before the Metropolis-Hastings fallback (which takes as many steps)."
     )
 
-    @field_validator("method")
+    @model_validator(mode="wrap")
     @classmethod
-    def _known_method(cls, value: str) -> str:
-        from engine.filters import FILTERS
+    def _by_method(cls, data: Any, handler: ValidatorFunctionWrapHandler) -> FilterSpec:
+        """Validate ``data`` with its method's model first (fields it does not take are
+        errors), then build the full record."""
+        if isinstance(data, dict):
+            method = data.get("method", DEFAULT_METHOD)
+            if isinstance(method, str) and method in FILTER_METHOD_SPECS:
+                _reject_unused(method, data)
+                FILTER_METHOD_SPECS[method].model_validate(data)
+        result: FilterSpec = handler(data)
+        return result
 
-        return _known("method", value, FILTERS)
+    @model_serializer(mode="wrap")
+    def _method_fields(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        """The method's fields only: what its model accepts back."""
+        dumped: dict[str, Any] = handler(self)
+        taken = METHOD_FIELDS[self.method]
+        return {key: value for key, value in dumped.items() if key in taken}
 
-    @field_validator("resampling")
     @classmethod
-    def _known_resampler(cls, value: str) -> str:
-        from engine.resampling import RESAMPLERS
+    def __get_pydantic_json_schema__(
+        cls, core_schema: CoreSchema, handler: GetJsonSchemaHandler
+    ) -> JsonSchemaValue:
+        """The union of the per-method models, discriminated by ``method``."""
+        union = handler(_FILTER_UNION.core_schema)
+        union["description"] = (
+            "The estimator and its parameters: the fields of the chosen method (default "
+            f"'{DEFAULT_METHOD}'); a field the method does not take is an error."
+        )
+        return union
 
-        return _known("resampling", value, RESAMPLERS)
 
-    @field_validator("motion_model")
-    @classmethod
-    def _known_motion_model(cls, value: str) -> str:
-        from engine.motion_models import MOTION_MODELS
+def _reject_unused(method: str, data: dict[str, Any]) -> None:
+    """ValidationError naming every FilterSpec field in ``data`` that ``method`` does not
+    take."""
+    taken = METHOD_FIELDS[method]
+    unused = [key for key in data if key in FilterSpec.model_fields and key not in taken]
+    if not unused:
+        return
+    fields = ", ".join(name for name in FilterSpec.model_fields if name in taken)
+    raise ValidationError.from_exception_data(
+        "FilterSpec",
+        [
+            {
+                "type": PydanticCustomError(
+                    "not_used_by_method",
+                    "not used by method '{method}': leave {field} out (method '{method}' "
+                    "takes: {fields})",
+                    {"method": method, "field": key, "fields": fields},
+                ),
+                "loc": (key,),
+                "input": data[key],
+            }
+            for key in unused
+        ],
+    )
 
-        return _known("motion_model", value, MOTION_MODELS)
+
+_COMMON = ("method", "prior_std_m", "prior_offset_m", "prior_mean_m", "smoother")
+_MOTION = ("motion_model", "process_noise_m", "accel_noise_m_s2", "prior_velocity_std_m_s")
+_PARTICLE = ("particles", "resampling", "smoother_trajectories", "smoother_lag_frames",
+             "ffbsi_algorithm", "ffbsi_tries")
+_GAUSSIAN = ("gaussian_samples",)
+_RIGID = ("ess_threshold", "angular_accel_noise_rad_s2", "prior_angular_velocity_std_rad_s",
+          "rigid_noise", "rigid_layout", "rigid_markers", "layout_jitter_m")
+_BY_KIND = {"particle": _PARTICLE, "gaussian": _GAUSSIAN, "grid": ()}
+_OWN_FIELDS: dict[str, tuple[str, ...]] = {
+    "sis": ("ess_threshold",),
+    "regularized": ("bandwidth_scale",),
+    "rigid": _RIGID,
+    "iekf": ("iekf_iterations", "iekf_tolerance_m"),
+    "ukf": ("ukf_alpha", "ukf_beta", "ukf_kappa"),
+}
+METHOD_FIELDS: dict[str, frozenset[str]] = {
+    method: frozenset(
+        _COMMON
+        + (_MOTION if capabilities.kind != "grid" else ())
+        + _BY_KIND[capabilities.kind]
+        + _OWN_FIELDS.get(method, ())
+    )
+    for method, capabilities in CAPABILITIES.items()
+}
+"""The FilterSpec fields each method takes (by its kind, ``engine.methods``, and its own): the
+one definition behind the per-method models, their errors and the serialised spec
+(``method_fields`` drops the others from a dict)."""
 
 
-def _known(field: str, value: str, registry: dict[str, Any]) -> str:
-    if value not in registry:
-        raise ValueError(f"unknown {field} '{value}'; expected one of {sorted(registry)}")
-    return value
+def _literal(values: tuple[str, ...]) -> Any:
+    """``Literal[values]`` for values known at import time."""
+    return Literal.__getitem__(values)
+
+
+def _method_model(method: str) -> type[BaseModel]:
+    """The pydantic model of ``method``'s fields, each as FilterSpec defines it; ``method`` is
+    its Literal (required but for the default method), ``smoother`` the Literal of the
+    smoothers it supports."""
+    fields: dict[str, Any] = {
+        name: (info.annotation, info)
+        for name, info in FilterSpec.model_fields.items()
+        if name in METHOD_FIELDS[method] and name not in ("method", "smoother")
+    }
+    method_field = FilterSpec.model_fields["method"]
+    method_default = DEFAULT_METHOD if method == DEFAULT_METHOD else ...
+    smoothers = ("none", *CAPABILITIES[method].smoothers)
+    if "motion_model" in fields:
+        models = CAPABILITIES[method].motion_models
+        fields["motion_model"] = (
+            Annotated[_literal(models), _one_of("motion_model")],
+            fields["motion_model"][1],
+        )
+    smoother_type: Any = Annotated[
+        _literal(smoothers),
+        _one_of(method, "smoother {got} does not work with method '{field}'; expected one of "
+                "{expected}"),
+    ]
+    return create_model(
+        f"{method.capitalize()}FilterSpec",
+        __config__=_Spec.model_config,
+        __doc__=f"method '{method}' and the FilterSpec fields it takes.",
+        method=(_literal((method,)), Field(method_default, description=method_field.description)),
+        smoother=(smoother_type, Field("none", description=(
+            f"Offline smoother run after the filter (engine.smoothing); method '{method}' "
+            f"supports {list(smoothers)}."))),
+        **fields,
+    )
+
+
+FILTER_METHOD_SPECS: dict[str, type[BaseModel]] = {
+    method: _method_model(method) for method in METHODS
+}
+"""Each method's own model (the members of FilterSpec's JSON-schema union)."""
+_UNION: Any = Union.__getitem__(tuple(FILTER_METHOD_SPECS.values()))
+_FILTER_UNION: TypeAdapter[Any] = TypeAdapter(Annotated[_UNION, Field(discriminator="method")])
+
+
+def method_fields(filter_fields: dict[str, Any]) -> dict[str, Any]:
+    """``filter_fields`` without the FilterSpec fields its method (default ``bootstrap``) does
+    not take: for callers that share one base filter across methods (a study sweeping
+    ``method``, the CLI's flags). An unknown method is left for validation to report."""
+    method = filter_fields.get("method", DEFAULT_METHOD)
+    taken = METHOD_FIELDS.get(method) if isinstance(method, str) else None
+    if taken is None:
+        return dict(filter_fields)
+    return {
+        key: value for key, value in filter_fields.items()
+        if key in taken or key not in FilterSpec.model_fields
+    }
 
 
 class RunSpec(_Spec):

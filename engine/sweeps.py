@@ -9,7 +9,10 @@ This is the single definition of each of these for the engine's studies (``engin
   ``apply_overrides`` applies several to a copy.
 - ``expand`` turns a base, a sweep (dotted path -> values, their cartesian product in key
   order) and a repeat count into every run: repeat ``r`` uses seed ``base.seed + r`` (or the
-  swept seed + r), so repeats differ and every point sees the same seeds.
+  swept seed + r), so repeats differ and every point sees the same seeds. A point that sets
+  the filter's method (``filter.method``, or the ``filter`` object) runs with the base
+  filter's fields that method takes (``engine.spec.method_fields``): a base shared across
+  methods (``particles`` for a bootstrap and an EKF) is not an error.
 - ``mean_std`` is the one aggregation across repeats: the mean and the **sample** standard
   deviation (``n - 1`` in the denominator, ``numpy.std(ddof=1)``) of the finite values; the std
   is None with fewer than two finite values (a single run has no spread to estimate).
@@ -27,6 +30,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+from engine.spec import method_fields
 
 Overrides = dict[str, Any]
 """Dotted path -> value, e.g. ``{"filter.particles": 100, "scene.noise_std_rad": 0.01}``."""
@@ -85,11 +90,28 @@ def expand(
     for point, params in enumerate(sweep_points(sweep)):
         for repeat in range(repeats):
             body = apply_overrides(base, params)
+            _drop_base_fields_of_other_methods(body, params)
             # Repeat r adds r to the seed, swept or not: repeats are never the same run.
             seed = params.get("seed", base_seed)
             body["seed"] = seed + repeat if isinstance(seed, int) else seed
             jobs.append(SweepJob(point, params, repeat, body))
     return jobs
+
+
+def _drop_base_fields_of_other_methods(body: dict[str, Any], params: Mapping[str, Any]) -> None:
+    """When the point ``params`` sets the filter's method: drop from ``body["filter"]`` the
+    fields that came from the base and that method does not take. A field the point itself
+    sets stays (and is an error if the method does not take it)."""
+    filt, point_filter = body.get("filter"), params.get("filter")
+    if not isinstance(filt, dict) or not (
+        "filter.method" in params or isinstance(point_filter, dict)
+    ):
+        return
+    given = {path.split(".", 1)[1] for path in params if path.startswith("filter.")}
+    if isinstance(point_filter, dict):
+        given |= set(point_filter)
+    taken = method_fields(filt)
+    body["filter"] = {key: value for key, value in filt.items() if key in taken or key in given}
 
 
 def mean_std(values: Sequence[float | None]) -> tuple[float | None, float | None]:

@@ -18,7 +18,7 @@ from engine.run import (
     work_units,
 )
 from engine.scene import build_scene
-from engine.spec import CubeBody, RandomWalkMotion, SceneSpec
+from engine.spec import CubeBody, RandomWalkMotion, SceneSpec, method_fields
 from engine.summary import RunSummary
 
 BASE = {"scene": {"preset": "seed-cube", "frames": 20}, "filter": {"particles": 50}}
@@ -236,14 +236,14 @@ def test_a_run_at_the_extreme_accepted_dynamics_succeeds_with_finite_metrics(met
         {
             "scene": {"preset": "seed-cube", "frames": 10,
                       "frame_period_s": limits.MAX_FRAME_PERIOD_S},
-            "filter": {
+            "filter": method_fields({  # each method gets those of these fields it takes
                 "method": method,
                 "particles": 50,
                 "motion_model": "constant_velocity",
                 "accel_noise_m_s2": limits.MAX_ACCELERATION_M_S2,
                 "prior_velocity_std_m_s": limits.MAX_SPEED_M_S,
                 "angular_accel_noise_rad_s2": limits.MAX_ANGULAR_ACCELERATION_RAD_S2,
-            },
+            }),
         }
     )
     summary = run(spec).summary  # require_finite_metrics would have raised

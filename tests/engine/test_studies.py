@@ -4,7 +4,7 @@ import pytest
 from pydantic import ValidationError
 
 from engine.errors import SpecError
-from engine.spec import MAX_SEED, RunSpec
+from engine.spec import MAX_SEED, METHOD_FIELDS, RunSpec, method_fields
 from engine.studies import (
     STUDIES,
     NotASweepError,
@@ -109,6 +109,7 @@ def _flat_spec(base: dict, overrides: dict, seed: int) -> dict:
                 spec = apply_overrides(spec, {f"{key}.{inner}": leaf})
         else:
             spec = apply_overrides(spec, {key: value})
+    spec["filter"] = method_fields(spec["filter"])  # a method gets the base fields it takes
     return RunSpec.model_validate(spec).model_dump()
 
 
@@ -125,7 +126,11 @@ def test_every_study_is_a_sweep_that_runs_its_points(name):
     for job in jobs:
         assert job.body["seed"] == 4 + job.repeat
         assert job.body["scene"]["frames"] == 30
-        assert name == "particles" or job.body["filter"]["particles"] == 100
+        taken = METHOD_FIELDS[job.body["filter"].get("method", "bootstrap")]
+        if "particles" in taken:
+            assert name == "particles" or job.body["filter"]["particles"] == 100
+        else:  # the compare study's Kalman filters: the base's particles do not reach them
+            assert "particles" not in job.body["filter"]
         expected = _flat_spec(base, study.points[job.point][1], 4 + job.repeat)
         assert RunSpec.model_validate(job.body).model_dump() == expected
     assert all(len(values) > 1 for values in sweep.sweep.values())  # constants are in base
