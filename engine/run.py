@@ -375,8 +375,10 @@ def assemble_result(
     smoothed_stats: list[ErrorStats | None] = [None] * markers
     if smoothed is not None:
         smoothed_errors = error_series_mm(smoothed.estimates_m, truth)
-        smoothed_stats = [
-            ErrorStats.model_validate(row)
+        smoothed_stats = [  # the same frames as the filtered row's: no marker, no count
+            ErrorStats.model_validate(
+                {k: v for k, v in row.items() if k not in ("marker", "frames_evaluated")}
+            )
             for row in marker_statistics(smoothed_errors, spec.radii_mm)
         ]
     mass_means = mass.marker_means() if mass is not None else None

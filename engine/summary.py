@@ -57,11 +57,16 @@ def _radius_of(suffix: str) -> float | None:
         return None
 
 
-class _RadiusKeyed(BaseModel):
+class SummaryModel(BaseModel):
+    """The summary models' base: an unknown key is an error, so a field the engine adds to
+    the summary is a field of these models (one definition), never silently dropped."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+class _RadiusKeyed(SummaryModel):
     """A model whose ``RADIUS_FIELDS`` (mappings radius_mm -> value) serialise to flat
     ``{field}_{r}mm`` keys and validate from them."""
-
-    model_config = ConfigDict(extra="ignore")
 
     RADIUS_FIELDS: ClassVar[tuple[str, ...]] = ()
     LEADING_FIELDS: ClassVar[tuple[str, ...]] = ()
@@ -203,7 +208,7 @@ class MarkerStats(ErrorStats):
         return out
 
 
-class UndefinedBearing(BaseModel):
+class UndefinedBearing(SummaryModel):
     """A bearing that could not be computed (the marker on a camera's centre)."""
 
     frame: int
@@ -211,7 +216,7 @@ class UndefinedBearing(BaseModel):
     camera: int = Field(description="1-based.")
 
 
-class PcrbInfo(BaseModel):
+class PcrbInfo(SummaryModel):
     """What the posterior Cramer-Rao bound was computed under (``engine.pcrb``)."""
 
     motion_model: str
@@ -221,7 +226,7 @@ class PcrbInfo(BaseModel):
     note: str
 
 
-class ConsistencyInfo(BaseModel):
+class ConsistencyInfo(SummaryModel):
     """The filter's consistency test (``engine.consistency``)."""
 
     statistic: str
@@ -233,11 +238,41 @@ class ConsistencyInfo(BaseModel):
     )
 
 
-class RunSummary(BaseModel):
+class NoiseLevel(SummaryModel):
+    """A noise level the rigid filter's posterior used, over the frames."""
+
+    median: float
+    max: float
+
+
+class LayoutOffset(SummaryModel):
+    """One rigid marker's body-frame offset (learnt or fixed)."""
+
+    marker: int = Field(description="1-based.")
+    offset_m: list[float]
+    std_mm: float | None = Field(
+        None, description="The offset's standard error (null when fixed or seen fewer than "
+        "twice)."
+    )
+    samples: int = Field(0, description="Frames the offset was learnt from.")
+
+
+class RigidInfo(SummaryModel):
+    """The rigid filter's ``summary.rigid`` (``engine.filters.rigid``)."""
+
+    rigid_noise: str
+    accel_noise_m_s2: NoiseLevel | None = None
+    angular_accel_noise_rad_s2: NoiseLevel | None = None
+    rigid_layout: str | None = Field(None, description="learned or fixed.")
+    layout: list[LayoutOffset] | None = None
+    reinitialised_frames: list[int] = Field(
+        default_factory=list, description="Frames re-initialised from triangulation."
+    )
+
+
+class RunSummary(SummaryModel):
     """A finished run's summary: per-marker metrics, the checks, runtimes. Fields added after
     the first stored results default to null (``observable_holds``, ``consistency``, ...)."""
-
-    model_config = ConfigDict(extra="ignore")
 
     method: str | None = None
     particles: int | None = None
@@ -290,7 +325,7 @@ class RunSummary(BaseModel):
         None, description="len(inconsistent_frames); many: motion faster than the model?"
     )
     consistency: ConsistencyInfo | None = None
-    rigid: dict[str, Any] | None = Field(
+    rigid: RigidInfo | None = Field(
         None, description="Rigid filter: rigid_noise and the noise levels its posterior used "
         "(median, max), rigid_layout and the layout (per marker: offset_m, std_mm, samples), "
         "reinitialised_frames."

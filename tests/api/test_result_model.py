@@ -38,7 +38,7 @@ def test_the_result_schema_is_the_engine_model(api: httpx.Client) -> None:
     result = _resolve(schema, ok["content"]["application/json"]["schema"])
     engine = RunSummary.model_json_schema(mode="serialization")
     assert set(result["properties"]) == set(engine["properties"]) | {"job_id"}
-    assert "additionalProperties" not in result  # not extra="allow"
+    assert result["additionalProperties"] is False  # not extra="allow": every field named
     markers = _resolve(schema, result["properties"]["markers"]["items"])
     assert set(markers["properties"]) == set(engine["$defs"]["MarkerStats"]["properties"])
     assert markers["patternProperties"] == engine["$defs"]["MarkerStats"]["patternProperties"]

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from engine import RunSpec, run
 from engine.result import RunResult
@@ -53,6 +54,20 @@ def test_the_summary_round_trips_through_json(smoothed: RunResult) -> None:
     assert back == smoothed.run_summary
     assert back.to_json() == json.loads(text) == smoothed.summary
     assert smoothed.to_json(include_arrays=False) == smoothed.summary
+
+
+def test_a_rigid_summary_round_trips_with_its_block() -> None:
+    spec = {"scene": {"preset": "seed-cube", "frames": 20},
+            "filter": {"method": "rigid", "particles": 200, "rigid_layout": "learned"},
+            "seed": 1, "cloud_particles": 0}
+    result = run(RunSpec.model_validate(spec))
+    rigid = result.run_summary.rigid
+    assert rigid is not None and rigid.rigid_layout == "learned" and rigid.layout
+    assert rigid.accel_noise_m_s2 is not None
+    assert rigid.accel_noise_m_s2.median <= rigid.accel_noise_m_s2.max
+    assert any(row.samples > 0 for row in rigid.layout)
+    text = json.dumps(result.summary, allow_nan=False)
+    assert RunSummary.model_validate_json(text).to_json() == json.loads(text)
 
 
 def test_per_radius_values_keep_their_flat_names(smoothed: RunResult) -> None:
@@ -117,6 +132,17 @@ def test_the_json_schema_names_the_flat_fields() -> None:
     assert "patternProperties" in schema["$defs"]["ErrorStats"]
     for name in ("markers", "hypothesis_holds", "observable_holds", "consistency", "rigid"):
         assert name in schema["properties"], name
+
+
+def test_an_unknown_key_is_an_error_not_dropped(smoothed: RunResult) -> None:
+    summary = json.loads(json.dumps(smoothed.summary))
+    for where in (summary, summary["markers"][0], summary["markers"][0]["smoothed"],
+                  summary["consistency"]):
+        where["made_up_mm"] = 1.0
+        with pytest.raises(ValidationError, match="made_up_mm"):
+            RunSummary.model_validate(summary)
+        del where["made_up_mm"]
+    RunSummary.model_validate(summary)
 
 
 def test_explicit_mappings_and_flat_names_agree() -> None:
