@@ -6,15 +6,35 @@ import unicodedata
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstraints
-from pydantic_core import PydanticCustomError
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    GetJsonSchemaHandler,
+    StringConstraints,
+)
+from pydantic.json_schema import JsonSchemaValue
+from pydantic_core import CoreSchema, PydanticCustomError
 
 from engine.limits import WORK_UNITS_FORMULA
-from engine.spec import MAX_SEED, Integer, RunSpec
+from engine.spec import MAX_SEED, FilterSpec, Integer, RunSpec
 from engine.summary import RunSummary
 from store.models import JobStatus
 
 MAX_LABEL_CHARS = 200
+
+
+class DocumentedAsFilterSpec:
+    """A body's ``filter`` is kept as given (``engine.RunSpec`` validates it with the rest of
+    the run, naming the field) and documented as ``engine.FilterSpec``: the union of one
+    schema per method."""
+
+    @classmethod
+    def __get_pydantic_json_schema__(
+        cls, core_schema: CoreSchema, handler: GetJsonSchemaHandler
+    ) -> JsonSchemaValue:
+        return FilterSpec.__get_pydantic_json_schema__(core_schema, handler)
 
 
 def no_control_characters(value: str) -> str:
@@ -51,9 +71,11 @@ class JobBody(BaseModel):
         "A full scene (engine SceneSpec: cameras, obstacles, body, motion, frames, "
         "noise_std_rad, ... or a recording), or {\"preset\": NAME, ...overrides} with a name "
         "from GET /presets."))
-    filter: dict[str, Any] = Field(default_factory=dict, description=(
-        "engine FilterSpec: method, particles, resampling, ess_threshold, motion_model, "
-        "process_noise_m, prior_std_m, prior_offset_m, prior_mean_m."))
+    filter: Annotated[dict[str, Any], DocumentedAsFilterSpec] = Field(
+        default_factory=dict, description=(
+            "engine FilterSpec: the fields of the chosen method (one schema per method, "
+            "discriminated by 'method', default 'bootstrap'); a field the method does not "
+            "take is a 422 naming it (rule not_used_by_method)."))
     seed: Integer = Field(0, ge=0, le=MAX_SEED, description="Seed of every random draw of the run.")
     radii_mm: list[float] | None = Field(
         None, description="Radii of the P(error <= r) metrics; default [100].")

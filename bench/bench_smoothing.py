@@ -19,6 +19,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from engine import RunSpec, run
+from engine.spec import method_fields
 
 CASES: list[tuple[str, dict[str, Any]]] = [
     ("bootstrap", {"method": "bootstrap"}),
@@ -33,7 +34,8 @@ def _spec(particles: int, smoother: str, fields: dict[str, Any], preset: str) ->
     return RunSpec.model_validate(
         {
             "scene": {"preset": preset},
-            "filter": {"particles": particles, "smoother": smoother, **fields},
+            # the Kalman filter takes no particle count
+            "filter": method_fields({"particles": particles, "smoother": smoother, **fields}),
             "seed": 1,
             "cloud_particles": 0,
         }

@@ -211,6 +211,25 @@ function showJobs() {
 }
 
 /* ---------------- submit ---------------- */
+/* The filter fields each method takes, read from the service's own schema (/openapi.json: a
+   job's filter is one schema per method, discriminated by "method"; engine.spec.METHOD_FIELDS):
+   the form sends a method only the fields it takes (an EKF has no particle count). */
+let methodSchemas = null;
+async function methodFields(filter) {
+  if (!methodSchemas) {
+    try {
+      const doc = await api("/openapi.json");
+      const schemas = doc.components.schemas;
+      const union = schemas.JobBody.properties.filter;
+      methodSchemas = new Map(Object.entries(union.discriminator.mapping).map(([method, ref]) =>
+        [method, new Set(Object.keys(schemas[ref.split("/").pop()].properties))]));
+    } catch (error) { return filter; }  // no schema: the server names a field the method lacks
+  }
+  const taken = methodSchemas.get(filter.method || "bootstrap");
+  if (!taken) return filter;  // an unknown method: the server names it
+  return Object.fromEntries(Object.entries(filter).filter(([key]) => taken.has(key)));
+}
+
 async function showSubmit() {
   const root = mount("submit-template");
   const jobForm = root.querySelector("#job-form");
@@ -241,8 +260,8 @@ async function showSubmit() {
     }
     const body = {
       scene: { preset: f.get("preset"), noise_std_rad: noiseRad },
-      filter: { method: f.get("method"), particles: Number(f.get("particles")),
-        resampling: f.get("resampling") },
+      filter: await methodFields({ method: f.get("method"), particles: Number(f.get("particles")),
+        resampling: f.get("resampling") }),
       seed: Number(f.get("seed")),
     };
     if (f.get("name")) body.name = f.get("name");
@@ -281,9 +300,10 @@ function studyFormFrom(studyForm, listing) {
   studyForm.addEventListener("submit", async (event) => {
     event.preventDefault();
     const f = new FormData(studyForm);  // disabled fields are left out: the study sets them
-    const filter = {};
+    let filter = {};
     if (f.has("method")) filter.method = f.get("method");
     if (f.has("particles")) filter.particles = Number(f.get("particles"));
+    if (f.has("method")) filter = await methodFields(filter);
     const body = {
       name: `study ${f.get("study")}${f.has("method") ? ` (${f.get("method")})` : ""}`,
       base: { scene: { preset: DEFAULT_PRESET }, filter, seed: 0 },

@@ -137,7 +137,7 @@ def test_invalid_specs_are_422_problems_naming_the_field(api: httpx.Client) -> N
         ({**TINY_JOB, "scene": {"preset": "seed-cube", "frames": 1}}, "scene.frames",
          "greater_than_equal"),
         ({**TINY_JOB, "scene": {"preset": "nope"}}, "scene.preset", "value_error"),
-        ({**TINY_JOB, "filter": {"method": "magic"}}, "filter.method", "value_error"),
+        ({**TINY_JOB, "filter": {"method": "magic"}}, "filter.method", "literal_error"),
         ({**TINY_JOB, "scene": {"preset": "seed-cube", "body": {"kind": "cube", "edge_m": -1}}},
          "scene.body.edge_m", "greater_than"),
         ({**TINY_JOB, "seed": -1}, "seed", "greater_than_equal"),
