@@ -1,10 +1,18 @@
-"""Motion models of the per-marker filters: how a marker's state moves from frame to frame.
+"""Motion models: how a state moves from frame to frame. The one source of F and Q.
 
-A model is a small frozen dataclass: ``state_dim`` D (the first two state components are the
-position in metres), ``sample_prior`` and ``propagate`` on ``(N, M, D)`` states for the particle
-filters, and the same linear-Gaussian dynamics as matrices (``transition``, ``process_covariance``,
-``prior_covariance``) for the Kalman family: x_k = F x_{k-1} + q_k, q_k ~ N(0, Q). The registry
-maps a spec name to a factory ``(FilterSpec, frame_period_s) -> model``.
+A model is a small frozen dataclass that owns its linear-Gaussian dynamics
+x_k = F x_{k-1} + q_k, q_k ~ N(0, Q): ``transition`` F, ``process_covariance`` Q, and
+``backward_covariance`` Q_b, the covariance of the transition density f(x_k | x_{k-1}) =
+N(x_k; F x_{k-1}, Q_b) that the backward-simulation smoother evaluates (Q itself where Q is
+non-singular; see ``continuous_white_acceleration`` where it is not). The per-marker models
+(``MotionModel``: ``state_dim`` D, the first two state components are the position in metres)
+add ``prior_covariance`` for the Kalman family and ``sample_prior`` / ``propagate`` on
+``(N, M, D)`` states for the particle filters. The rigid pose's motion is ``PoseMotion``. The
+registry maps a spec name to a factory ``(FilterSpec, frame_period_s) -> model``
+(``motion_model_of``).
+
+Adding a motion model: a dataclass with these methods and one ``MOTION_MODELS`` entry (and its
+name in ``engine.methods.MotionModelName`` and the methods' ``CAPABILITIES`` that support it).
 """
 
 from __future__ import annotations
@@ -20,8 +28,8 @@ from engine.geometry import FloatArray
 from engine.spec import FilterSpec
 
 
-class MotionModel(Protocol):
-    """x_k ~ p(x_k | x_{k-1}) for every particle of every marker."""
+class LinearGaussianMotion(Protocol):
+    """x_k = F x_{k-1} + q_k, q_k ~ N(0, Q), and the smoothers' transition density."""
 
     @property
     def state_dim(self) -> int:
@@ -35,6 +43,14 @@ class MotionModel(Protocol):
     def process_covariance(self) -> FloatArray:
         """Q ``(D, D)``."""
         ...
+
+    def backward_covariance(self) -> FloatArray:
+        """Q_b ``(D, D)``, positive definite: f(x_k | x_{k-1}) = N(x_k; F x_{k-1}, Q_b)."""
+        ...
+
+
+class MotionModel(LinearGaussianMotion, Protocol):
+    """x_k ~ p(x_k | x_{k-1}) for every particle of every marker."""
 
     def prior_covariance(self, position_std_m: float) -> FloatArray:
         """Prior covariance ``(D, D)`` of one marker's state."""
@@ -66,6 +82,9 @@ class RandomWalk:
 
     def process_covariance(self) -> FloatArray:
         return self.step_std_m**2 * np.eye(2)
+
+    def backward_covariance(self) -> FloatArray:
+        return self.process_covariance()
 
     def prior_covariance(self, position_std_m: float) -> FloatArray:
         return position_std_m**2 * np.eye(2)
@@ -110,6 +129,12 @@ class ConstantVelocity:
         covariance: FloatArray = np.kron(block, np.eye(2)).astype(float)
         return covariance
 
+    def backward_covariance(self) -> FloatArray:
+        """Q has rank 2 (no density): the continuous white-acceleration Q_b instead."""
+        return continuous_white_acceleration(
+            np.full(2, self.accel_std_m_s2**2), self.frame_period_s
+        )
+
     def prior_covariance(self, position_std_m: float) -> FloatArray:
         return np.diag([position_std_m**2] * 2 + [self.prior_velocity_std_m_s**2] * 2)
 
@@ -129,6 +154,94 @@ class ConstantVelocity:
             states.reshape(-1, 4), self.frame_period_s, self.accel_std_m_s2, rng
         )
         return states
+
+
+POSE_DIM = 6
+"""The rigid pose (c_x, c_y, theta, v_x, v_y, omega)."""
+
+
+@dataclass(frozen=True)
+class PoseMotion:
+    """The rigid body's pose under nearly-constant linear and angular velocity, state
+    (c_x, c_y, theta, v_x, v_y, omega) then ``jitter_dim`` layout-jitter components.
+
+    Piecewise-constant white accelerations a ~ N(0, sigma_a² I), alpha ~ N(0, sigma_alpha²)
+    held over a frame of dt seconds: (c, theta)_k = (c, theta)_{k-1} + dt (v, omega)_{k-1} +
+    dt²/2 (a, alpha), (v, omega)_k = (v, omega)_{k-1} + dt (a, alpha); the layout jitter is a
+    random walk of std ``layout_jitter_m`` per frame. F = [[I_3, dt I_3], [0, I_3]] (identity on
+    the jitter), Q = kron([[dt⁴/4, dt³/2], [dt³/2, dt²]], diag(sigma_a², sigma_a², sigma_alpha²))
+    (+ layout_jitter_m² I); Q_b the continuous white-acceleration form with the same variances.
+    """
+
+    accel_std_m_s2: float
+    angular_accel_std_rad_s2: float
+    frame_period_s: float
+    layout_jitter_m: float = 0.0
+    jitter_dim: int = 0
+
+    @property
+    def state_dim(self) -> int:
+        return POSE_DIM + self.jitter_dim
+
+    def scaled(self, linear: float, angular: float) -> PoseMotion:
+        """The model with its accelerations' stds multiplied by ``linear`` and ``angular``."""
+        return PoseMotion(
+            self.accel_std_m_s2 * linear,
+            self.angular_accel_std_rad_s2 * angular,
+            self.frame_period_s,
+            self.layout_jitter_m,
+            self.jitter_dim,
+        )
+
+    def transition(self) -> FloatArray:
+        f = np.eye(self.state_dim)
+        f[0:3, 3:6] = self.frame_period_s * np.eye(3)
+        return f
+
+    def _variances(self) -> FloatArray:
+        linear, angular = self.accel_std_m_s2**2, self.angular_accel_std_rad_s2**2
+        return np.array([linear, linear, angular])
+
+    def _with_jitter(self, pose_block: FloatArray) -> FloatArray:
+        q = np.zeros((self.state_dim, self.state_dim))
+        q[:POSE_DIM, :POSE_DIM] = pose_block
+        if self.jitter_dim:
+            q[POSE_DIM:, POSE_DIM:] = self.layout_jitter_m**2 * np.eye(self.jitter_dim)
+        return q
+
+    def process_covariance(self) -> FloatArray:
+        dt = self.frame_period_s
+        block = np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
+        return self._with_jitter(np.kron(block, np.diag(self._variances())))
+
+    def backward_covariance(self) -> FloatArray:
+        """Q has rank 3 on the pose: the continuous white-acceleration Q_b instead."""
+        return self._with_jitter(
+            continuous_white_acceleration(self._variances(), self.frame_period_s)
+        )
+
+    def accelerations(self, particles: int, rng: np.random.Generator) -> FloatArray:
+        """One frame's (a_x, a_y, alpha) per particle ``(N, 3)``."""
+        accel = rng.standard_normal((particles, 3))
+        accel[:, :2] *= self.accel_std_m_s2
+        accel[:, 2] *= self.angular_accel_std_rad_s2
+        return accel
+
+    def advance(self, poses: FloatArray, accel: FloatArray) -> None:
+        """poses ``(N, 6)`` one frame on, in place, under accelerations ``(N, 3)``."""
+        dt = self.frame_period_s
+        poses[:, 0:3] += dt * poses[:, 3:6] + (dt * dt / 2) * accel
+        poses[:, 3:6] += dt * accel
+
+
+def continuous_white_acceleration(variances: FloatArray, dt: float) -> FloatArray:
+    """Q of the continuous white-noise acceleration model, state (positions, velocities):
+    kron([[dt⁴/3, dt³/2], [dt³/2, dt²]], diag(variances)) (velocity variance sigma_a² dt²).
+
+    The backward density of the piecewise-constant white-acceleration models, whose Q is
+    singular (rank 1 per axis): the same velocity variance, a positive-definite covariance."""
+    block = np.array([[dt**4 / 3, dt**3 / 2], [dt**3 / 2, dt**2]])
+    return np.asarray(np.kron(block, np.diag(variances)))
 
 
 @kernel
@@ -170,3 +283,19 @@ MOTION_MODELS: dict[str, Callable[[FilterSpec, float], MotionModel]] = {
     "random_walk": _random_walk,
     "constant_velocity": _constant_velocity,
 }
+
+
+def motion_model_of(spec: FilterSpec, frame_period_s: float) -> MotionModel:
+    """The spec's per-marker motion model (``MOTION_MODELS[spec.motion_model]``)."""
+    return MOTION_MODELS[spec.motion_model](spec, frame_period_s)
+
+
+def pose_motion_of(spec: FilterSpec, frame_period_s: float, jitter_dim: int = 0) -> PoseMotion:
+    """The rigid filter's pose motion from the spec's base noise levels."""
+    return PoseMotion(
+        accel_std_m_s2=spec.accel_noise_m_s2,
+        angular_accel_std_rad_s2=spec.angular_accel_noise_rad_s2,
+        frame_period_s=frame_period_s,
+        layout_jitter_m=spec.layout_jitter_m,
+        jitter_dim=jitter_dim,
+    )

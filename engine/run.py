@@ -12,8 +12,7 @@ import numpy as np
 from engine.consistency import ConsistencyTrace, posterior_predictive_consistency
 from engine.errors import NonFiniteResult, SpecError
 from engine.filters import FILTERS, FilterHooks, TrackingProblem
-from engine.filters.grid import reject_grid_on_mocap
-from engine.filters.rigid import resolve_layout, rigid_marker_indices
+from engine.filters.rigid import resolve_layout
 from engine.geometry import FloatArray
 from engine.limits import DEFAULT_MAX_WORK_UNITS, WORK_UNITS_FORMULA
 from engine.measurement import Capture, recorded_capture, simulate_capture
@@ -33,7 +32,6 @@ from engine.result import RunResult, finite_or_none
 from engine.scene import Scene, build_scene
 from engine.smoothing import (
     MAX_HISTORY_BYTES,
-    PARTICLE_METHODS,
     SmoothedOutput,
     check_smoother,
     filter_and_smooth,
@@ -107,7 +105,7 @@ def check_smoother_spec(spec: RunSpec) -> None:
     if filt.smoother == "none":
         return
     check_smoother(filt)
-    if filt.method in PARTICLE_METHODS:
+    if FILTERS[filt.method].clouds is not None:  # a particle method records its clouds
         frames, markers = scene_size(spec)
         needed = history_bytes(filt, frames, markers, spec.scene.frame_period_s)
         if needed > MAX_HISTORY_BYTES:
@@ -131,12 +129,7 @@ def check_runnable(spec: RunSpec) -> None:
             "filter.prior_mean_m",
             f"expected one (x, y) per marker: {markers}, got {len(filt.prior_mean_m)}",
         )
-    if filt.method == "rigid":
-        if markers < 2:
-            raise SpecError("filter.method", "the rigid filter needs a body of at least 2 markers")
-        rigid_marker_indices(filt, markers)
-    if filt.method == "grid":
-        reject_grid_on_mocap()
+    FILTERS[filt.method].check(filt, markers)  # motion model, smoother, scene
 
 
 def triangulate(bearings_rad: FloatArray, cameras_m: FloatArray) -> FloatArray:

@@ -19,10 +19,12 @@ with probability min(1, f(x̃_{k+1} | x_k^i) / f(x̃_{k+1} | x_k^cur)). The summ
 fraction of exact draws. The smoothed estimate and covariance are the mean and covariance of the
 S trajectories' positions.
 
-Q_b is the model's process covariance; where that is singular (the piecewise-constant
-white-acceleration models of ``constant_velocity`` and the rigid pose, whose Q has rank 2 per
-axis) the transition has no density, and the continuous white-noise acceleration covariance with
-the same velocity variance is used instead: per axis sigma_a² [[dt⁴/3, dt³/2], [dt³/2, dt²]].
+(F, Q_b) is the cloud's ``backward_kernel()``, from its motion model (``engine.motion_models``:
+``transition()``, ``backward_covariance()``). Q_b is the model's process covariance; where that is
+singular (the piecewise-constant white-acceleration models of ``constant_velocity`` and the rigid
+pose, whose Q has rank 1 per axis) the transition has no density, and the continuous white-noise
+acceleration covariance with the same velocity variance is used instead: per axis
+sigma_a² [[dt⁴/3, dt³/2], [dt³/2, dt²]].
 
 ``fixed_lag`` — x̂_k = sum_i w_{k+L}^i x_k^{a_k(i)}: the frame-(k+L) cloud's weights on the
 frame-k ancestors of its particles, traced through the genealogy (the recorded parents); the
@@ -51,28 +53,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from engine.compiled import kernel
-from engine.errors import Cancelled, SpecError
-from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
-from engine.filters.particle import (
-    Cloud,
-    CloudHistory,
-    MarkerClouds,
-    run_clouds,
-    weighted_moments,
-)
-from engine.filters.rigid import POSE_DIM, PoseCloud, rigid_clouds, rigid_output
-from engine.geometry import BoolArray, FloatArray
-from engine.motion_models import MOTION_MODELS
+from engine.errors import Cancelled
+from engine.filters import FILTERS, CloudBuilder, FilterMethod
+from engine.filters.base import Cloud, FilterHooks, FilterOutput, TrackingProblem
+from engine.filters.collectors import CloudHistory, weighted_moments
+from engine.filters.gaussian import GaussianUpdate, run_gaussian_filter
+from engine.filters.particle import run_clouds
+from engine.geometry import FloatArray
+from engine.motion_models import motion_model_of
 from engine.resampling import exponential_spacings, inverse_cdf
 from engine.spec import FilterSpec
 
-PARTICLE_METHODS = ("bootstrap", "sis", "regularized", "rigid")
-GAUSSIAN_METHODS = ("kf", "ekf", "iekf", "ukf")
-SMOOTHER_METHODS: dict[str, tuple[str, ...]] = {
-    "ffbsi": PARTICLE_METHODS,
-    "fixed_lag": PARTICLE_METHODS,
-    "rts": GAUSSIAN_METHODS,
-}
 EXACT_PAIRS_LIMIT = 50_000
 """'auto' FFBSi uses the exact O(N S) draw while N S K stays at or below this."""
 MAX_HISTORY_BYTES = 4_000_000_000
@@ -98,23 +89,13 @@ class SmoothedOutput:
 
 
 def check_smoother(spec: FilterSpec) -> None:
-    """SpecError unless the spec's method supports its smoother."""
-    if spec.smoother == "none":
-        return
-    supported = SMOOTHER_METHODS[spec.smoother]
-    if spec.method not in supported:
-        raise SpecError(
-            "filter.smoother",
-            f"smoother '{spec.smoother}' works with methods {list(supported)}, not "
-            f"'{spec.method}'",
-        )
+    """SpecError unless the spec's method supports its smoother (and its motion model)."""
+    FILTERS[spec.method].check_spec(spec)
 
 
 def history_bytes(spec: FilterSpec, frames: int, markers: int, frame_period_s: float) -> int:
     """Bytes a particle smoother records: T N K (4 D + 8) per cloud (upper bound)."""
-    d = MOTION_MODELS[spec.motion_model](spec, frame_period_s).state_dim
-    if spec.method == "rigid":
-        d = max(d, POSE_DIM + (2 * markers if spec.layout_jitter_m > 0 else 0))
+    d = FILTERS[spec.method].history_dim(spec, markers, frame_period_s)
     return frames * spec.particles * markers * (4 * d + 8)
 
 
@@ -129,60 +110,25 @@ def trajectories_of(spec: FilterSpec) -> int:
 # Particle methods: forward pass with history, then the backward pass.
 
 
-def particle_clouds(
-    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator
-) -> list[Cloud]:
-    """The clouds ``engine.filters.FILTERS[spec.method]`` runs, built the same way (same
-    Generator use), so the forward pass is the filter itself."""
-    if spec.method == "rigid":
-        return rigid_clouds(problem, spec, rng)
-    ess = {"bootstrap": np.inf, "regularized": np.inf, "sis": spec.ess_threshold}[spec.method]
-    return [MarkerClouds(problem, spec, rng, ess, regularised=spec.method == "regularized")]
+def particle_record(spec: FilterSpec) -> tuple[FilterMethod, CloudBuilder]:
+    """The spec's method record and its cloud builder (SpecError-free: ``check_smoother``
+    refused a smoother the method does not support)."""
+    record = FILTERS[spec.method]
+    assert record.clouds is not None, f"{spec.method} builds no particle clouds"
+    return record, record.clouds
 
 
 def forward_with_history(
     problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
 ) -> tuple[FilterOutput, list[tuple[Cloud, CloudHistory]]]:
-    """Run the particle filter, recording every cloud's history."""
-    clouds = particle_clouds(problem, spec, rng)
+    """Run the particle filter from its record's clouds (same Generator use, so the forward
+    pass is the filter itself), recording every cloud's history."""
+    record, build = particle_record(spec)
+    clouds = build(problem, spec, rng)
     frames = problem.shape[0]
-    recorded: list[tuple[Cloud, CloudHistory]] = []
-    for cloud in clouds:
-        assert isinstance(cloud, MarkerClouds | PoseCloud)
-        recorded.append((cloud, cloud.record_history(frames)))
-    output = run_clouds(clouds, problem, hooks)
-    if spec.method == "rigid":
-        output = rigid_output(output, clouds)
+    recorded = [(cloud, cloud.record_history(frames)) for cloud in clouds]
+    output = record.finish(run_clouds(clouds, problem, hooks), clouds)
     return output, recorded
-
-
-def continuous_white_acceleration(variances: FloatArray, dt: float) -> FloatArray:
-    """Q of the continuous white-noise acceleration model, state (positions, velocities):
-    kron([[dt⁴/3, dt³/2], [dt³/2, dt²]], diag(variances)) (velocity variance sigma_a² dt²)."""
-    block = np.array([[dt**4 / 3, dt**3 / 2], [dt**3 / 2, dt**2]])
-    return np.asarray(np.kron(block, np.diag(variances)))
-
-
-def backward_kernel(cloud: Cloud, spec: FilterSpec, dt: float) -> tuple[FloatArray, FloatArray]:
-    """(F, Q_b) of a cloud's transition density for the backward pass (see the module doc)."""
-    if isinstance(cloud, PoseCloud):
-        d = cloud.state_dim
-        F = np.eye(d)
-        F[0:3, 3:6] = dt * np.eye(3)
-        Q = np.zeros((d, d))
-        # Self-tuning noise: the levels the filter's posterior used, averaged over the run.
-        scale = np.sqrt(np.mean(cloud.noise_scales**2, axis=0))
-        sa = (spec.accel_noise_m_s2 * scale[0]) ** 2
-        sw = (spec.angular_accel_noise_rad_s2 * scale[1]) ** 2
-        Q[:6, :6] = continuous_white_acceleration(np.array([sa, sa, sw]), dt)
-        if d > POSE_DIM:
-            Q[POSE_DIM:, POSE_DIM:] = spec.layout_jitter_m**2 * np.eye(d - POSE_DIM)
-        return F, Q
-    model = MOTION_MODELS[spec.motion_model](spec, dt)
-    F, Q = np.asarray(model.transition(), float), np.asarray(model.process_covariance(), float)
-    if spec.motion_model == "constant_velocity":
-        Q = continuous_white_acceleration(np.full(2, spec.accel_noise_m_s2**2), dt)
-    return F, Q
 
 
 def _take(values: FloatArray, index: IntArray) -> FloatArray:
@@ -310,13 +256,6 @@ def _trace_ancestors(
                     current[i, j] = generation[current[i, j], j]
 
 
-def _positions(cloud: Cloud, states: FloatArray) -> FloatArray:
-    """Marker positions ``(S, M', 2)`` of selected states ``(S, K, D)``."""
-    if isinstance(cloud, PoseCloud):
-        return cloud.positions_of_states(states[:, 0, :])
-    return states[..., :2]
-
-
 def smooth_particles(
     recorded: list[tuple[Cloud, CloudHistory]],
     problem: TrackingProblem,
@@ -335,7 +274,7 @@ def smooth_particles(
     for cloud, history in recorded:
         cols = cloud.markers
         if spec.smoother == "ffbsi":
-            F, Q = backward_kernel(cloud, spec, problem.frame_period_s)
+            F, Q = cloud.backward_kernel()
             s = trajectories_of(spec)
             idx, exact = ffbsi_indices(
                 history, F, Q, s, spec.ffbsi_algorithm, spec.ffbsi_tries, rng, should_stop
@@ -345,7 +284,7 @@ def smooth_particles(
             for k in range(frames):
                 chosen = _take(history.states[k].astype(float), idx[k])
                 estimates[k, cols], covariances[k, cols] = weighted_moments(
-                    _positions(cloud, chosen), uniform
+                    cloud.positions_of_states(chosen), uniform
                 )
         else:
             _check_stop(should_stop, frames - 1)
@@ -353,7 +292,7 @@ def smooth_particles(
             for k in range(frames):
                 chosen = _take(history.states[k].astype(float), idx_lag[k].astype(np.intp))
                 w = _normalised_weights(history.log_weights[weight_frames[k]])
-                positions = _positions(cloud, chosen)
+                positions = cloud.positions_of_states(chosen)
                 weights = np.broadcast_to(w, positions.shape[:2]) if w.shape[1] == 1 else w
                 estimates[k, cols], covariances[k, cols] = weighted_moments(positions, weights)
     if spec.smoother == "ffbsi":
@@ -385,48 +324,12 @@ def rts(
     return xs, Ps
 
 
-GaussianUpdate = Callable[[int, FloatArray, FloatArray], tuple[FloatArray, FloatArray, BoolArray]]
-
-
-def gaussian_update(method: str, problem: TrackingProblem, spec: FilterSpec) -> GaussianUpdate:
-    """The per-frame update of a Kalman-family method, built as its filter function builds it."""
-    if method == "kf":
-        from engine.filters.kalman import position_update, triangulate_weighted
-
-        points, covs, valid, degenerate = triangulate_weighted(
-            problem.bearings_rad, problem.cameras_m, problem.noise_std_rad
-        )
-
-        def kf_update(k: int, x: FloatArray, P: FloatArray) -> tuple[Any, Any, Any]:
-            x, P, bad = position_update(x, P, points[k], covs[k], valid[k])
-            return x, P, bad | degenerate[k]
-
-        return kf_update
-    if method in ("ekf", "iekf"):
-        from engine.filters.extended import iterated_bearing_update
-
-        iterations = 1 if method == "ekf" else spec.iekf_iterations
-        tolerance = 0.0 if method == "ekf" else spec.iekf_tolerance_m
-
-        def ekf_update(k: int, x: FloatArray, P: FloatArray) -> tuple[Any, Any, Any]:
-            return iterated_bearing_update(
-                x, P, problem.bearings_rad[k], problem.cameras_m, problem.noise_std_rad,
-                iterations, tolerance,
-            )
-
-        return ekf_update
-    from engine.filters.gaussian import linear_motion
-    from engine.filters.unscented import merwe_weights, unscented_bearing_update
-
-    d = linear_motion(spec, problem.frame_period_s).state_dim
-    weights = merwe_weights(d, spec.ukf_alpha, spec.ukf_beta, spec.ukf_kappa)
-
-    def ukf_update(k: int, x: FloatArray, P: FloatArray) -> tuple[Any, Any, Any]:
-        return unscented_bearing_update(
-            x, P, problem.bearings_rad[k], problem.cameras_m, problem.noise_std_rad, weights
-        )
-
-    return ukf_update
+def gaussian_update(problem: TrackingProblem, spec: FilterSpec) -> GaussianUpdate:
+    """The per-frame update of the spec's Kalman-family method: its record's, the one its
+    filter runs."""
+    build = FILTERS[spec.method].update
+    assert build is not None, f"{spec.method} has no Gaussian update"
+    return build(problem, spec)
 
 
 def gaussian_with_states(
@@ -434,9 +337,7 @@ def gaussian_with_states(
 ) -> tuple[FilterOutput, FloatArray, FloatArray]:
     """Run a Kalman-family filter recording its full filtered states ``(T, M, D)``,
     ``(T, M, D, D)`` (for RTS under a model whose state is more than the position)."""
-    from engine.filters.gaussian import run_gaussian_filter
-
-    update = gaussian_update(spec.method, problem, spec)
+    update = gaussian_update(problem, spec)
     xs: list[FloatArray] = []
     Ps: list[FloatArray] = []
 
@@ -458,14 +359,14 @@ def smooth_gaussian(
 ) -> SmoothedOutput:
     """RTS from the filter's outputs (random walk: the state is the position) or from its
     recorded full states."""
-    from engine.filters.gaussian import linear_motion
-
-    motion = linear_motion(spec, problem.frame_period_s)
+    model = motion_model_of(spec, problem.frame_period_s)
+    F = np.asarray(model.transition(), dtype=float)
+    Q = np.asarray(model.process_covariance(), dtype=float)
     if states is None:
         x, P = output.estimates_m, output.covariances_m2
     else:
         x, P = states
-    xs, Ps = rts(x, P, motion.F, motion.Q)
+    xs, Ps = rts(x, P, F, Q)
     info = {"smoother": "rts", "memory_bytes": int(x.nbytes + P.nbytes)}
     return SmoothedOutput(xs[..., :2].copy(), Ps[..., :2, :2].copy(), info)
 
@@ -484,9 +385,8 @@ def filter_and_smooth(
     started = time.perf_counter()
     if spec.smoother == "rts":
         states = None
-        if spec.motion_model == "random_walk":
-            from engine.filters import FILTERS
-
+        if motion_model_of(spec, problem.frame_period_s).state_dim == problem.dimension:
+            # The state is the position: the filter's outputs are all RTS needs.
             output = FILTERS[spec.method](problem, spec, rng, hooks)
         else:
             output, x, P = gaussian_with_states(problem, spec, rng, hooks)

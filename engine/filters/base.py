@@ -10,13 +10,18 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
 from engine.errors import Cancelled
 from engine.geometry import BoolArray, FloatArray
 from engine.sensors import BearingCamera
 from engine.spec import FilterSpec
+
+if TYPE_CHECKING:  # collectors import this module
+    from engine.filters.collectors import CloudHistory, OutputBuffers
 
 
 @dataclass(frozen=True)
@@ -94,3 +99,32 @@ class FilterHooks:
 
 
 Filter = Callable[[TrackingProblem, FilterSpec, np.random.Generator, FilterHooks], FilterOutput]
+
+
+class Cloud(Protocol):
+    """A set of particle filters over ``markers``, advanced one frame at a time: what the
+    particle methods build (``engine.filters.FILTERS[m].clouds``) and the smoothers read.
+
+    States have K columns (one per marker for per-marker filters, one for a rigid pose) of
+    dimension D."""
+
+    markers: NDArray[np.intp]
+
+    def step(self, frame: int, out: OutputBuffers) -> tuple[FloatArray, FloatArray]:
+        """Advance to ``frame``, fill its outputs; return positions ``(N, M', 2)``, weights
+        ``(N, M')`` of its markers."""
+        ...
+
+    def record_history(self, frames: int) -> CloudHistory:
+        """Keep every frame's states ``(T, N, K, D)``, log-weights and parents from now on
+        (for an offline smoother); called before the first step."""
+        ...
+
+    def backward_kernel(self) -> tuple[FloatArray, FloatArray]:
+        """(F, Q_b) of the transition density N(x_{k+1}; F x_k, Q_b) of a column's state, from
+        its motion model (``engine.motion_models``): what backward simulation evaluates."""
+        ...
+
+    def positions_of_states(self, states: FloatArray) -> FloatArray:
+        """Marker positions ``(S, M', 2)`` of recorded states ``(S, K, D)``."""
+        ...

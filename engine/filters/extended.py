@@ -28,6 +28,7 @@ import numpy as np
 
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.gaussian import (
+    GaussianUpdate,
     accept_update,
     joseph,
     kalman_gain,
@@ -110,25 +111,18 @@ def iterated_bearing_update(
     return iterated_update(x_pred, P_pred, z_rad, sensor, iterations, tolerance_m)
 
 
-def ekf(
-    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
-) -> FilterOutput:
-    """Extended Kalman filter (algorithm 2) on the bearings, all cameras of a frame stacked."""
-
+def ekf_update(problem: TrackingProblem, spec: FilterSpec) -> GaussianUpdate:
+    """The EKF's per-frame update: one linearisation of the stacked cameras."""
     sensor = problem.sensor
 
     def update(k: int, x: FloatArray, P: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
         return iterated_update(x, P, problem.bearings_rad[k], sensor, 1, 0.0)
 
-    return run_gaussian_filter(problem, spec, rng, hooks, update)
+    return update
 
 
-def iekf(
-    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
-) -> FilterOutput:
-    """Iterated EKF: Gauss-Newton iterations of the update (``iekf_iterations``,
-    ``iekf_tolerance_m``)."""
-
+def iekf_update(problem: TrackingProblem, spec: FilterSpec) -> GaussianUpdate:
+    """The iterated EKF's per-frame update (``iekf_iterations``, ``iekf_tolerance_m``)."""
     sensor = problem.sensor
 
     def update(k: int, x: FloatArray, P: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
@@ -136,4 +130,19 @@ def iekf(
             x, P, problem.bearings_rad[k], sensor, spec.iekf_iterations, spec.iekf_tolerance_m
         )
 
-    return run_gaussian_filter(problem, spec, rng, hooks, update)
+    return update
+
+
+def ekf(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
+) -> FilterOutput:
+    """Extended Kalman filter (algorithm 2) on the bearings, all cameras of a frame stacked."""
+    return run_gaussian_filter(problem, spec, rng, hooks, ekf_update(problem, spec))
+
+
+def iekf(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
+) -> FilterOutput:
+    """Iterated EKF: Gauss-Newton iterations of the update (``iekf_iterations``,
+    ``iekf_tolerance_m``)."""
+    return run_gaussian_filter(problem, spec, rng, hooks, iekf_update(problem, spec))

@@ -7,10 +7,8 @@ Motion, linear-Gaussian::
 
     x_k = F x_{k-1} + q_k,  q_k ~ N(0, Q)      =>   x̄ = F x,  P̄ = F P Fᵀ + Q.
 
-``linear_motion`` takes F, Q and the prior covariance P0 from the spec's motion model
-(``engine.motion_models``: ``transition()``, ``process_covariance()``,
-``prior_covariance(prior_std_m)``); a model that does not expose them falls back on
-``LINEAR_MOTIONS`` (the thesis' random walk: F = I_2, Q = sigma_w² I_2, P0 = prior_std_m² I_2).
+F, Q and the prior covariance P0 are the spec's motion model's (``engine.motion_models``, the one
+source of them: ``transition()``, ``process_covariance()``, ``prior_covariance(prior_std_m)``).
 Frame 0 is not predicted: the prior N((prior_mean_m, 0...), P0) is updated with frame 0's
 measurements, exactly as the particle filters do.
 
@@ -32,15 +30,13 @@ Cholesky factor of the position covariance, all with weight 1/S; the reported ES
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any, TypeVar, cast
+from typing import TypeVar, cast
 
 import numpy as np
 
-from engine.errors import SpecError
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.geometry import BoolArray, FloatArray
-from engine.motion_models import MOTION_MODELS
+from engine.motion_models import motion_model_of
 from engine.sensors import CAMERA_CLEARANCE_M as CAMERA_CLEARANCE_M  # re-exported
 from engine.sensors import Sensor
 from engine.spec import FilterSpec
@@ -51,68 +47,24 @@ SINGULAR_RCOND = 1e-12
 """An innovation covariance whose correlation matrix has an eigenvalue below this is singular."""
 
 
-@dataclass(frozen=True)
-class LinearMotion:
-    """x_k = F x_{k-1} + N(0, Q); prior covariance P0 (all ``(D, D)``)."""
-
-    F: FloatArray
-    Q: FloatArray
-    P0: FloatArray
-
-    @property
-    def state_dim(self) -> int:
-        """D."""
-        return int(self.F.shape[0])
-
-    def prior(self, mean_m: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Stacked prior: means ``(M, D)`` (position from ``mean_m`` ``(M, P)``, other components
-        0) and covariances ``(M, D, D)`` = P0."""
-        markers, d = mean_m.shape[0], self.state_dim
-        x = np.zeros((markers, d))
-        x[:, : mean_m.shape[1]] = mean_m
-        P = np.broadcast_to(self.P0, (markers, d, d)).copy()
-        return x, P
-
-    def predict(self, x: FloatArray, P: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """x̄ = F x, P̄ = F P Fᵀ + Q for stacked ``(M, D)``, ``(M, D, D)``."""
-        x_pred = x @ self.F.T
-        P_pred = self.F @ P @ self.F.T + self.Q
-        return x_pred, P_pred
+def gaussian_prior(
+    prior_covariance: FloatArray, mean_m: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Stacked prior: means ``(M, D)`` (position from ``mean_m`` ``(M, P)``, other components
+    0) and covariances ``(M, D, D)`` = P0 ``(D, D)`` (the motion model's
+    ``prior_covariance(prior_std_m)``)."""
+    markers, d = mean_m.shape[0], prior_covariance.shape[0]
+    x = np.zeros((markers, d))
+    x[:, : mean_m.shape[1]] = mean_m
+    P = np.broadcast_to(prior_covariance, (markers, d, d)).copy()
+    return x, P
 
 
-def _random_walk(spec: FilterSpec, frame_period_s: float) -> LinearMotion:
-    return LinearMotion(F=np.eye(2), Q=spec.process_noise_m**2 * np.eye(2),
-                        P0=spec.prior_std_m**2 * np.eye(2))
-
-
-LINEAR_MOTIONS: dict[str, Callable[[FilterSpec, float], LinearMotion]] = {
-    "random_walk": _random_walk,
-}
-"""Fallback (F, Q, P0) by ``FilterSpec.motion_model`` name, for motion models that do not
-expose their matrices."""
-
-
-def linear_motion(spec: FilterSpec, frame_period_s: float) -> LinearMotion:
-    """The spec's motion model as matrices, or a SpecError if it has no linear-Gaussian form."""
-    factory = MOTION_MODELS.get(spec.motion_model)
-    model: Any = None if factory is None else factory(spec, frame_period_s)
-    if model is not None and all(
-        callable(getattr(model, name, None))
-        for name in ("transition", "process_covariance", "prior_covariance")
-    ):
-        return LinearMotion(
-            F=np.asarray(model.transition(), dtype=float),
-            Q=np.asarray(model.process_covariance(), dtype=float),
-            P0=np.asarray(model.prior_covariance(spec.prior_std_m), dtype=float),
-        )
-    fallback = LINEAR_MOTIONS.get(spec.motion_model)
-    if fallback is None:
-        raise SpecError(
-            "filter.motion_model",
-            f"motion model '{spec.motion_model}' has no linear-Gaussian form (F, Q) for method "
-            f"'{spec.method}'",
-        )
-    return fallback(spec, frame_period_s)
+def gaussian_predict(
+    x: FloatArray, P: FloatArray, F: FloatArray, Q: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """x̄ = F x, P̄ = F P Fᵀ + Q for stacked ``(M, D)``, ``(M, D, D)``."""
+    return x @ F.T, F @ P @ F.T + Q
 
 
 def symmetrise(P: FloatArray) -> FloatArray:
@@ -186,7 +138,9 @@ def observed_cameras(z: FloatArray) -> BoolArray:
 def measurement_rows(sensor: Sensor, per_camera: RowArray) -> RowArray:
     """A per-camera array ``(..., C)`` repeated for each of a measurement's components, so that
     it lines up with the stacked rows ``(..., C * prod(Z))`` (unchanged for scalar bearings)."""
-    size = int(np.prod(sensor.measurement_shape))
+    size = 1  # prod(Z), without np.prod's array round trip (this runs per frame and marker set)
+    for extent in sensor.measurement_shape:
+        size *= extent
     return per_camera if size == 1 else cast(RowArray, np.repeat(per_camera, size, axis=-1))
 
 
@@ -248,6 +202,11 @@ class GaussianTrack:
 GaussianUpdate = Callable[[int, FloatArray, FloatArray], tuple[FloatArray, FloatArray, BoolArray]]
 """``update(k, x̄ (M, D), P̄ (M, D, D)) -> (x, P, degenerate (M,))`` with frame k's data."""
 
+UpdateBuilder = Callable[[TrackingProblem, FilterSpec], GaussianUpdate]
+"""How a Kalman-family method builds its per-frame update for a problem (the filter modules'
+``kf_update``, ``ekf_update``, ``iekf_update``, ``ukf_update``): what its filter runs and what
+the RTS smoother re-runs."""
+
 
 def run_gaussian_filter(
     problem: TrackingProblem,
@@ -257,12 +216,16 @@ def run_gaussian_filter(
     update: GaussianUpdate,
 ) -> FilterOutput:
     """The frame loop shared by the Kalman family: predict (not at frame 0), update, record."""
-    motion = linear_motion(spec, problem.frame_period_s)
+    model = motion_model_of(spec, problem.frame_period_s)
+    F = np.asarray(model.transition(), dtype=float)
+    Q = np.asarray(model.process_covariance(), dtype=float)
     track = GaussianTrack(problem, spec, rng, hooks)
-    x, P = motion.prior(problem.prior_mean_m)
+    x, P = gaussian_prior(
+        np.asarray(model.prior_covariance(spec.prior_std_m), dtype=float), problem.prior_mean_m
+    )
     for k in range(problem.shape[0]):
         if k > 0:
-            x, P = motion.predict(x, P)
+            x, P = gaussian_predict(x, P, F, Q)
         x, P, degenerate = update(k, x, P)
         track.record(k, x, P, degenerate)
     return track.output()

@@ -24,6 +24,7 @@ from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.gaussian import (
     CAMERA_CLEARANCE_M,
     SINGULAR_RCOND,
+    GaussianUpdate,
     accept_update,
     joseph,
     kalman_gain,
@@ -96,10 +97,8 @@ def position_update(
     return x, P, singular | fell_back
 
 
-def kf(
-    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
-) -> FilterOutput:
-    """Linear Kalman filter on per-frame weighted triangulations (see the module docstring)."""
+def kf_update(problem: TrackingProblem, spec: FilterSpec) -> GaussianUpdate:
+    """The KF's per-frame update on the weighted triangulations (all frames computed here)."""
     points, covs, valid, degenerate = triangulate_weighted(
         problem.bearings_rad, problem.cameras_m, problem.noise_std_rad
     )
@@ -108,4 +107,11 @@ def kf(
         x, P, bad = position_update(x, P, points[k], covs[k], valid[k])
         return x, P, bad | degenerate[k]
 
-    return run_gaussian_filter(problem, spec, rng, hooks, update)
+    return update
+
+
+def kf(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
+) -> FilterOutput:
+    """Linear Kalman filter on per-frame weighted triangulations (see the module docstring)."""
+    return run_gaussian_filter(problem, spec, rng, hooks, kf_update(problem, spec))

@@ -13,17 +13,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from engine.compiled import kernel
+from engine.filters.base import Cloud as Cloud  # re-exported
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.collectors import NO_HISTORY, CloudHistory, HistoryCollector, OutputBuffers
 from engine.filters.collectors import weighted_moments as weighted_moments  # re-exported
 from engine.geometry import BoolArray, FloatArray
-from engine.motion_models import MOTION_MODELS
+from engine.motion_models import motion_model_of
 from engine.resampling import RESAMPLERS
 from engine.spec import FilterSpec
 
@@ -157,17 +157,6 @@ def regularise(
     return out
 
 
-class Cloud(Protocol):
-    """A set of particle filters over ``markers``, advanced one frame at a time."""
-
-    markers: NDArray[np.intp]
-
-    def step(self, frame: int, out: OutputBuffers) -> tuple[FloatArray, FloatArray]:
-        """Advance to ``frame``, fill its outputs; return positions ``(N, M', 2)``, weights
-        ``(N, M')`` of its markers."""
-        ...
-
-
 class MarkerClouds:
     """Independent SIS filters, one per marker of ``markers``.
 
@@ -196,7 +185,7 @@ class MarkerClouds:
         self.n = spec.particles
         self.spec, self.rng = spec, rng
         self.ess_fraction, self.regularised = ess_fraction, regularised
-        self.model = MOTION_MODELS[spec.motion_model](spec, problem.frame_period_s)
+        self.model = motion_model_of(spec, problem.frame_period_s)
         self.resample = RESAMPLERS[spec.resampling]
         self.log_likelihood = log_likelihood or sensor_likelihood_of(problem, self.markers)
         self.dimension = problem.dimension
@@ -212,6 +201,15 @@ class MarkerClouds:
         history = CloudHistory.allocate(frames, self.n, self.markers.size, self.model.state_dim)
         self.history = history
         return history
+
+    def backward_kernel(self) -> tuple[FloatArray, FloatArray]:
+        """(F, Q_b) of the per-marker motion model."""
+        F = np.asarray(self.model.transition(), dtype=float)
+        return F, np.asarray(self.model.backward_covariance(), dtype=float)
+
+    def positions_of_states(self, states: FloatArray) -> FloatArray:
+        """The position components of states ``(S, M', D)``."""
+        return states[..., : self.dimension]
 
     def step(self, frame: int, out: OutputBuffers) -> tuple[FloatArray, FloatArray]:
         if frame > 0:
@@ -300,18 +298,39 @@ def run_particle_filter(
     return run_clouds([cloud], problem, hooks)
 
 
+def bootstrap_clouds(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator
+) -> list[Cloud]:
+    """The bootstrap filter's cloud: every marker, resampled every frame."""
+    return [MarkerClouds(problem, spec, rng, np.inf)]
+
+
+def sis_clouds(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator
+) -> list[Cloud]:
+    """The SIS filter's cloud: every marker, resampled when ESS < ess_threshold * N."""
+    return [MarkerClouds(problem, spec, rng, spec.ess_threshold)]
+
+
+def regularized_clouds(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator
+) -> list[Cloud]:
+    """The regularised filter's cloud: bootstrap, resampled particles jittered."""
+    return [MarkerClouds(problem, spec, rng, np.inf, regularised=True)]
+
+
 def bootstrap(
     problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
 ) -> FilterOutput:
     """Bootstrap SIR (algorithm 9): prior as proposal, resample every frame."""
-    return run_particle_filter(problem, spec, rng, hooks, ess_fraction=np.inf)
+    return run_clouds(bootstrap_clouds(problem, spec, rng), problem, hooks)
 
 
 def sis(
     problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
 ) -> FilterOutput:
     """SIS with adaptive resampling (algorithm 8): resample when ESS < ess_threshold * N."""
-    return run_particle_filter(problem, spec, rng, hooks, ess_fraction=spec.ess_threshold)
+    return run_clouds(sis_clouds(problem, spec, rng), problem, hooks)
 
 
 def regularized(
@@ -321,4 +340,4 @@ def regularized(
     the Gaussian-kernel density estimate of the posterior instead of its atoms, with the
     optimal bandwidth h (``kernel_bandwidth``) times ``bandwidth_scale``, shaped by the
     weighted empirical covariance (Musso, Oudjane & Le Gland 2001)."""
-    return run_particle_filter(problem, spec, rng, hooks, ess_fraction=np.inf, regularised=True)
+    return run_clouds(regularized_clouds(problem, spec, rng), problem, hooks)

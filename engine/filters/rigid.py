@@ -13,7 +13,8 @@ Marker m sits at c + R(theta) (o_m + delta_m): the layout o_m is the prior's con
 random walk of std ``layout_jitter_m`` per frame (markers slipping on skin). The likelihood
 multiplies over all rigid markers and the cameras that see them, so a marker no camera sees is
 still placed by the pose. Markers outside ``rigid_markers`` are tracked one by one by the
-per-marker filter (``MarkerClouds``) in the same frame loop.
+per-marker filter (``MarkerClouds``) in the same frame loop. The pose's motion (F, Q, the
+smoothers' backward density) is ``engine.motion_models.PoseMotion``.
 """
 
 from __future__ import annotations
@@ -41,10 +42,11 @@ from engine.filters.particle import (
     weighted_moments,
 )
 from engine.geometry import BoolArray, FloatArray
+from engine.motion_models import POSE_DIM as POSE_DIM  # re-exported
+from engine.motion_models import motion_model_of, pose_motion_of
 from engine.resampling import RESAMPLERS
 from engine.spec import FilterSpec
 
-POSE_DIM = 6
 REINIT_MISS_FACTOR = 2.0
 """A lost filter re-initialises when its predicted markers miss the triangulated ones by more
 than this times max(the pose fit's RMS residual, prior_std_m)."""
@@ -87,6 +89,9 @@ class PoseCloud:
             (self.n, POSE_DIM)
         )
         self.jitter = np.zeros((self.n, markers.size, 2)) if spec.layout_jitter_m > 0 else None
+        self.motion = pose_motion_of(
+            spec, self.dt, 0 if self.jitter is None else 2 * markers.size
+        )
         self.noise: AdaptiveNoise | None = None
         if spec.rigid_noise == "adaptive":  # draws after the fixed path's, which stays identical
             self.noise = AdaptiveNoise(self.n, 2, rng)
@@ -117,7 +122,7 @@ class PoseCloud:
     @property
     def state_dim(self) -> int:
         """D of the recorded state: the pose, then the flattened layout jitter if any."""
-        return POSE_DIM + (0 if self.jitter is None else 2 * self.markers.size)
+        return self.motion.state_dim
 
     def record_history(self, frames: int) -> CloudHistory:
         """Keep every frame's pose particles (one column, state per ``state_dim``)."""
@@ -138,26 +143,32 @@ class PoseCloud:
         return np.stack([x, y], axis=-1)
 
     def positions_of_states(self, states: FloatArray) -> FloatArray:
-        """Marker positions ``(S, M_r, 2)`` of recorded states ``(S, D)``."""
+        """Marker positions ``(S, M_r, 2)`` of recorded states ``(S, 1, D)`` (one column)."""
+        poses = states[:, 0, :]
         jitter = (
-            None if self.jitter is None else states[:, POSE_DIM:].reshape(states.shape[0], -1, 2)
+            None if self.jitter is None else poses[:, POSE_DIM:].reshape(poses.shape[0], -1, 2)
         )
-        return self.positions_of(states[:, :POSE_DIM], jitter)
+        return self.positions_of(poses[:, :POSE_DIM], jitter)
+
+    def backward_kernel(self) -> tuple[FloatArray, FloatArray]:
+        """(F, Q_b) of the pose motion at the noise levels the filter's posterior used, averaged
+        over the run (RMS of the self-tuning multipliers; 1 with fixed noise)."""
+        linear, angular = np.sqrt(np.mean(self.noise_scales**2, axis=0))
+        motion = self.motion.scaled(float(linear), float(angular))
+        return motion.transition(), motion.backward_covariance()
 
     def propagate(self) -> None:
-        dt, spec = self.dt, self.spec
-        accel = self.rng.standard_normal((self.n, 3))
-        accel[:, :2] *= spec.accel_noise_m_s2
-        accel[:, 2] *= spec.angular_accel_noise_rad_s2
+        accel = self.motion.accelerations(self.n, self.rng)
         if self.noise is not None:
             self.noise.propagate()
             scales = self.noise.scales()
             accel[:, :2] *= scales[:, :1]
             accel[:, 2] *= scales[:, 1]
-        self.poses[:, 0:3] += dt * self.poses[:, 3:6] + (dt * dt / 2) * accel
-        self.poses[:, 3:6] += dt * accel
+        self.motion.advance(self.poses, accel)
         if self.jitter is not None:
-            self.jitter += spec.layout_jitter_m * self.rng.standard_normal(self.jitter.shape)
+            self.jitter += self.motion.layout_jitter_m * self.rng.standard_normal(
+                self.jitter.shape
+            )
 
     def consistency_check(self, frame: int, positions: FloatArray) -> bool:
         """Record the frame's NIS of the predicted cloud (``engine.consistency``); True when
@@ -330,6 +341,22 @@ class PoseCloud:
         return snapshot
 
 
+def check_rigid_scene(spec: FilterSpec, markers: int) -> None:
+    """SpecError unless the scene's ``markers`` make a rigid body (at least 2; valid
+    ``rigid_markers``)."""
+    if markers < 2:
+        raise SpecError("filter.method", "the rigid filter needs a body of at least 2 markers")
+    rigid_marker_indices(spec, markers)
+
+
+def rigid_history_dim(spec: FilterSpec, markers: int, frame_period_s: float) -> int:
+    """The largest state D a smoother records for the rigid filter's clouds (the pose with
+    its layout jitter, or the free markers' motion model)."""
+    jitter = 2 * markers if spec.layout_jitter_m > 0 else 0
+    per_marker = motion_model_of(spec, frame_period_s).state_dim
+    return max(per_marker, pose_motion_of(spec, frame_period_s, jitter).state_dim)
+
+
 def rigid_marker_indices(spec: FilterSpec, markers: int) -> NDArray[np.intp]:
     """0-based indices of the rigid markers; validates ``rigid_markers``."""
     if spec.rigid_markers is None:
@@ -375,8 +402,7 @@ def rigid_clouds(
     """The rigid filter's clouds: the pose cloud of the body, then (if any) the per-marker
     bootstrap filters of the markers outside it."""
     markers = problem.shape[1]
-    if markers < 2:
-        raise SpecError("filter.method", "the rigid filter needs a body of at least 2 markers")
+    check_rigid_scene(spec, markers)
     body = rigid_marker_indices(spec, markers)
     pose_rng, free_rng = rng.spawn(2)
     pilot = None

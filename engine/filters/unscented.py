@@ -31,9 +31,9 @@ import numpy as np
 from engine.errors import SpecError
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.gaussian import (
+    GaussianUpdate,
     accept_update,
     kalman_gain,
-    linear_motion,
     masked_noise,
     masked_residual,
     measurement_rows,
@@ -42,6 +42,7 @@ from engine.filters.gaussian import (
     safe_cholesky,
 )
 from engine.geometry import BoolArray, FloatArray
+from engine.motion_models import motion_model_of
 from engine.sensors import BearingCamera, Sensor
 from engine.spec import FilterSpec
 
@@ -118,16 +119,21 @@ def unscented_bearing_update(
     return unscented_update(x_pred, P_pred, z_rad, sensor, weights)
 
 
-def ukf(
-    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
-) -> FilterOutput:
-    """Unscented Kalman filter with scaled sigma points (``ukf_alpha``, ``ukf_beta``,
-    ``ukf_kappa``)."""
-    d = linear_motion(spec, problem.frame_period_s).state_dim
+def ukf_update(problem: TrackingProblem, spec: FilterSpec) -> GaussianUpdate:
+    """The UKF's per-frame update, its sigma-point weights from the motion model's D."""
+    d = motion_model_of(spec, problem.frame_period_s).state_dim
     weights = merwe_weights(d, spec.ukf_alpha, spec.ukf_beta, spec.ukf_kappa)
     sensor = problem.sensor
 
     def update(k: int, x: FloatArray, P: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
         return unscented_update(x, P, problem.bearings_rad[k], sensor, weights)
 
-    return run_gaussian_filter(problem, spec, rng, hooks, update)
+    return update
+
+
+def ukf(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
+) -> FilterOutput:
+    """Unscented Kalman filter with scaled sigma points (``ukf_alpha``, ``ukf_beta``,
+    ``ukf_kappa``)."""
+    return run_gaussian_filter(problem, spec, rng, hooks, ukf_update(problem, spec))

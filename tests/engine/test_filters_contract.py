@@ -1,13 +1,20 @@
-"""One contract, every member of the FILTERS registry: shapes, finiteness, hooks, determinism."""
+"""One contract, every member of the FILTERS registry: shapes, finiteness, hooks, determinism;
+each record builds the filter it runs, and the motion models and smoothers it declares work while
+the others are refused."""
 
 import numpy as np
 import pytest
 
 from engine import Cancelled, RunSpec, SpecError, run
-from engine.filters import FILTERS, FilterHooks, TrackingProblem
+from engine.filters import FILTERS, FilterHooks, FilterMethod, TrackingProblem
+from engine.filters.collectors import OutputBuffers
+from engine.filters.gaussian import run_gaussian_filter
+from engine.filters.particle import run_clouds
 from engine.measurement import simulate_capture
+from engine.methods import CAPABILITIES, MOTION_MODEL_NAMES, SMOOTHER_NAMES
 from engine.run import random_streams
 from engine.scene import build_scene
+from engine.spec import FilterSpec, method_fields
 
 T = 20
 
@@ -28,7 +35,8 @@ def _problem(preset="corridor-5-cams"):
 
 def _run(method, hooks, seed=3):
     spec = RunSpec.model_validate(
-        {"scene": {"preset": "seed-cube"}, "filter": {"method": method, "particles": 200}}
+        {"scene": {"preset": "seed-cube"},
+         "filter": method_fields({"method": method, "particles": 200})}
     ).filter
     return FILTERS[method](_problem(), spec, np.random.default_rng(seed), hooks)
 
@@ -76,9 +84,145 @@ def test_end_to_end_run_has_no_nan(method):
         RunSpec.model_validate(
             {
                 "scene": {"preset": "corridor-5-cams", "frames": 60},
-                "filter": {"method": method, "particles": 300},
+                "filter": method_fields({"method": method, "particles": 300}),
             }
         )
     )
     for row in result.summary["markers"]:
         assert all(v is None or np.isfinite(v) for v in row.values() if isinstance(v, float))
+
+
+# ---------------------------------------------------------------------------------------------
+# The records: each builds its filter, declares its motion models and smoothers, and those work.
+
+TINY_FRAMES = 6
+
+
+def _tiny_spec(record: FilterMethod, taken_only: bool = False, **fields):
+    """A 6-frame seed-cube run of the record's method; ``taken_only`` drops the fields the
+    method's spec does not take (the grid's default motion model)."""
+    filt = {"method": record.name, **fields}
+    if record.clouds is not None:
+        filt["particles"] = 60
+    if taken_only:
+        filt = method_fields(filt)
+    return RunSpec.model_validate(
+        {"scene": {"preset": "seed-cube", "frames": TINY_FRAMES}, "filter": filt, "seed": 2}
+    )
+
+
+def test_every_method_has_one_record_with_its_capabilities():
+    assert set(FILTERS) == set(CAPABILITIES)
+    for name, record in FILTERS.items():
+        assert isinstance(record, FilterMethod) and record.name == name
+        assert record.capabilities is CAPABILITIES[name]
+        assert set(record.motion_models) <= set(MOTION_MODEL_NAMES)
+        assert set(record.smoothers) <= set(SMOOTHER_NAMES) - {"none"}
+        kind = record.capabilities.kind
+        assert (record.clouds is not None) == (kind == "particle")
+        assert (record.update is not None) == (kind == "gaussian")
+
+
+@pytest.mark.parametrize("method", sorted(m for m in FILTERS if FILTERS[m].clouds is not None))
+def test_particle_record_builds_the_clouds_its_filter_runs(method):
+    record = FILTERS[method]
+    assert record.clouds is not None
+    problem = _problem("seed-cube")
+    spec = _tiny_spec(record).filter
+    # The record's filter is its clouds run frame by frame (and finished), bit for bit.
+    direct = record(problem, spec, np.random.default_rng(5), FilterHooks())
+    clouds = record.clouds(problem, spec, np.random.default_rng(5))
+    rebuilt = record.finish(run_clouds(clouds, problem, FilterHooks()), clouds)
+    np.testing.assert_array_equal(direct.estimates_m, rebuilt.estimates_m)
+    np.testing.assert_array_equal(direct.covariances_m2, rebuilt.covariances_m2)
+    # What the smoothers need of a cloud, asked without knowing its class.
+    clouds = record.clouds(problem, spec, np.random.default_rng(5))
+    covered = np.sort(np.concatenate([cloud.markers for cloud in clouds]))
+    np.testing.assert_array_equal(covered, np.arange(8))
+    frames = problem.shape[0]
+    histories = [cloud.record_history(frames) for cloud in clouds]
+    out = OutputBuffers.allocate(frames, 8)
+    for k in range(frames):
+        for cloud, history in zip(clouds, histories, strict=True):
+            positions, _ = cloud.step(k, out)
+            recorded = cloud.positions_of_states(history.states[k].astype(float))
+            assert recorded.shape == positions.shape == (spec.particles, cloud.markers.size, 2)
+            np.testing.assert_allclose(recorded, positions, atol=1e-5)  # float32 history
+    for cloud, history in zip(clouds, histories, strict=True):
+        F, Q = cloud.backward_kernel()
+        d = history.states.shape[-1]
+        assert F.shape == Q.shape == (d, d)
+        assert np.all(np.linalg.eigvalsh(Q) > 0)  # a density: Q_b positive definite
+
+
+@pytest.mark.parametrize("method", sorted(m for m in FILTERS if FILTERS[m].update is not None))
+def test_gaussian_record_builds_the_update_its_filter_runs(method):
+    record = FILTERS[method]
+    assert record.update is not None
+    problem = _problem("seed-cube")
+    spec = _tiny_spec(record).filter
+    direct = record(problem, spec, np.random.default_rng(5), FilterHooks())
+    rebuilt = run_gaussian_filter(
+        problem, spec, np.random.default_rng(5), FilterHooks(), record.update(problem, spec)
+    )
+    np.testing.assert_array_equal(direct.estimates_m, rebuilt.estimates_m)
+    np.testing.assert_array_equal(direct.covariances_m2, rebuilt.covariances_m2)
+
+
+def _declared(record: FilterMethod) -> list[tuple[str, str]]:
+    return [(m, s) for m in record.motion_models for s in ("none", *record.smoothers)]
+
+
+@pytest.mark.parametrize(
+    ("method", "motion_model", "smoother"),
+    [(name, m, s) for name, record in sorted(FILTERS.items()) for m, s in _declared(record)],
+)
+def test_declared_motion_models_and_smoothers_run(method, motion_model, smoother):
+    record = FILTERS[method]
+    spec = _tiny_spec(record, taken_only=True, motion_model=motion_model, smoother=smoother)
+    try:
+        result = run(spec)
+    except SpecError as error:  # the method does not model this scene (grid): says so
+        assert error.field == "filter.method" and method in error.message
+        with pytest.raises(SpecError):
+            record.check_scene(spec.filter, 8)
+        return
+    summary = result.run_summary
+    assert summary.method == method and summary.frames == TINY_FRAMES
+    assert np.isfinite(result.arrays["estimates_m"]).all()
+    if smoother == "none":
+        assert "smoothed_estimates_m" not in result.arrays
+    else:
+        assert summary.smoother == smoother
+        assert np.isfinite(result.arrays["smoothed_estimates_m"]).all()
+        assert result.arrays["smoothed_estimates_m"].shape == (TINY_FRAMES, 8, 2)
+
+
+def _undeclared(record: FilterMethod) -> list[tuple[str, str]]:
+    motion = [("motion_model", m) for m in MOTION_MODEL_NAMES if m not in record.motion_models]
+    smoothers = [
+        ("smoother", s) for s in SMOOTHER_NAMES if s != "none" and s not in record.smoothers
+    ]
+    return motion + smoothers
+
+
+@pytest.mark.parametrize(
+    ("method", "field", "value"),
+    [(name, f, v) for name, record in sorted(FILTERS.items()) for f, v in _undeclared(record)],
+)
+def test_undeclared_motion_models_and_smoothers_are_refused(method, field, value):
+    record = FILTERS[method]
+    # The record itself refuses it, naming the field and what the method supports.
+    with pytest.raises(SpecError) as caught:
+        record.check_spec(FilterSpec.model_construct(method=method, **{field: value}))
+    assert caught.value.field == f"filter.{field}"
+    assert value in caught.value.message and method in caught.value.message
+    # So does a run (at validation, where the spec's Literals know it, or before simulating).
+    try:
+        spec = _tiny_spec(record, **{field: value})
+    except ValueError as error:
+        assert field in str(error)
+        return
+    with pytest.raises(SpecError) as caught:
+        run(spec)
+    assert caught.value.field == f"filter.{field}"

@@ -17,10 +17,10 @@ from filterpy.kalman import (
 
 from engine import RunSpec, SpecError, run
 from engine.filters import FILTERS, FilterHooks, FilterOutput, TrackingProblem
-from engine.filters.gaussian import LinearMotion, linear_motion, safe_cholesky
+from engine.filters.gaussian import safe_cholesky
 from engine.filters.kalman import triangulate_weighted
 from engine.measurement import simulate_capture
-from engine.motion_models import MOTION_MODELS
+from engine.motion_models import MOTION_MODELS, MotionModel, motion_model_of
 from engine.run import random_streams
 from engine.scene import build_scene
 from engine.spec import FilterSpec, SceneSpec
@@ -82,7 +82,7 @@ def _angle_mean(sigmas: np.ndarray, Wm: np.ndarray) -> np.ndarray:
     return _wrap(ref + Wm @ _wrap(sigmas - ref))
 
 
-def _prior_state(problem: TrackingProblem, motion: LinearMotion, m: int) -> np.ndarray:
+def _prior_state(problem: TrackingProblem, motion: MotionModel, m: int) -> np.ndarray:
     x = np.zeros(motion.state_dim)
     x[:2] = problem.prior_mean_m[m]
     return x
@@ -100,11 +100,12 @@ def _filterpy_ekf(
 ) -> tuple[np.ndarray, np.ndarray]:
     frames, markers, _ = problem.shape
     means, covs = np.empty((frames, markers, 2)), np.empty((frames, markers, 2, 2))
-    motion = linear_motion(spec, problem.frame_period_s)
+    motion = motion_model_of(spec, problem.frame_period_s)
     for m in range(markers):
         f = ExtendedKalmanFilter(dim_x=motion.state_dim, dim_z=problem.shape[2])
         f.x = _prior_state(problem, motion, m)
-        f.P, f.F, f.Q = motion.P0.copy(), motion.F, motion.Q
+        f.P, f.F = motion.prior_covariance(spec.prior_std_m), motion.transition()
+        f.Q = motion.process_covariance()
         for k in range(frames):
             if k > 0:
                 _restart(f, restart, k, m)
@@ -124,15 +125,16 @@ def _filterpy_ukf(
 ) -> tuple[np.ndarray, np.ndarray]:
     frames, markers, _ = problem.shape
     means, covs = np.empty((frames, markers, 2)), np.empty((frames, markers, 2, 2))
-    motion = linear_motion(spec, problem.frame_period_s)
+    motion = motion_model_of(spec, problem.frame_period_s)
+    F = motion.transition()
     for m in range(markers):
         points = MerweScaledSigmaPoints(motion.state_dim, alpha=spec.ukf_alpha,
                                         beta=spec.ukf_beta, kappa=spec.ukf_kappa)
         f = UnscentedKalmanFilter(dim_x=motion.state_dim, dim_z=problem.shape[2], dt=1.0,
-                                  hx=_hx(problem.cameras_m), fx=lambda x, dt: motion.F @ x,
+                                  hx=_hx(problem.cameras_m), fx=lambda x, dt: F @ x,
                                   points=points, z_mean_fn=_angle_mean, residual_z=_residual)
         f.x = _prior_state(problem, motion, m)
-        f.P, f.Q = motion.P0.copy(), motion.Q
+        f.P, f.Q = motion.prior_covariance(spec.prior_std_m), motion.process_covariance()
         f.sigmas_f = points.sigma_points(f.x, f.P)  # frame 0 is updated without a prediction
         for k in range(frames):
             if k > 0:
@@ -155,11 +157,12 @@ def _filterpy_kf(
     )
     frames, markers, _ = problem.shape
     means, covs = np.empty((frames, markers, 2)), np.empty((frames, markers, 2, 2))
-    motion = linear_motion(spec, problem.frame_period_s)
+    motion = motion_model_of(spec, problem.frame_period_s)
     for m in range(markers):
         f = KalmanFilter(dim_x=motion.state_dim, dim_z=2)
         f.x = _prior_state(problem, motion, m)
-        f.P, f.F, f.Q = motion.P0.copy(), motion.F, motion.Q
+        f.P, f.F = motion.prior_covariance(spec.prior_std_m), motion.transition()
+        f.Q = motion.process_covariance()
         f.H = np.eye(2, motion.state_dim)
         for k in range(frames):
             if k > 0:
@@ -248,7 +251,7 @@ def test_constant_velocity_equals_filterpy(method: str, fields: dict[str, float]
     problem, _ = _problem("corridor-5-cams")
     spec = FilterSpec.model_validate({"method": method, "motion_model": "constant_velocity",
                                       **fields})
-    assert linear_motion(spec, problem.frame_period_s).state_dim == 4
+    assert motion_model_of(spec, problem.frame_period_s).state_dim == 4
     ours = FILTERS[method](problem, spec, np.random.default_rng(0), FilterHooks())
     mean_gap, cov_gap = _relative_gap(ours, ORACLES[method](problem, spec))
     assert mean_gap <= RTOL and cov_gap <= RTOL, (mean_gap, cov_gap)
@@ -444,17 +447,6 @@ def test_grid_is_rejected_on_a_mocap_scene() -> None:
     with pytest.raises(SpecError, match="one-dimensional") as caught:
         run(spec)
     assert caught.value.field == "filter.method"
-
-
-def test_unknown_motion_model_for_kalman_is_a_spec_error(monkeypatch: pytest.MonkeyPatch) -> None:
-    from engine.filters import gaussian
-
-    monkeypatch.setattr(gaussian, "LINEAR_MOTIONS", {})
-    monkeypatch.setattr(gaussian, "MOTION_MODELS", {})
-    problem, _ = _problem("seed-cube")
-    with pytest.raises(SpecError, match="linear-Gaussian") as caught:
-        _run("ekf", problem)
-    assert caught.value.field == "filter.motion_model"
 
 
 def test_bad_ukf_kappa_is_a_spec_error() -> None:

@@ -18,7 +18,7 @@ from engine.smoothing import (
     smooth_gaussian,
     smooth_particles,
 )
-from engine.spec import FilterSpec
+from engine.spec import FilterSpec, method_fields
 from tests.engine.linear_gaussian import P0_M, Q_M, gaussian_log_likelihood, kalman_rts, simulate
 from tests.engine.linear_gaussian import problem as linear_problem
 
@@ -141,7 +141,9 @@ def _spec(method="bootstrap", smoother="none", preset="corridor-5-cams", **field
     return RunSpec.model_validate(
         {
             "scene": {"preset": preset, "frames": 50},
-            "filter": {"method": method, "particles": 300, "smoother": smoother, **fields},
+            "filter": method_fields(
+                {"method": method, "particles": 300, "smoother": smoother, **fields}
+            ),
             "seed": 3,
             "cloud_particles": 20,
         }
@@ -204,8 +206,12 @@ def test_smoothing_beats_filtering_through_the_corridor():
     [("bootstrap", "rts"), ("kf", "ffbsi"), ("ekf", "fixed_lag"), ("grid", "ffbsi")],
 )
 def test_unsupported_smoother_is_a_spec_error(method, smoother):
+    # The spec's per-method Literal refuses it; the method's record too (engine.filters).
+    with pytest.raises(ValidationError, match="smoother") as caught:
+        _spec(method, smoother)
+    assert caught.value.errors()[0]["loc"][:2] == ("filter", "smoother")
     with pytest.raises(SpecError, match=r"filter\.smoother"):
-        run(_spec(method, smoother))
+        FILTERS[method].check_spec(FilterSpec.model_construct(method=method, smoother=smoother))
 
 
 def test_smoother_fields_are_validated():
@@ -331,3 +337,53 @@ def test_smoother_honours_the_stop_check():
 
     with pytest.raises(Cancelled, match="smoothing"):
         run(_spec("bootstrap", "ffbsi"), should_stop=stop_after_forward)
+
+
+@pytest.mark.parametrize(
+    ("method", "fields"),
+    [
+        ("bootstrap", {"motion_model": "constant_velocity"}),
+        ("sis", {}),
+        ("rigid", {"rigid_noise": "fixed", "layout_jitter_m": 0.001, "rigid_markers": [1, 2, 3]}),
+    ],
+)
+def test_backward_kernel_is_the_clouds_motion_model(method, fields):
+    """The smoother asks each cloud for (F, Q_b) and the cloud answers from its motion model:
+    the per-marker model's, or the pose's (at its noise levels with fixed noise)."""
+    from engine.motion_models import motion_model_of, pose_motion_of
+
+    spec = RunSpec.model_validate({
+        "scene": {"preset": "seed-cube", "frames": 5},
+        "filter": {"method": method, "particles": 100, "smoother": "ffbsi", **fields},
+    })
+    problem = _tiny_problem(spec)
+    clouds = FILTERS[method].clouds(problem, spec.filter, np.random.default_rng(0))
+    for cloud in clouds:
+        cloud.record_history(5)
+    run_clouds(clouds, problem, FilterHooks())
+    dt = problem.frame_period_s
+    for cloud in clouds:
+        F, Qb = cloud.backward_kernel()
+        if method == "rigid" and cloud is clouds[0]:
+            model = pose_motion_of(spec.filter, dt, 2 * cloud.markers.size)
+        else:
+            model = motion_model_of(spec.filter, dt)
+        np.testing.assert_array_equal(F, model.transition())
+        np.testing.assert_allclose(Qb, model.backward_covariance(), rtol=1e-12)
+    assert len(clouds) == (2 if method == "rigid" else 1)
+
+
+def _tiny_problem(spec):
+    from engine.measurement import simulate_capture
+    from engine.run import prior_mean, random_streams
+    from engine.scene import build_scene
+
+    scene = build_scene(spec.scene)
+    capture = simulate_capture(scene, random_streams(spec.seed)[0])
+    return TrackingProblem(
+        capture.bearings_rad,
+        scene.cameras_m,
+        scene.noise_std_rad,
+        prior_mean(scene, capture, spec.filter),
+        scene.frame_period_s,
+    )
