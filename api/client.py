@@ -27,8 +27,8 @@ from typing import Any
 import httpx
 from tqdm import tqdm
 
+from api.schemas import ResultOut
 from engine.cli import OneLineParser, one_line, print_run_summary
-from engine.summary import RunSummary
 
 TERMINAL = ("succeeded", "failed", "cancelled")
 
@@ -123,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
                 _print(result)
             else:
                 print(f"job {job['id']}: ", end="")
-                print_run_summary(RunSummary.model_validate(result))
+                print_run_summary(ResultOut.model_validate(result))
             return 0
         if args.command == "batch":
             accepted = _check(client.post("/batches", json=_load(args.sweep))).json()

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import httpx
 
+from api.schemas import ResultOut
 from engine.cli import print_run_summary
-from engine.summary import RunSummary
 from tests.service.fixtures import REPO, TINY_JOB, Backend, Processes, free_port
 
 
@@ -70,7 +70,7 @@ def test_submit_wait_prints_the_engine_table(
     result = api.get(f"/jobs/{job_id}/result").json()
     expected = io.StringIO()
     with contextlib.redirect_stdout(expected):
-        print_run_summary(RunSummary.model_validate(result))
+        print_run_summary(ResultOut.model_validate(result))
     assert done.stdout == f"job {job_id}: " + expected.getvalue()
     header = lines[1].split()
     for column in ("ERM", "std", "max", "P(<=100mm)", "occluded"):
