@@ -23,13 +23,13 @@ def wrap_angle(angle_rad: FloatArray | float) -> FloatArray:
 def bearings(points_m: FloatArray, cameras_m: FloatArray) -> FloatArray:
     """Bearing angle of each point seen from each camera, in (-pi, pi].
 
-    points_m: ``(..., M, 2)``; cameras_m: ``(C, 2)``. Returns ``(..., M, C)``.
+    points_m: ``(..., M, 2)``; cameras_m: ``(C, 2)``. Returns ``(..., M, C)``, C-ordered
+    whatever the points' strides (sums over its axes then round the same way every time).
     A point exactly on a camera has no bearing: NaN.
     """
-    delta = points_m[..., :, None, :] - cameras_m
-    angle = np.arctan2(delta[..., 1], delta[..., 0])
-    on_camera = (delta[..., 0] == 0.0) & (delta[..., 1] == 0.0)
-    return np.where(on_camera, np.nan, angle)
+    dx = points_m[..., 0, None] - cameras_m[:, 0]
+    dy = points_m[..., 1, None] - cameras_m[:, 1]
+    return np.where((dx == 0.0) & (dy == 0.0), np.nan, np.arctan2(dy, dx))
 
 
 def _orientation(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:

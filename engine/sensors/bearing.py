@@ -70,16 +70,19 @@ class BearingCamera:
     def project(self, points_m: FloatArray) -> FloatArray:
         """Bearings ``(..., M, C)`` in (-pi, pi] of points ``(..., M, 2)``; NaN on a camera.
 
-        C-ordered whatever the points' strides: the UKF's sums over sigma points (einsum) run
-        in memory order, so the layout fixes their rounding."""
-        return np.ascontiguousarray(bearings(points_m, self.positions_m))
+        C-ordered (``engine.geometry.bearings``): the UKF's sums over sigma points (einsum)
+        run in memory order, so the layout fixes their rounding."""
+        return bearings(points_m, self.positions_m)
 
     def jacobian(self, points_m: FloatArray) -> FloatArray:
         """dh_c/d(x, y) = (-dy, dx) / r^2: ``(..., M, C, 2)`` (non-finite on a camera)."""
         dx, dy = self._offsets(points_m)
         r2 = dx * dx + dy * dy
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.stack([-dy / r2, dx / r2], axis=-1)
+        r2 = np.where(r2 == 0.0, np.nan, r2)  # on the camera: NaN, without a 0/0 warning
+        out = np.empty((*dx.shape, 2))
+        out[..., 0] = -dy / r2
+        out[..., 1] = dx / r2
+        return out
 
     def singular(self, points_m: FloatArray) -> BoolArray:
         """``(..., M, C)``: the point is within ``CAMERA_CLEARANCE_M`` of the camera."""
