@@ -76,7 +76,7 @@ def main() -> None:
                 exact = info.get("exact_draw_fraction")
                 rows = summaries[-1]["markers"]
                 erm = _mean([m["mean_error_mm"] for m in rows])
-                smoothed_erm = _mean([m["smoothed_mean_error_mm"] for m in rows])
+                smoothed_erm = _mean([m["smoothed"]["mean_error_mm"] for m in rows])
                 print(
                     f"{label:>13} {smoother:>9} {n:>6} {filter_s:>9.3f} {forward_s:>9.3f} "
                     f"{smooth_s:>9.3f} {smooth_s / filter_s:>6.2f} "
