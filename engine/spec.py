@@ -591,8 +591,7 @@ class FilterSpec(_Spec):
         if isinstance(data, dict):
             method = data.get("method", DEFAULT_METHOD)
             if isinstance(method, str) and method in FILTER_METHOD_SPECS:
-                _reject_unused(method, data)
-                FILTER_METHOD_SPECS[method].model_validate(data)
+                _validate_for(method, data)
         result: FilterSpec = handler(data)
         return result
 
@@ -616,30 +615,47 @@ class FilterSpec(_Spec):
         return union
 
 
-def _reject_unused(method: str, data: dict[str, Any]) -> None:
-    """ValidationError naming every FilterSpec field in ``data`` that ``method`` does not
-    take."""
+def _validate_for(method: str, data: dict[str, Any]) -> None:
+    """ValidationError naming every FilterSpec field in ``data`` that ``method`` does not take
+    (rule ``not_used_by_method``) and every error of the others under ``method``'s model, in
+    the order of ``data``."""
     taken = METHOD_FIELDS[method]
     unused = [key for key in data if key in FilterSpec.model_fields and key not in taken]
-    if not unused:
-        return
     fields = ", ".join(name for name in FilterSpec.model_fields if name in taken)
-    raise ValidationError.from_exception_data(
-        "FilterSpec",
-        [
-            {
-                "type": PydanticCustomError(
-                    "not_used_by_method",
-                    "not used by method '{method}': leave {field} out (method '{method}' "
-                    "takes: {fields})",
-                    {"method": method, "field": key, "fields": fields},
-                ),
-                "loc": (key,),
-                "input": data[key],
-            }
-            for key in unused
-        ],
-    )
+    errors: list[Any] = [
+        {
+            "type": PydanticCustomError(
+                "not_used_by_method",
+                "not used by method '{method}': leave {field} out (method '{method}' takes: "
+                "{fields})",
+                {"method": method, "field": key, "fields": fields},
+            ),
+            "loc": (key,),
+            "input": data[key],
+        }
+        for key in unused
+    ]
+    try:
+        FILTER_METHOD_SPECS[method].model_validate(
+            {key: value for key, value in data.items() if key not in unused}
+        )
+    except ValidationError as error:
+        errors += [_line_error(e) for e in error.errors()]
+    if errors:
+        order = {key: i for i, key in enumerate(data)}
+        errors.sort(key=lambda e: order.get(e["loc"][0] if e["loc"] else "", len(order)))
+        raise ValidationError.from_exception_data("FilterSpec", errors)
+
+
+def _line_error(error: Any) -> Any:
+    """One error of ``ValidationError.errors()`` as it was raised (its type, message, place and
+    context), to raise again beside others."""
+    message = str(error["msg"]).replace("{", "{{").replace("}", "}}")
+    return {
+        "type": PydanticCustomError(error["type"], message, error.get("ctx")),
+        "loc": tuple(error["loc"]),
+        "input": error.get("input"),
+    }
 
 
 _COMMON = ("method", "prior_std_m", "prior_offset_m", "prior_mean_m", "smoother")

@@ -11,6 +11,7 @@ import httpx
 import numpy as np
 
 from engine import RunSpec, run
+from engine.spec import method_fields
 from tests.service.fixtures import TINY_JOB, Backend, Processes, wait_status
 
 PROBLEM = "application/problem+json"
@@ -250,7 +251,9 @@ def test_specs_that_cannot_run_are_422_at_submission(api: httpx.Client) -> None:
     ]
     before = api.get("/jobs", params={"limit": 100}).json()["items"]
     for fields, field in cases:
-        response = api.post("/jobs", json={**TINY_JOB, "filter": {"particles": 50, **fields}})
+        # each method gets the shared particle count only if it takes one
+        filt = method_fields({"particles": 50, **fields})
+        response = api.post("/jobs", json={**TINY_JOB, "filter": filt})
         assert response.status_code == 422, (fields, response.text)
         problem = response.json()
         assert response.headers["content-type"].startswith("application/problem+json")

@@ -95,6 +95,17 @@ def test_the_issue_example_ekf_with_particles() -> None:
     assert "method 'ekf' takes: method, motion_model" in error["msg"]
 
 
+def test_every_error_of_a_filter_is_reported_at_once_in_its_order() -> None:
+    errors = _errors({"method": "ekf", "smoother": "ffbsi", "particles": 500,
+                      "gaussian_samples": "9"})
+    assert [(e["loc"], e["type"]) for e in errors] == [
+        (("filter", "smoother"), "literal_error"),
+        (("filter", "particles"), "not_used_by_method"),
+        (("filter", "gaussian_samples"), "int_type"),
+    ]
+    assert errors[2]["msg"] == "integer expected, got str"  # the field's own message kept
+
+
 def test_unknown_names_and_unknown_fields_are_still_named() -> None:
     (error,) = _errors({"method": "magic"})
     assert error["loc"] == ("filter", "method") and "unknown method 'magic'" in error["msg"]
