@@ -6,13 +6,14 @@ from __future__ import annotations
 import re
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
 import httpx
 import pytest
 
-from tests.service.fixtures import TINY_JOB, Backend, Processes
+from tests.service.fixtures import TINY_JOB, Processes, _sqlite_backend
 
 TIMEOUT_MS = 90_000
 
@@ -54,9 +55,12 @@ def _views(job_id: int, batch_id: int) -> dict[str, View]:
 
 @pytest.mark.parametrize("name", ["job", "batch", "jobs list"])
 def test_leaving_a_view_with_a_poll_in_flight_stops_its_polling(
-    sqlite_backend: Backend, procs: Processes, page: Any, name: str
+    tmp_path: Path, procs: Processes, page: Any, name: str
 ) -> None:
-    url = procs.server(sqlite_backend)  # no worker: the jobs stay queued, their views poll on
+    # A database of its own: the session's shared SQLite has workers of other tests on it, which
+    # would run these jobs. No worker here: the jobs stay queued and their views poll on.
+    backend = _sqlite_backend(tmp_path)
+    url = procs.server(backend)
     job_id = httpx.post(f"{url}/jobs", json=TINY_JOB, timeout=30).json()["id"]
     batch_id = httpx.post(f"{url}/batches", json={"base": TINY_JOB, "sweep": {"seed": [1, 2]}},
                           timeout=30).json()["id"]
