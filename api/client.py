@@ -28,7 +28,7 @@ import httpx
 from tqdm import tqdm
 
 from api.schemas import ResultOut
-from engine.cli import OneLineParser, one_line, print_run_summary
+from engine.cli import OneLineParser, closed_pipe, interrupted, one_line, print_run_summary
 
 TERMINAL = ("succeeded", "failed", "cancelled")
 
@@ -185,12 +185,9 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.flush()
         return code
     except BrokenPipeError:
-        # stdout closed early (`| head`): stop quietly, as cat does.
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 141
+        return closed_pipe()
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+        return interrupted()
     except httpx.TransportError as error:
         return _report(f"cannot reach {args.url}: {type(error).__name__}: {error}")
     except json.JSONDecodeError as error:

@@ -49,6 +49,19 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {one_line(message)}\n")
 
 
+def closed_pipe() -> int:
+    """stdout was closed early (`| head`): stop quietly, as cat does (141 = 128 + SIGPIPE);
+    stdout goes to /dev/null so that the interpreter's final flush cannot complain."""
+    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 141
+
+
+def interrupted() -> int:
+    """Ctrl-C: one line, the shell's 130 (128 + SIGINT)."""
+    print("interrupted", file=sys.stderr)
+    return 130
+
+
 def one_line(text: str) -> str:
     """``text`` with its line breaks folded into '; ' (a message must fit on one line)."""
     return "; ".join(part.strip() for part in str(text).splitlines() if part.strip())
@@ -563,12 +576,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CliError as error:
         return _report(f"error: {error}")
     except BrokenPipeError:
-        # stdout closed early (`| head`): stop quietly, as cat does.
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 141
+        return closed_pipe()
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+        return interrupted()
     except MemoryError:
         return _report("error: out of memory: ask for fewer particles, frames or repeats")
     except Exception as error:  # a bug or an unforeseen input: still one line, no traceback

@@ -9,7 +9,6 @@ const COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b
   "#7f7f7f", "#bcbd22", "#17becf"];
 
 const DEFAULT_PRESET = "seed-cube";  // the thesis' scene
-const PARTICLE_METHODS = new Set(["bootstrap", "sis", "regularized", "rigid"]);
 
 let timers = [];
 const view = document.getElementById("view");
@@ -339,20 +338,24 @@ function showJob(id) {
     detail.textContent = job.error ? `— ${job.error}` : `attempt ${job.attempts}`;
     cancel.hidden = TERMINAL.has(job.status);
     if (job.name) root.querySelector(".job-title").textContent = `Job ${id}: ${job.name}`;
-    if (!root.querySelector(".run-table tbody").rows.length) runTable(root, job.spec);
+    const runBody = root.querySelector(".run-table tbody");  // filled once per job page
+    if (!runBody.dataset.filled) { runBody.dataset.filled = "1"; await runTable(root, job.spec); }
     if (job.status === "succeeded") await drawResult(id, root, shown);
     else if (!TERMINAL.has(job.status)) later(poll, 800);
   }
   poll();
 }
 
-/* What was run, from the job's validated spec. */
-function runTable(root, spec) {
+/* What was run, from the job's validated spec (particles and resampling where the method's
+   schema takes them: old stored Kalman specs still carry a particle count they never used). */
+async function runTable(root, spec) {
   const tbody = root.querySelector(".run-table tbody");
   if (!spec) return;
   const f = spec.filter, scene = spec.scene;
   const rows = [["method", f.method]];
-  if (PARTICLE_METHODS.has(f.method)) {
+  const taken = await methodFields({ method: f.method, particles: f.particles,
+                                     resampling: f.resampling });
+  if ("particles" in taken && f.particles !== undefined) {
     rows.push(["particles", f.particles], ["resampling", f.resampling]);
   }
   rows.push(["motion model", f.motion_model === "random_walk"
