@@ -1,13 +1,14 @@
 """Does the filter still explain its measurements? A per-frame consistency test.
 
 Before frame k's update, a filter predicts where each marker is: mean mu and covariance P of
-its predicted cloud (or Kalman prediction). Linearising the bearing of marker m from camera c,
-z = atan2(dy, dx) with (dx, dy) = mu - camera_c and r^2 = dx^2 + dy^2, H = (-dy, dx) / r^2, the
-predicted bearings of the cameras that measured it are Gaussian with covariance
+its predicted cloud (or Kalman prediction). Linearising the sensor's measurement model h at mu
+(``engine.sensors``: H = ``jacobian``, for a bearing z = atan2(dy, dx), H = (-dy, dx) / r^2), the
+predicted measurements of the cameras that measured it are Gaussian with covariance
 S_m = H_m P_m H_m^T + diag(sigma_c^2), and the normalised innovation squared (NIS)
-nu_m^T S_m^{-1} nu_m, nu_m = wrap(z_m - h(mu_m)), is chi-square with as many degrees of freedom
-as bearings (Bar-Shalom, Li & Kirubarajan 2001, "Estimation with Applications to Tracking and
-Navigation", sec. 5.4: the filter consistency test). Markers are summed as independent (exact
+nu_m^T S_m^{-1} nu_m, nu_m = ``residual``(z_m, h(mu_m)) (wrapped for bearings), is chi-square
+with as many degrees of freedom as measured components (Bar-Shalom, Li & Kirubarajan 2001,
+"Estimation with Applications to Tracking and Navigation", sec. 5.4: the filter consistency
+test). Markers are summed as independent (exact
 for per-marker filters; for a rigid body the pose correlates them and the sum is conservative
 in neither direction, a screening statistic). A frame is ``inconsistent`` when the chi-square
 tail probability of its NIS is below ``CONSISTENCY_ALPHA``: under the filter's own model that
@@ -24,12 +25,35 @@ from functools import lru_cache
 import numpy as np
 from scipy.stats import chi2
 
-from engine.geometry import BoolArray, FloatArray, wrap_angle
+from engine.geometry import BoolArray, FloatArray
+from engine.sensors import BearingCamera, Sensor
 
 CONSISTENCY_ALPHA = 1e-3
 """Nominal false-alarm rate of the per-frame test."""
 LOST_AFTER_FRAMES = 3
 """The rigid filter re-initialises after this many consecutive inconsistent frames."""
+
+
+def sensor_nis(
+    mean_m: FloatArray, covariance_m2: FloatArray, measured: FloatArray, sensor: Sensor
+) -> tuple[float, int]:
+    """NIS of one frame's measurements ``(M, C, *Z)`` (NaN = not measured) of ``sensor`` against
+    predicted marker means ``(M, D)`` and covariances ``(M, D, D)``: (sum over markers, degrees
+    of freedom = measured components). nu = ``sensor.residual``, H = ``sensor.jacobian``, R the
+    sensor's noise: S = H P H^T + R per marker, its rows the cameras' components stacked."""
+    markers = mean_m.shape[0]
+    size = math.prod(sensor.measurement_shape)
+    observed = ~np.isnan(measured.reshape(markers, -1))  # (M, C prod(Z))
+    h = sensor.jacobian(mean_m).reshape(markers, observed.shape[1], -1)  # (M, R, D)
+    innovation = sensor.residual(measured, sensor.project(mean_m)).reshape(markers, -1)
+    noise_std = np.repeat(sensor.noise_std, size) if size > 1 else sensor.noise_std
+    # Unmeasured rows: a zero row of H and a zero innovation, so S stays block-diagonal and
+    # they add nothing; all markers' R x R systems are then solved at once.
+    h = h * observed[..., None]
+    nu = np.where(observed, innovation, 0.0)
+    s = np.einsum("mci,mij,mdj->mcd", h, covariance_m2, h) + np.diag(noise_std**2)
+    total = float(np.sum(nu * np.linalg.solve(s, nu[..., None])[..., 0]))
+    return total, int(observed.sum())
 
 
 def bearing_nis(
@@ -39,20 +63,9 @@ def bearing_nis(
     cameras_m: FloatArray,
     noise_std_rad: FloatArray,
 ) -> tuple[float, int]:
-    """NIS of one frame's bearings ``(M, C)`` (NaN = not measured) against predicted marker
-    means ``(M, 2)`` and covariances ``(M, 2, 2)``: (sum over markers, degrees of freedom)."""
-    d = mean_m[:, None, :] - cameras_m[None, :, :]  # (M, C, 2)
-    r2 = np.maximum(d[..., 0] ** 2 + d[..., 1] ** 2, 1e-12)
-    h = np.stack([-d[..., 1], d[..., 0]], axis=-1) / r2[..., None]  # (M, C, 2)
-    innovation = wrap_angle(bearings_rad - np.arctan2(d[..., 1], d[..., 0]))
-    observed = ~np.isnan(bearings_rad)
-    # Unmeasured bearings: a zero row of H and a zero innovation, so S stays block-diagonal and
-    # they add nothing; all markers' C x C systems are then solved at once.
-    h = h * observed[..., None]
-    nu = np.where(observed, innovation, 0.0)
-    s = np.einsum("mci,mij,mdj->mcd", h, covariance_m2, h) + np.diag(noise_std_rad**2)
-    total = float(np.sum(nu * np.linalg.solve(s, nu[..., None])[..., 0]))
-    return total, int(observed.sum())
+    """``sensor_nis`` of bearing cameras at ``cameras_m`` ``(C, 2)`` (bearings ``(M, C)``)."""
+    sensor = BearingCamera(positions_m=cameras_m, noise_std_rad=noise_std_rad)
+    return sensor_nis(mean_m, covariance_m2, bearings_rad, sensor)
 
 
 @lru_cache(maxsize=4096)
@@ -117,29 +130,30 @@ def inconsistency_message(summary: dict[str, object]) -> str | None:
 def posterior_predictive_consistency(
     estimates_m: FloatArray,
     covariances_m2: FloatArray,
-    bearings_rad: FloatArray,
-    cameras_m: FloatArray,
-    noise_std_rad: FloatArray,
+    measured: FloatArray,
+    sensor: Sensor,
     prior_mean_m: FloatArray,
     prior_std_m: float,
     position_process_m2: FloatArray,
-    constant_velocity: bool,
+    has_velocity: bool,
 ) -> ConsistencyTrace:
-    """The test for a filter that reports only its posteriors ``(T, M, 2)``, ``(T, M, 2, 2)``:
+    """The test for a filter that reports only its posteriors ``(T, M, D)``, ``(T, M, D, D)``
+    of the measurements ``(T, M, C, *Z)`` of ``sensor``:
     frame k's prediction is rebuilt from frame k - 1's posterior under the motion model's
     position part, mu = x_{k-1} (random walk; exact for the per-marker random-walk filters) or
-    x_{k-1} + (x_{k-1} - x_{k-2}) (constant velocity, the velocity by differencing, its
+    x_{k-1} + (x_{k-1} - x_{k-2}) (a model with a velocity, ``has_velocity``: constant velocity,
+    the velocity by differencing, its
     variance P_{k-1} + P_{k-2} added), P = P_{k-1} + Q_pos; frame 0's is the prior."""
-    frames, markers = estimates_m.shape[:2]
+    frames, markers, d = estimates_m.shape
     nis, dof = np.zeros(frames), np.zeros(frames)
-    prior_cov = np.broadcast_to(prior_std_m**2 * np.eye(2), (markers, 2, 2))
+    prior_cov = np.broadcast_to(prior_std_m**2 * np.eye(d), (markers, d, d))
     for k in range(frames):
         if k == 0:
             mean, cov = prior_mean_m, prior_cov
         else:
             mean, cov = estimates_m[k - 1], covariances_m2[k - 1] + position_process_m2
-            if constant_velocity and k >= 2:
+            if has_velocity and k >= 2:
                 mean = mean + (estimates_m[k - 1] - estimates_m[k - 2])
                 cov = cov + covariances_m2[k - 1] + covariances_m2[k - 2]
-        nis[k], dof[k] = bearing_nis(mean, cov, bearings_rad[k], cameras_m, noise_std_rad)
+        nis[k], dof[k] = sensor_nis(mean, cov, measured[k], sensor)
     return ConsistencyTrace.from_nis(nis, dof)

@@ -38,7 +38,7 @@ from __future__ import annotations
 import numpy as np
 
 from engine.geometry import BoolArray, FloatArray
-from engine.sensors import BearingCamera, Sensor
+from engine.sensors import Sensor
 
 
 def measurement_information(truth_m: FloatArray, sensor: Sensor, visible: BoolArray) -> FloatArray:
@@ -63,15 +63,6 @@ def measurement_information(truth_m: FloatArray, sensor: Sensor, visible: BoolAr
         g = g.reshape(*g.shape[:3], -1, g.shape[-1])
         info = np.einsum("tmc,tmczi,tmczj->tmij", w, g, g)
     return info
-
-
-def bearing_information(
-    truth_m: FloatArray, cameras_m: FloatArray, noise_std_rad: FloatArray, visible: BoolArray
-) -> FloatArray:
-    """``measurement_information`` of bearing cameras at ``cameras_m`` ``(C, 2)``, noise
-    ``(C,)`` rad: J = sum_c [visible] g_c g_c^T / sigma_c^2, g_c = (-dy, dx) / r^2."""
-    sensor = BearingCamera(positions_m=cameras_m, noise_std_rad=noise_std_rad)
-    return measurement_information(truth_m, sensor, visible)
 
 
 def _symmetrise(P: FloatArray) -> FloatArray:
@@ -166,20 +157,6 @@ def sensor_pcrb_series_mm(
         np.where(known, position_rmse_bound_mm(filtered, p), np.nan),
         np.where(known, position_rmse_bound_mm(smoothed, p), np.nan),
     )
-
-
-def pcrb_series_mm(
-    truth_m: FloatArray,
-    cameras_m: FloatArray,
-    noise_std_rad: FloatArray,
-    visible: BoolArray,
-    F: FloatArray,
-    Q: FloatArray,
-    P0: FloatArray,
-) -> tuple[FloatArray, FloatArray]:
-    """``sensor_pcrb_series_mm`` of bearing cameras at ``cameras_m`` ``(C, 2)``."""
-    sensor = BearingCamera(positions_m=cameras_m, noise_std_rad=noise_std_rad)
-    return sensor_pcrb_series_mm(truth_m, sensor, visible, F, Q, P0)
 
 
 def rmse_bound_mm(series_mm: FloatArray) -> FloatArray:

@@ -27,7 +27,7 @@ from engine.metrics import (
     observable_markers,
 )
 from engine.motion_models import MOTION_MODELS
-from engine.pcrb import pcrb_series_mm, rmse_bound_mm
+from engine.pcrb import rmse_bound_mm, sensor_pcrb_series_mm
 from engine.result import RunResult, finite_or_none
 from engine.scene import Scene, build_scene
 from engine.smoothing import (
@@ -163,7 +163,7 @@ def prior_mean(scene: Scene, capture: Capture, spec: FilterSpec) -> FloatArray:
         fallback = np.asarray(spec.prior_mean_m, dtype=float)
     else:
         points = triangulate(capture.bearings_rad, scene.cameras_m)
-        fallback = np.full((markers, 2), np.nan)
+        fallback = np.full((markers, scene.dimension), np.nan)
         for m in range(markers):
             found = np.flatnonzero(~np.isnan(points[:, m, 0]))
             if found.size:
@@ -323,16 +323,16 @@ def consistency_of(
         return own
     filt = spec.filter
     model = MOTION_MODELS[filt.motion_model](filt, scene.frame_period_s)
+    d = scene.dimension
     return posterior_predictive_consistency(
         output.estimates_m,
         output.covariances_m2,
         capture.bearings_rad,
-        scene.cameras_m,
-        scene.noise_std_rad,
+        scene.sensor,
         prior_mean(scene, capture, filt),
         filt.prior_std_m,
-        np.asarray(model.process_covariance(), dtype=float)[:2, :2],
-        filt.motion_model == "constant_velocity",
+        np.asarray(model.process_covariance(), dtype=float)[:d, :d],
+        model.state_dim > d,  # a state beyond the position: a velocity
     )
 
 
@@ -350,7 +350,8 @@ def assemble_result(
 ) -> RunResult:
     """Metrics and arrays of a finished run (filtered, and smoothed when a smoother ran)."""
     frames, markers = scene.frames, scene.markers
-    truth = scene.truth_m if scene.truth_m is not None else np.full((frames, markers, 2), np.nan)
+    d = scene.dimension
+    truth = scene.truth_m if scene.truth_m is not None else np.full((frames, markers, d), np.nan)
     errors = error_series_mm(output.estimates_m, truth)
     evaluated = (
         ~np.isnan(truth[..., 0])
@@ -474,10 +475,9 @@ def bound_of_run(
     assert scene.truth_m is not None
     filt = spec.filter
     model = MOTION_MODELS[filt.motion_model](filt, scene.frame_period_s)
-    filtered, smoothed = pcrb_series_mm(
+    filtered, smoothed = sensor_pcrb_series_mm(
         scene.truth_m,
-        scene.cameras_m,
-        scene.noise_std_rad,
+        scene.sensor,
         capture.visible,
         np.asarray(model.transition(), dtype=float),
         np.asarray(model.process_covariance(), dtype=float),

@@ -40,7 +40,7 @@ from engine.filters.gaussian import (
     sensor_update_inputs,
 )
 from engine.geometry import BoolArray, FloatArray
-from engine.sensors import BearingCamera, Sensor
+from engine.sensors import Sensor
 from engine.spec import FilterSpec
 
 
@@ -94,21 +94,6 @@ def iterated_update(
             break
     x, P, fell_back = accept_update(x_pred, P_pred, x_i, joseph(P_pred, K, H, R))
     return x, P, degenerate | fell_back
-
-
-def iterated_bearing_update(
-    x_pred: FloatArray,
-    P_pred: FloatArray,
-    z_rad: FloatArray,
-    cameras_m: FloatArray,
-    noise_std_rad: FloatArray,
-    iterations: int,
-    tolerance_m: float,
-) -> tuple[FloatArray, FloatArray, BoolArray]:
-    """``iterated_update`` with bearing cameras at ``cameras_m`` ``(C, 2)`` (bearings
-    ``(M, C)``)."""
-    sensor = BearingCamera(positions_m=cameras_m, noise_std_rad=noise_std_rad)
-    return iterated_update(x_pred, P_pred, z_rad, sensor, iterations, tolerance_m)
 
 
 def ekf_update(problem: TrackingProblem, spec: FilterSpec) -> GaussianUpdate:

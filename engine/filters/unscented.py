@@ -43,7 +43,7 @@ from engine.filters.gaussian import (
 )
 from engine.geometry import BoolArray, FloatArray
 from engine.motion_models import motion_model_of
-from engine.sensors import BearingCamera, Sensor
+from engine.sensors import Sensor
 from engine.spec import FilterSpec
 
 
@@ -103,20 +103,6 @@ def unscented_update(
     P_new = P_pred - K @ S @ np.swapaxes(K, -1, -2)
     x, P, fell_back = accept_update(x_pred, P_pred, x_new, P_new)
     return x, P, close.any(axis=-1) | repaired | singular | fell_back
-
-
-def unscented_bearing_update(
-    x_pred: FloatArray,
-    P_pred: FloatArray,
-    z_rad: FloatArray,
-    cameras_m: FloatArray,
-    noise_std_rad: FloatArray,
-    weights: tuple[FloatArray, FloatArray, float],
-) -> tuple[FloatArray, FloatArray, BoolArray]:
-    """``unscented_update`` with bearing cameras at ``cameras_m`` ``(C, 2)`` (bearings
-    ``(M, C)``)."""
-    sensor = BearingCamera(positions_m=cameras_m, noise_std_rad=noise_std_rad)
-    return unscented_update(x_pred, P_pred, z_rad, sensor, weights)
 
 
 def ukf_update(problem: TrackingProblem, spec: FilterSpec) -> GaussianUpdate:

@@ -11,14 +11,15 @@ from engine import RunSpec, run
 from engine.body_motion import random_walk_truth
 from engine.motion_models import ConstantVelocity
 from engine.pcrb import (
-    bearing_information,
     information_recursion,
-    pcrb_series_mm,
+    measurement_information,
     rmse_bound_mm,
+    sensor_pcrb_series_mm,
     smoothing_recursion,
     tichavsky_recursion,
 )
 from engine.presets import ring_cameras
+from engine.sensors import BearingCamera
 from engine.spec import RandomWalkMotion
 
 T, M = 60, 3
@@ -73,7 +74,8 @@ def test_covariance_form_equals_tichavsky_recursion():
     truth = np.cumsum(0.05 * rng.standard_normal((40, 2, 2)), axis=0)
     cameras = np.array([[10.0, 0.0], [0.0, 10.0], [-8.0, -6.0]])
     visible = rng.random((40, 2, 3)) > 0.3
-    info = bearing_information(truth, cameras, np.full(3, 0.02), visible)
+    sensor = BearingCamera(positions_m=cameras, noise_std_rad=np.full(3, 0.02))
+    info = measurement_information(truth, sensor, visible)
     filtered, _ = information_recursion(F, Q, P0, info)
     J = tichavsky_recursion(F, Q, P0, info)
     np.testing.assert_allclose(np.linalg.inv(J), filtered, rtol=1e-7, atol=1e-14)
@@ -83,9 +85,10 @@ def test_bearing_information_is_the_fisher_information_of_a_bearing():
     """One camera at the origin, a point at (0, r): dh/dx = -1/r, dh/dy = 0."""
     truth = np.array([[[0.0, 4.0]]])
     camera, noise = np.zeros((1, 2)), np.array([0.01])
-    info = bearing_information(truth, camera, noise, np.ones((1, 1, 1), bool))
+    sensor = BearingCamera(positions_m=camera, noise_std_rad=noise)
+    info = measurement_information(truth, sensor, np.ones((1, 1, 1), bool))
     np.testing.assert_allclose(info[0, 0], [[1 / (16 * 1e-4), 0.0], [0.0, 0.0]])
-    hidden = bearing_information(truth, camera, noise, np.zeros((1, 1, 1), bool))
+    hidden = measurement_information(truth, sensor, np.zeros((1, 1, 1), bool))
     assert np.all(hidden == 0)
 
 
@@ -104,7 +107,8 @@ def test_bound_is_finite_and_grows_through_a_fully_occluded_stretch(model):
         cv = ConstantVelocity(150.0, 0.005, 10.0)
         F, Q, P0 = cv.transition(), cv.process_covariance(), cv.prior_covariance(0.05)
     noise = np.full(5, math.pi / 180)
-    filtered, smoothed = pcrb_series_mm(truth, cameras_m, noise, visible, F, Q, P0)
+    sensor = BearingCamera(positions_m=cameras_m, noise_std_rad=noise)
+    filtered, smoothed = sensor_pcrb_series_mm(truth, sensor, visible, F, Q, P0)
     assert np.isfinite(filtered).all() and np.isfinite(smoothed).all()
     hidden = filtered[30:50, 0]
     assert np.all(np.diff(hidden) > 0)

@@ -269,3 +269,24 @@ def test_the_fisher_information_of_a_multi_component_sensor_is_that_of_its_rows(
     flat = measurement_information(truth, sensor.interleaved(), np.repeat(visible, 2, axis=-1))
     np.testing.assert_allclose(got, flat, rtol=1e-12)
     assert got.shape == (6, 3, 2, 2) and (got[visible.any(axis=-1)] != 0).any()
+
+
+def test_nis_of_a_two_component_sensor_is_that_of_its_bearing_rows():
+    """``engine.consistency.sensor_nis`` of the paired sensor (Z = (2,)) equals that of the
+    same 2C cameras as plain bearing rows, unmeasured cameras included; and it is not zero."""
+    from engine.consistency import sensor_nis
+
+    rng = np.random.default_rng(11)
+    paired = _paired_example()
+    plain = paired.interleaved()
+    mean = rng.normal(0.0, 1.0, (4, 2))
+    root = rng.normal(0.0, 0.05, (4, 2, 2))
+    cov = root @ np.swapaxes(root, -1, -2) + 1e-4 * np.eye(2)
+    z = paired.project(mean + rng.normal(0.0, 0.1, mean.shape))  # (M, C, 2)
+    z[0, 1] = np.nan  # camera 1 did not see marker 0
+    z[2] = np.nan  # marker 2 unseen
+    nis, dof = sensor_nis(mean, cov, z, paired)
+    expected, expected_dof = sensor_nis(mean, cov, z.reshape(4, -1), plain)
+    assert dof == expected_dof == 2 * (4 * 3 - 1 - 3)
+    assert nis > 1.0
+    np.testing.assert_allclose(nis, expected, rtol=1e-12)
