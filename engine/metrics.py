@@ -76,7 +76,7 @@ class CloudSampler:
     """Observer keeping a bounded sample of the particle cloud at every ``every``-th frame.
 
     The sample is deterministic given the weights (systematic selection with a fixed offset),
-    so it draws nothing from the filter's random stream. ``cloud_m`` is ``(F, S, M, 2)``.
+    so it draws nothing from the filter's random stream. ``cloud_m`` is ``(F, S, M, D)``.
     """
 
     def __init__(self, frames: int, every: int, particles: int, max_frames: int = 100) -> None:
@@ -92,9 +92,9 @@ class CloudSampler:
         slot = self._slot.get(frame)
         if slot is None or self.particles == 0:
             return
-        m = positions_m.shape[1]
+        m, d = positions_m.shape[1:]
         if self.cloud_m is None:
-            self.cloud_m = np.full((self.frames.size, self.particles, m, 2), np.nan)
+            self.cloud_m = np.full((self.frames.size, self.particles, m, d), np.nan)
         u = np.broadcast_to(
             ((np.arange(self.particles) + 0.5) / self.particles)[:, None], (self.particles, m)
         )

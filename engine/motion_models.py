@@ -59,7 +59,7 @@ class MotionModel(LinearGaussianMotion, Protocol):
     def sample_prior(
         self, mean_m: FloatArray, std_m: float, particles: int, rng: np.random.Generator
     ) -> FloatArray:
-        """Initial states ``(N, M, D)`` around the positions ``mean_m`` ``(M, 2)``."""
+        """Initial states ``(N, M, D)`` around the positions ``mean_m`` ``(M, P)``."""
         ...
 
     def propagate(self, states: FloatArray, rng: np.random.Generator) -> FloatArray:
@@ -141,9 +141,10 @@ class ConstantVelocity:
     def sample_prior(
         self, mean_m: FloatArray, std_m: float, particles: int, rng: np.random.Generator
     ) -> FloatArray:
-        states = np.empty((particles, mean_m.shape[0], 4))
-        states[..., :2] = mean_m + std_m * rng.standard_normal((particles, *mean_m.shape))
-        states[..., 2:] = self.prior_velocity_std_m_s * rng.standard_normal(
+        p = mean_m.shape[-1]
+        states = np.empty((particles, mean_m.shape[0], self.state_dim))
+        states[..., :p] = mean_m + std_m * rng.standard_normal((particles, *mean_m.shape))
+        states[..., p:] = self.prior_velocity_std_m_s * rng.standard_normal(
             (particles, *mean_m.shape)
         )
         return states

@@ -80,7 +80,7 @@ def _check_stop(should_stop: StopCheck, frame: int) -> None:
 
 @dataclass(frozen=True)
 class SmoothedOutput:
-    """Smoothed posterior mean ``(T, M, 2)`` and covariance ``(T, M, 2, 2)``, and a JSON-ready
+    """Smoothed posterior mean ``(T, M, D)`` and covariance ``(T, M, D, D)``, and a JSON-ready
     description of the smoother (name, parameters, memory, exact-draw fraction)."""
 
     estimates_m: FloatArray
@@ -266,8 +266,9 @@ def smooth_particles(
     """FFBSi or fixed-lag smoothing of the recorded clouds (see the module docstring);
     ``should_stop()`` is checked every 20 frames of the backward pass (raises Cancelled)."""
     frames, markers, _ = problem.shape
-    estimates = np.empty((frames, markers, 2))
-    covariances = np.empty((frames, markers, 2, 2))
+    d = problem.dimension
+    estimates = np.empty((frames, markers, d))
+    covariances = np.empty((frames, markers, d, d))
     memory = sum(h.nbytes for _, h in recorded)
     info: dict[str, Any] = {"smoother": spec.smoother, "memory_bytes": int(memory)}
     exact_fractions = []
@@ -368,7 +369,8 @@ def smooth_gaussian(
         x, P = states
     xs, Ps = rts(x, P, F, Q)
     info = {"smoother": "rts", "memory_bytes": int(x.nbytes + P.nbytes)}
-    return SmoothedOutput(xs[..., :2].copy(), Ps[..., :2, :2].copy(), info)
+    d = problem.dimension
+    return SmoothedOutput(xs[..., :d].copy(), Ps[..., :d, :d].copy(), info)
 
 
 # ---------------------------------------------------------------------------------------------

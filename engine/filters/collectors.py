@@ -28,12 +28,12 @@ from engine.geometry import BoolArray, FloatArray
 
 
 def weighted_moments(positions_m: FloatArray, weights: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Posterior mean ``(M, 2)`` and covariance ``(M, 2, 2)`` of a weighted cloud ``(N, M, 2)``.
+    """Posterior mean ``(M, D)`` and covariance ``(M, D, D)`` of a weighted cloud ``(N, M, D)``.
 
     mu = sum_i w_i x_i, Sigma = sum_i w_i (x_i - mu)(x_i - mu)^T.
     """
-    markers = positions_m.shape[1]
-    mean, cov = np.empty((markers, 2)), np.empty((markers, 2, 2))
+    markers, d = positions_m.shape[1:]
+    mean, cov = np.empty((markers, d)), np.empty((markers, d, d))
     _weighted_moments(positions_m, weights, mean, cov)
     return mean, cov
 
@@ -42,26 +42,27 @@ def weighted_moments(positions_m: FloatArray, weights: FloatArray) -> tuple[Floa
 def _weighted_moments(
     positions_m: FloatArray, weights: FloatArray, mean: FloatArray, cov: FloatArray
 ) -> None:
-    """One pass: sums of w x, w y, w x^2, w x y, w y^2 per marker, then
+    """One pass: sums of w x_a and w x_a x_b (b >= a) per marker, then
     Sigma = E[x x^T] - mu mu^T (positions are metres from the origin and spreads are >= 1e-6 m,
     far from float64 cancellation)."""
     n, markers = weights.shape
-    sums = np.zeros((markers, 5))
+    d = positions_m.shape[2]
+    first = np.zeros((markers, d))
+    second = np.zeros((markers, d, d))
     for i in range(n):
         for m in range(markers):
-            w, x, y = weights[i, m], positions_m[i, m, 0], positions_m[i, m, 1]
-            wx, wy = w * x, w * y
-            sums[m, 0] += wx
-            sums[m, 1] += wy
-            sums[m, 2] += wx * x
-            sums[m, 3] += wx * y
-            sums[m, 4] += wy * y
+            w = weights[i, m]
+            for a in range(d):
+                wa = w * positions_m[i, m, a]
+                first[m, a] += wa
+                for b in range(a, d):
+                    second[m, a, b] += wa * positions_m[i, m, b]
     for m in range(markers):
-        mx, my = sums[m, 0], sums[m, 1]
-        mean[m, 0], mean[m, 1] = mx, my
-        cov[m, 0, 0] = sums[m, 2] - mx * mx
-        cov[m, 0, 1] = cov[m, 1, 0] = sums[m, 3] - mx * my
-        cov[m, 1, 1] = sums[m, 4] - my * my
+        for a in range(d):
+            mean[m, a] = first[m, a]
+        for a in range(d):
+            for b in range(a, d):
+                cov[m, a, b] = cov[m, b, a] = second[m, a, b] - first[m, a] * first[m, b]
 
 
 @dataclass
@@ -75,10 +76,11 @@ class OutputBuffers:
     degenerate: BoolArray
 
     @classmethod
-    def allocate(cls, frames: int, markers: int) -> OutputBuffers:
+    def allocate(cls, frames: int, markers: int, dimension: int) -> OutputBuffers:
+        """Buffers for ``frames`` frames of ``markers`` markers in ``dimension`` D."""
         return cls(
-            estimates_m=np.empty((frames, markers, 2)),
-            covariances_m2=np.empty((frames, markers, 2, 2)),
+            estimates_m=np.empty((frames, markers, dimension)),
+            covariances_m2=np.empty((frames, markers, dimension, dimension)),
             ess=np.empty((frames, markers)),
             resampled=np.zeros((frames, markers), dtype=bool),
             degenerate=np.zeros((frames, markers), dtype=bool),
@@ -95,7 +97,7 @@ class OutputBuffers:
         degenerate: BoolArray,
     ) -> None:
         """Frame ``frame``'s outputs of the markers ``columns``: the moments of the weighted
-        cloud (positions ``(N, M', 2)``, normalised weights ``(N, M')``), its ESS ``(M',)``, and
+        cloud (positions ``(N, M', D)``, normalised weights ``(N, M')``), its ESS ``(M',)``, and
         the flags ``(M',)``."""
         self.estimates_m[frame, columns], self.covariances_m2[frame, columns] = weighted_moments(
             positions_m, weights

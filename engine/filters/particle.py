@@ -261,7 +261,7 @@ def run_clouds(
 ) -> FilterOutput:
     """Advance every cloud frame by frame; observers see all M markers' posteriors at once."""
     frames, markers, _ = problem.shape
-    out = OutputBuffers.allocate(frames, markers)
+    out = OutputBuffers.allocate(frames, markers, problem.dimension)
     single = len(clouds) == 1 and np.array_equal(clouds[0].markers, np.arange(markers))
     for k in range(frames):
         parts = [cloud.step(k, out) for cloud in clouds]

@@ -441,7 +441,7 @@ def pilot_layout(
     particles = max(100, spec.particles // PILOT_PARTICLE_FRACTION)
     pilot = PoseCloud(problem, spec.model_copy(update={"particles": particles}), rng, body)
     frames, markers, _ = problem.shape
-    scratch = OutputBuffers.allocate(frames, markers)
+    scratch = OutputBuffers.allocate(frames, markers, problem.dimension)
     for k in range(frames):
         pilot.step(k, scratch)
     assert pilot.layout is not None

@@ -38,7 +38,7 @@ def test_recording_a_history_changes_no_number_and_keeps_the_genealogy():
 
 
 def test_collect_fills_only_the_given_markers_columns():
-    out = OutputBuffers.allocate(frames=2, markers=4)
+    out = OutputBuffers.allocate(frames=2, markers=4, dimension=2)
     out.ess[:] = -1.0
     rng = np.random.default_rng(0)
     positions = rng.normal(size=(50, 2, 2))

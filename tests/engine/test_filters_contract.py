@@ -141,7 +141,7 @@ def test_particle_record_builds_the_clouds_its_filter_runs(method):
     np.testing.assert_array_equal(covered, np.arange(8))
     frames = problem.shape[0]
     histories = [cloud.record_history(frames) for cloud in clouds]
-    out = OutputBuffers.allocate(frames, 8)
+    out = OutputBuffers.allocate(frames, 8, 2)
     for k in range(frames):
         for cloud, history in zip(clouds, histories, strict=True):
             positions, _ = cloud.step(k, out)
