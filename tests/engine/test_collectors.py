@@ -52,3 +52,20 @@ def test_collect_fills_only_the_given_markers_columns():
     assert np.array_equal(out.ess[1], [-1.0, 50.0, -1.0, 49.0]) and (out.ess[0] == -1.0).all()
     assert out.resampled[1].tolist() == [False, True, False, False]
     assert out.degenerate[1].tolist() == [False, False, False, True]
+
+
+def test_weighted_moments_take_the_dimension_from_the_cloud():
+    """A 3-D cloud (the dimension is the positions' last axis, not 2): numpy's weighted mean
+    and covariance, and a 3-D output buffer holds them."""
+    rng = np.random.default_rng(5)
+    positions = rng.normal(0.0, 0.2, (400, 2, 3)) + np.array([1.0, -2.0, 0.5])
+    weights = rng.random((400, 2))
+    weights /= weights.sum(axis=0)
+    mean, cov = weighted_moments(positions, weights)
+    assert mean.shape == (2, 3) and cov.shape == (2, 3, 3)
+    for m in range(2):
+        np.testing.assert_allclose(mean[m], weights[:, m] @ positions[:, m], rtol=1e-12)
+        expected = np.cov(positions[:, m].T, aweights=weights[:, m], bias=True)
+        np.testing.assert_allclose(cov[m], expected, rtol=1e-9, atol=1e-12)
+    out = OutputBuffers.allocate(frames=1, markers=2, dimension=3)
+    assert out.estimates_m.shape == (1, 2, 3) and out.covariances_m2.shape == (1, 2, 3, 3)
