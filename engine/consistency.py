@@ -49,7 +49,7 @@ def sensor_nis(
     noise_std = np.repeat(sensor.noise_std, size) if size > 1 else sensor.noise_std
     # Unmeasured rows: a zero row of H and a zero innovation, so S stays block-diagonal and
     # they add nothing; all markers' R x R systems are then solved at once.
-    h = h * observed[..., None]
+    h = np.where(observed[..., None], h, 0.0)  # also drops a NaN row (mean on the camera)
     nu = np.where(observed, innovation, 0.0)
     s = np.einsum("mci,mij,mdj->mcd", h, covariance_m2, h) + np.diag(noise_std**2)
     total = float(np.sum(nu * np.linalg.solve(s, nu[..., None])[..., 0]))
