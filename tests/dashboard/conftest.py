@@ -10,6 +10,23 @@ from typing import Any
 import pytest
 
 from tests.dashboard.browser import ARTIFACTS, CHROMIUM, OfflinePage
+from tests.service.fixtures import Processes, _sqlite_backend
+
+
+@pytest.fixture(scope="module")
+def module_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """An API server and one worker on a SQLite file of the module's own, stopped when the module
+    ends: a worker left running on the session's shared database would run other tests' jobs
+    (the no-heartbeats chaos run, the polling test's queued jobs)."""
+    backend = _sqlite_backend(tmp_path_factory.mktemp("dashboard-db"))
+    processes = Processes(logs=tmp_path_factory.mktemp("dashboard-procs"))
+    try:
+        url = processes.server(backend)
+        processes.worker(backend, concurrency=1)
+        yield url
+    finally:
+        processes.stop_all()
+        backend.db.dispose()
 
 
 @pytest.fixture(scope="session")

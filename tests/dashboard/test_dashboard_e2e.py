@@ -18,16 +18,14 @@ from matplotlib.image import imread
 from engine.studies import STUDIES
 from figures.render import DPI
 from tests.dashboard.browser import ARTIFACTS
-from tests.service.fixtures import Backend, Processes, wait_for
+from tests.service.fixtures import wait_for
 
 TIMEOUT_MS = 90_000
 
 
 @pytest.fixture(scope="module")
-def service(sqlite_backend: Backend, session_procs: Processes) -> str:
-    url = session_procs.server(sqlite_backend)
-    session_procs.worker(sqlite_backend, concurrency=1)
-    return url
+def service(module_service: str) -> str:
+    return module_service
 
 
 def _painted_pixels(page: object, selector: str) -> int:
