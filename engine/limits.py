@@ -41,6 +41,18 @@ MAX_FACTOR = 1e4
 scale, UKF beta and kappa)."""
 MAX_RADIUS_MM = MAX_DISTANCE_M * 1000
 """Largest radius of a P(error <= r) metric, in mm."""
+MAX_IMAGE_SIZE_PX = 100_000
+"""Largest image width or height of a pinhole camera, in pixels; also the largest magnitude of a
+pixel coordinate (principal point, recorded centroid)."""
+MAX_FOCAL_PX = 1e6
+"""Largest focal length of a pinhole camera, in pixels."""
+MAX_PIXEL_NOISE_STD_PX = 1e3
+"""Largest centroid noise std, in pixels."""
+MAX_DISTORTION = 1e3
+"""Largest magnitude of a Brown-Conrady distortion coefficient (k1, k2, p1, p2, k3)."""
+COPLANAR_TOLERANCE = 1e-6
+"""A polygon occluder's vertices are coplanar when none is farther from their best-fit plane
+than this fraction of the polygon's largest vertex-to-vertex distance."""
 
 # List sizes.
 MIN_FRAMES = 2
@@ -53,6 +65,10 @@ MAX_CAMERAS = 256
 """Most cameras C."""
 MAX_OBSTACLES = 1_000
 """Most segment obstacles K."""
+MAX_OCCLUDERS = 1_000
+"""Most 3D occluders (boxes and polygons) of a scene."""
+MAX_POLYGON_VERTICES = 1_000
+"""Most vertices of a polygon occluder."""
 MAX_WAYPOINTS = 10_000
 """Most points of a waypoints motion."""
 MAX_RADII = 32

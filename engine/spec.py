@@ -11,8 +11,10 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any, Literal, Union
 
+import numpy as np
 from pydantic import (
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
     GetJsonSchemaHandler,
@@ -32,6 +34,7 @@ from pydantic_core import CoreSchema, PydanticCustomError
 
 from engine.errors import SpecError
 from engine.limits import (
+    COPLANAR_TOLERANCE,
     FULL_TURN_RAD,
     MAX_ACCELERATION_M_S2,
     MAX_ANGLE_RAD,
@@ -40,11 +43,17 @@ from engine.limits import (
     MAX_BEARING_NOISE_STD_RAD,
     MAX_CAMERAS,
     MAX_DISTANCE_M,
+    MAX_DISTORTION,
     MAX_FACTOR,
+    MAX_FOCAL_PX,
     MAX_FRAME_PERIOD_S,
     MAX_FRAMES,
+    MAX_IMAGE_SIZE_PX,
     MAX_MARKERS,
     MAX_OBSTACLES,
+    MAX_OCCLUDERS,
+    MAX_PIXEL_NOISE_STD_PX,
+    MAX_POLYGON_VERTICES,
     MAX_RADII,
     MAX_RADIUS_MM,
     MAX_SPEED_M_S,
@@ -85,12 +94,22 @@ Boolean = Annotated[bool, Strict(), BOOLEAN_EXPECTED]
 """Every boolean of a spec: strict (true or false; 1 and "true" are errors)."""
 Coordinate = Annotated[float, Field(ge=-MAX_DISTANCE_M, le=MAX_DISTANCE_M)]
 Point = tuple[Coordinate, Coordinate]
+Point3 = tuple[Coordinate, Coordinate, Coordinate]
+AnyPoint = Annotated[tuple[Coordinate, ...], Field(min_length=2, max_length=3)]
+"""A point of a body or a motion: (x, y) in a planar scene, (x, y, z) in a 3D one (the scene
+checks that every point has its dimension D)."""
 PositiveFloat = Annotated[float, Field(gt=0)]
 Length = Annotated[float, Field(gt=0, le=MAX_DISTANCE_M)]
 """A length or a per-frame std in metres: positive, at most ``MAX_DISTANCE_M``."""
 Angle = Annotated[float, Field(ge=-MAX_ANGLE_RAD, le=MAX_ANGLE_RAD)]
 Factor = Annotated[float, Field(ge=-MAX_FACTOR, le=MAX_FACTOR)]
 BearingNoise = Annotated[float, Field(gt=0, le=MAX_BEARING_NOISE_STD_RAD)]
+PixelNoise = Annotated[float, Field(gt=0, le=MAX_PIXEL_NOISE_STD_PX)]
+Pixel = Annotated[float, Field(ge=-MAX_IMAGE_SIZE_PX, le=MAX_IMAGE_SIZE_PX)]
+PixelCount = Annotated[int, Strict(), Field(ge=1, le=MAX_IMAGE_SIZE_PX), INTEGER_EXPECTED]
+FocalLength = Annotated[float, Field(gt=0, le=MAX_FOCAL_PX)]
+Distortion = Annotated[float, Field(ge=-MAX_DISTORTION, le=MAX_DISTORTION)]
+HalfAngle = Annotated[float, Field(gt=0, le=180)]
 
 
 def _one_of(
@@ -129,8 +148,9 @@ class _Spec(BaseModel):
 
 
 class CameraSpec(_Spec):
-    """A camera measuring bearings in the plane."""
+    """A camera measuring bearings in the plane (``kind`` "bearing", the default)."""
 
+    kind: Literal["bearing"] = "bearing"
     position_m: Point
     heading_rad: Angle = Field(0.0, description="Direction the camera looks at.")
     fov_rad: float = Field(
@@ -141,6 +161,124 @@ class CameraSpec(_Spec):
     noise_std_rad: BearingNoise | None = Field(
         None, description="This camera's bearing noise; default: the scene's noise_std_rad."
     )
+
+
+class PinholeCameraSpec(_Spec):
+    """A pinhole camera reporting marker centroids in pixels, with OpenCV's conventions.
+
+    Pose: either ``position_m`` + ``look_at_m`` (+ ``up``, default z up; the camera's x axis
+    points right, y down, z forward), or OpenCV extrinsics ``rotation_rodrigues`` +
+    ``translation_m`` (world to camera: x_cam = R(rvec) x_world + t). Intrinsics: ``focal_px``
+    (fx = fy) or ``fx_px`` + ``fy_px``, ``principal_point_px`` (default the image centre
+    (w / 2, h / 2)), ``image_size_px`` (width, height), Brown-Conrady distortion ``k1, k2, p1,
+    p2, k3`` (OpenCV's order). A marker is seen when it is in front of the camera, projects inside
+    the image, is within ``max_range_m`` and no occluder cuts the line of sight.
+    """
+
+    kind: Literal["pinhole"]
+    position_m: Point3 | None = Field(None, description="Camera centre (with look_at_m).")
+    look_at_m: Point3 | None = Field(None, description="Point the optical axis goes through.")
+    up: Point3 = Field((0.0, 0.0, 1.0), description="World direction that is up in the image "
+                       "(with look_at_m).")
+    rotation_rodrigues: tuple[Angle, Angle, Angle] | None = Field(
+        None, description="OpenCV rvec of the world-to-camera rotation (with translation_m)."
+    )
+    translation_m: Point3 | None = Field(
+        None, description="OpenCV tvec: x_cam = R x_world + t (with rotation_rodrigues)."
+    )
+    focal_px: FocalLength | None = Field(None, description="fx = fy, in pixels.")
+    fx_px: FocalLength | None = None
+    fy_px: FocalLength | None = None
+    principal_point_px: tuple[Pixel, Pixel] | None = Field(
+        None, description="(cx, cy); default the image centre."
+    )
+    image_size_px: tuple[PixelCount, PixelCount] = Field(description="(width, height).")
+    k1: Distortion = 0.0
+    k2: Distortion = 0.0
+    p1: Distortion = 0.0
+    p2: Distortion = 0.0
+    k3: Distortion = 0.0
+    noise_std_px: PixelNoise | None = Field(
+        None, description="This camera's centroid noise; default: the scene's noise_std_px."
+    )
+    max_range_m: Length | None = None
+
+    @model_validator(mode="after")
+    def _one_pose_one_focal(self) -> PinholeCameraSpec:
+        look = (self.position_m, self.look_at_m)
+        extrinsic = (self.rotation_rodrigues, self.translation_m)
+        pose_forms = "position_m + look_at_m (+ up), or rotation_rodrigues + translation_m"
+        if any(v is not None for v in look) and any(v is not None for v in extrinsic):
+            raise ValueError(f"give exactly one camera pose: {pose_forms}, not both")
+        if not all(v is not None for v in look) and not all(v is not None for v in extrinsic):
+            raise ValueError(f"give exactly one complete camera pose: {pose_forms}")
+        if self.position_m is not None and self.look_at_m is not None:
+            view = np.subtract(self.look_at_m, self.position_m)
+            if not np.any(view):
+                raise ValueError("look_at_m must differ from position_m")
+            up = np.asarray(self.up, dtype=float)
+            if not np.any(up):
+                raise ValueError("up must be a non-zero direction")
+            sine = np.linalg.norm(np.cross(view, up)) / (np.linalg.norm(view) * np.linalg.norm(up))
+            if sine < 1e-6:
+                raise ValueError("up must not be parallel to the view direction "
+                                 "(look_at_m - position_m)")
+        elif self.up != (0.0, 0.0, 1.0):
+            raise ValueError("up orients a look_at_m camera: leave it out with "
+                             "rotation_rodrigues + translation_m")
+        single = self.focal_px is not None
+        pair = (self.fx_px is not None, self.fy_px is not None)
+        if single == any(pair) or (not single and not all(pair)):
+            raise ValueError("give exactly one focal length: focal_px, or fx_px and fy_px")
+        width, height = self.image_size_px
+        cx, cy = self.principal_point
+        if not (0 <= cx <= width and 0 <= cy <= height):
+            raise ValueError(f"principal_point_px ({cx}, {cy}) must lie inside the image "
+                             f"[0, {width}] x [0, {height}]")
+        return self
+
+    @property
+    def focal_lengths_px(self) -> tuple[float, float]:
+        """(fx, fy): ``focal_px`` twice, or ``fx_px``, ``fy_px``."""
+        if self.focal_px is not None:
+            return self.focal_px, self.focal_px
+        assert self.fx_px is not None and self.fy_px is not None
+        return self.fx_px, self.fy_px
+
+    @property
+    def principal_point(self) -> tuple[float, float]:
+        """(cx, cy): ``principal_point_px``, or the image centre (width / 2, height / 2)."""
+        if self.principal_point_px is not None:
+            return self.principal_point_px
+        return self.image_size_px[0] / 2, self.image_size_px[1] / 2
+
+    @property
+    def distortion(self) -> tuple[float, float, float, float, float]:
+        """(k1, k2, p1, p2, k3), OpenCV's order."""
+        return self.k1, self.k2, self.p1, self.p2, self.k3
+
+
+CAMERA_KINDS = ("bearing", "pinhole")
+
+
+def _camera_of_its_kind(value: Any, handler: ValidatorFunctionWrapHandler) -> Any:
+    """Validate a camera by its ``kind`` (default "bearing") with that kind's model only, so
+    that errors name the camera's own fields (``scene.cameras.0.position_m.0``)."""
+    if not isinstance(value, dict):
+        return handler(value)
+    kind = value.get("kind", "bearing")
+    if kind == "pinhole":
+        return PinholeCameraSpec.model_validate(value)
+    if kind == "bearing":
+        return CameraSpec.model_validate(value)
+    raise PydanticCustomError(
+        "union_tag_invalid", "unknown camera kind {got}; expected 'bearing' or 'pinhole'",
+        {"got": repr(kind)},
+    )
+
+
+AnyCameraSpec = Annotated[CameraSpec | PinholeCameraSpec, WrapValidator(_camera_of_its_kind)]
+"""A camera of either kind, chosen by ``kind`` (absent: "bearing")."""
 
 
 class ObstacleSpec(_Spec):
@@ -156,33 +294,170 @@ class ObstacleSpec(_Spec):
         return self
 
 
+class BoxOccluderSpec(_Spec):
+    """An opaque box (3D scenes): centre, full edge lengths, rotation about the vertical z."""
+
+    kind: Literal["box"] = "box"
+    centre_m: Point3
+    size_m: tuple[Length, Length, Length]
+    yaw_rad: Angle = 0.0
+
+
+def plane_error_m(vertices_m: Any) -> float:
+    """Largest distance of a vertex ``(V, 3)`` to the vertices' least-squares plane (the one
+    through their mean, normal to the smallest singular direction), in metres."""
+    points = np.asarray(vertices_m, dtype=float)
+    centred = points - points.mean(axis=0)
+    normal = np.linalg.svd(centred)[2][-1]
+    return float(np.abs(centred @ normal).max())
+
+
+class PolygonOccluderSpec(_Spec):
+    """An opaque planar polygon (3D scenes: a wall, a panel, a table top): 3+ coplanar
+    vertices in order (convex or not, not self-intersecting)."""
+
+    kind: Literal["polygon"] = "polygon"
+    vertices_m: list[Point3] = Field(min_length=3, max_length=MAX_POLYGON_VERTICES)
+
+    @field_validator("vertices_m")
+    @classmethod
+    def _planar(cls, value: list[Point3]) -> list[Point3]:
+        points = np.asarray(value, dtype=float)
+        extent = float(np.linalg.norm(points[:, None] - points[None], axis=-1).max())
+        if extent == 0 or np.linalg.svd(points - points.mean(axis=0))[1][1] <= 1e-12 * extent:
+            raise ValueError("a polygon needs 3+ vertices that are not all on one line")
+        error = plane_error_m(points)
+        if error > COPLANAR_TOLERANCE * extent:
+            raise ValueError(
+                f"a polygon's vertices must be coplanar: one is {error:.3g} m from their plane "
+                f"(tolerance {COPLANAR_TOLERANCE:g} x the polygon's size, {extent:.3g} m)"
+            )
+        return value
+
+
+OccluderSpec = Annotated[BoxOccluderSpec | PolygonOccluderSpec, Field(discriminator="kind")]
+
+Normal = tuple[Factor, Factor, Factor]
+
+
 class CubeBody(_Spec):
-    """The thesis' cube: 8 vertices of an axis-aligned cube drawn in oblique projection."""
+    """The cube: its 8 vertices. Planar scenes: the thesis' cube drawn in oblique projection;
+    3D scenes: the real cube (its outward vertex normals for self-occlusion)."""
 
     kind: Literal["cube"] = "cube"
     edge_m: Length = 2.1
     projection_scale: float = Field(
-        0.5, ge=0, le=MAX_FACTOR, description="Depth scale of the projection."
+        0.5, ge=0, le=MAX_FACTOR, description="Depth scale of the projection (planar scenes)."
     )
-    projection_angle_rad: Angle = math.pi / 6
+    projection_angle_rad: Angle = Field(
+        math.pi / 6, description="Direction of the projected depth axis (planar scenes)."
+    )
+    visibility_half_angle_deg: HalfAngle | None = Field(
+        None, description="3D scenes: a marker is hidden from a camera more than this angle "
+        "off its outward normal (the cube hides its far vertices); default: seen all around."
+    )
 
 
 class MarkersBody(_Spec):
-    """Any rigid marker layout, as offsets from the body centre in the body frame."""
+    """Any rigid marker layout, as offsets from the body centre in the body frame: (x, y) in a
+    planar scene, (x, y, z) in a 3D one, with optional outward ``normals`` (3D)."""
 
     kind: Literal["markers"] = "markers"
-    offsets_m: list[Point] = Field(min_length=1, max_length=MAX_MARKERS)
+    offsets_m: list[AnyPoint] = Field(min_length=1, max_length=MAX_MARKERS)
+    normals: list[Normal] | None = Field(
+        None, max_length=MAX_MARKERS, description="3D scenes: each marker's outward direction "
+        "in the body frame (any non-zero length), for visibility_half_angle_deg."
+    )
+    visibility_half_angle_deg: HalfAngle | None = Field(
+        None, description="3D scenes with normals: a marker is hidden from a camera more than "
+        "this angle off its normal; default: seen all around."
+    )
+
+    @model_validator(mode="after")
+    def _rows(self) -> MarkersBody:
+        if len({len(row) for row in self.offsets_m}) > 1:
+            raise SpecError("scene.body.offsets_m", "every offset has the same length: all "
+                            "(x, y) in a planar scene or all (x, y, z) in a 3D one")
+        if self.normals is not None:
+            if len(self.normals) != len(self.offsets_m):
+                raise SpecError("scene.body.normals", f"expected one normal per marker: "
+                                f"{len(self.normals)} for {len(self.offsets_m)} offsets")
+            for m, normal in enumerate(self.normals):
+                if not any(normal):
+                    raise SpecError(f"scene.body.normals.{m}", "a normal must be non-zero")
+        if self.visibility_half_angle_deg is not None and self.normals is None:
+            raise SpecError("scene.body.visibility_half_angle_deg", "needs scene.body.normals "
+                            "(the direction each marker faces)")
+        return self
 
 
 BodySpec = Annotated[CubeBody | MarkersBody, Field(discriminator="kind")]
 
 
+AngularRate = Annotated[float, Field(ge=-MAX_ANGULAR_RATE_RAD_S, le=MAX_ANGULAR_RATE_RAD_S)]
+RotationVector = tuple[Angle, Angle, Angle]
+
+
+class SpinOrientation(_Spec):
+    """3D orientation at constant angular velocity: R(t) = exp(rate t [axis]x) R0, R0 =
+    exp([initial_rotvec_rad]x) (rotation vectors: axis times angle in rad)."""
+
+    kind: Literal["spin"] = "spin"
+    axis: Normal = Field(description="Rotation axis in the world frame (any non-zero length).")
+    rate_rad_s: AngularRate
+    initial_rotvec_rad: RotationVector = (0.0, 0.0, 0.0)
+
+    @field_validator("axis")
+    @classmethod
+    def _non_zero(cls, value: Normal) -> Normal:
+        if not any(value):
+            raise ValueError("the spin axis must be non-zero")
+        return value
+
+
+class WaypointsOrientation(_Spec):
+    """3D orientation through key orientations (rotation vectors) at key times, slerped between
+    them and held before the first and after the last."""
+
+    kind: Literal["waypoints"] = "waypoints"
+    times_s: list[Annotated[float, Field(ge=0, le=MAX_FRAMES * MAX_FRAME_PERIOD_S)]] = Field(
+        min_length=2, max_length=MAX_WAYPOINTS, description="Strictly increasing key times."
+    )
+    rotvecs_rad: list[RotationVector] = Field(min_length=2, max_length=MAX_WAYPOINTS)
+
+    @model_validator(mode="after")
+    def _keys(self) -> WaypointsOrientation:
+        if len(self.rotvecs_rad) != len(self.times_s):
+            raise ValueError(f"expected one rotation vector per key time: {len(self.rotvecs_rad)}"
+                             f" rotvecs_rad for {len(self.times_s)} times_s")
+        if any(b <= a for a, b in zip(self.times_s, self.times_s[1:], strict=False)):
+            raise ValueError("times_s must be strictly increasing")
+        return self
+
+
+OrientationSpec = Annotated[SpinOrientation | WaypointsOrientation, Field(discriminator="kind")]
+
+
 class _Rotating(_Spec):
-    rotation_rad: Angle = Field(0.0, description="Body rotation at t = 0.")
+    rotation_rad: Angle = Field(
+        0.0, description="Body rotation at t = 0 (3D scenes: about the vertical z)."
+    )
     rotation_rate_rad_s: float = Field(
         0.0, ge=-MAX_ANGULAR_RATE_RAD_S, le=MAX_ANGULAR_RATE_RAD_S,
-        description="Body rotation speed.",
+        description="Body rotation speed (3D scenes: about the vertical z).",
     )
+    orientation: OrientationSpec | None = Field(
+        None, description="3D scenes: the body's orientation over time (instead of "
+        "rotation_rad / rotation_rate_rad_s)."
+    )
+
+    @model_validator(mode="after")
+    def _one_rotation(self) -> _Rotating:
+        planar = {"rotation_rad", "rotation_rate_rad_s"} & self.model_fields_set
+        if self.orientation is not None and planar:
+            raise SpecError(f"scene.motion.{min(planar)}", "give the rotation either as "
+                            "orientation (3D) or as rotation_rad / rotation_rate_rad_s, not both")
+        return self
 
 
 class ReferenceMotion(_Spec):
@@ -195,15 +470,15 @@ class LineMotion(_Rotating):
     """Straight line from start to end at constant speed over the run."""
 
     kind: Literal["line"] = "line"
-    start_m: Point
-    end_m: Point
+    start_m: AnyPoint
+    end_m: AnyPoint
 
 
 class CircleMotion(_Rotating):
-    """Constant-speed circle."""
+    """Constant-speed circle (3D scenes: in the horizontal plane through centre_m)."""
 
     kind: Literal["circle"] = "circle"
-    centre_m: Point = (0.0, 0.0)
+    centre_m: AnyPoint = Field((0.0, 0.0), description="Default: the origin.")
     radius_m: Length
     revolutions: Factor = Field(1.0, description="Turns over the whole run.")
     start_angle_rad: Angle = 0.0
@@ -213,7 +488,23 @@ class WaypointsMotion(_Rotating):
     """Smooth (cubic spline) interpolation through waypoints reached at evenly spaced times."""
 
     kind: Literal["waypoints"] = "waypoints"
-    points_m: list[Point] = Field(min_length=2, max_length=MAX_WAYPOINTS)
+    points_m: list[AnyPoint] = Field(min_length=2, max_length=MAX_WAYPOINTS)
+
+
+class FigureEightMotion(_Spec):
+    """3D scenes: a horizontal figure-eight (Gerono lemniscate) about ``centre_m``,
+    x = cx + (a/2) sin(phi), y = cy + (b/2) sin(phi) cos(phi) with a, b = ``size_m``, traversed
+    at the constant phase rate whose mean speed over a loop is ``mean_speed_m_s``. The body's
+    heading follows the path (yaw = the direction of travel) when ``yaw_follows_path``, and it
+    banks into the turns by ``tilt_rad`` sin(phi) (a roll about its direction of travel)."""
+
+    kind: Literal["figure_eight"] = "figure_eight"
+    centre_m: Point3 = (0.0, 0.0, 0.0)
+    size_m: tuple[Length, Length] = Field(description="Full extent along x and along y.")
+    mean_speed_m_s: float = Field(gt=0, le=MAX_SPEED_M_S)
+    start_phase_rad: Angle = 0.0
+    yaw_follows_path: Boolean = True
+    tilt_rad: Angle = Field(0.0, description="Bank angle amplitude.")
 
 
 class RandomWalkMotion(_Spec):
@@ -227,36 +518,77 @@ class RandomWalkMotion(_Spec):
     """
 
     kind: Literal["random_walk"] = "random_walk"
-    start_m: Point = (0.0, 0.0)
+    start_m: AnyPoint = Field((0.0, 0.0), description="Default: the origin.")
     step_std_m: Length = Field(0.1, description="Step std per frame of every marker.")
     seed: Integer = Field(0, ge=0, le=MAX_SEED, description="Seed of the walk's Generator.")
 
 
+NullablePoint = Annotated[tuple[Coordinate | None, ...], Field(min_length=2, max_length=3)]
+"""A recorded position: (x, y) or (x, y, z), null where not recorded."""
+MarkerIndex = Annotated[int, Strict(), Field(ge=1, le=MAX_MARKERS), INTEGER_EXPECTED]
+
+
 class ExplicitMotion(_Spec):
-    """Uploaded truth: per-frame marker positions ``(T, M, 2)``; null where not recorded."""
+    """Uploaded truth: per-frame marker positions ``(T, M, D)``; null where not recorded.
+
+    3D scenes: ``segments`` (1-based marker groups, such as a limb's cluster) give each marker
+    of a group a normal pointing away from the group's centroid in every frame (the centroid of
+    the group's recorded markers), which ``visibility_half_angle_deg`` uses as a body's normals.
+    """
 
     kind: Literal["explicit"] = "explicit"
-    positions_m: list[
-        Annotated[list[tuple[Coordinate | None, Coordinate | None]], Field(max_length=MAX_MARKERS)]
-    ] = Field(min_length=MIN_FRAMES, max_length=MAX_FRAMES)
+    positions_m: list[Annotated[list[NullablePoint], Field(max_length=MAX_MARKERS)]] = Field(
+        min_length=MIN_FRAMES, max_length=MAX_FRAMES
+    )
+    segments: list[list[MarkerIndex]] | None = Field(
+        None, max_length=MAX_MARKERS, description="3D scenes: marker groups (1-based) whose "
+        "per-frame centroid each member's normal points away from."
+    )
+    visibility_half_angle_deg: HalfAngle | None = Field(
+        None, description="3D scenes with segments: a marker is hidden from a camera more "
+        "than this angle off its normal; default: seen all around."
+    )
 
     @field_validator("positions_m")
     @classmethod
     def _rectangular(
-        cls, value: list[list[tuple[float | None, float | None]]]
-    ) -> list[list[tuple[float | None, float | None]]]:
+        cls, value: list[list[tuple[float | None, ...]]]
+    ) -> list[list[tuple[float | None, ...]]]:
         markers = len(value[0])
         path = "scene.motion.positions_m"
         if markers == 0:
-            raise SpecError(f"{path}.0", "expected (T, M, 2) positions with M >= 1 markers")
+            raise SpecError(f"{path}.0", "expected (T, M, D) positions with M >= 1 markers")
+        width = len(value[0][0])
         for k, frame in enumerate(value):
             if len(frame) != markers:
                 raise SpecError(
                     f"{path}.{k}",
-                    f"expected (T, M, 2) positions: frame {k} has {len(frame)} markers, "
+                    f"expected (T, M, D) positions: frame {k} has {len(frame)} markers, "
                     f"frame 0 has {markers}",
                 )
+            for m, row in enumerate(frame):
+                if len(row) != width:
+                    raise SpecError(
+                        f"{path}.{k}.{m}",
+                        f"expected (T, M, D) positions: frame {k}, marker {m + 1} has "
+                        f"{len(row)} coordinates, frame 0's first marker {width}",
+                    )
         return value
+
+    @model_validator(mode="after")
+    def _segments(self) -> ExplicitMotion:
+        markers = len(self.positions_m[0])
+        seen: set[int] = set()
+        for g, group in enumerate(self.segments or []):
+            for index in group:
+                if index > markers or index in seen:
+                    why = f"> M = {markers}" if index > markers else "in two segments"
+                    raise SpecError(f"scene.motion.segments.{g}", f"marker {index} {why}")
+                seen.add(index)
+        if self.visibility_half_angle_deg is not None and self.segments is None:
+            raise SpecError("scene.motion.visibility_half_angle_deg", "needs "
+                            "scene.motion.segments (the groups the normals point away from)")
+        return self
 
 
 MotionSpec = Annotated[
@@ -264,40 +596,85 @@ MotionSpec = Annotated[
     | LineMotion
     | CircleMotion
     | WaypointsMotion
+    | FigureEightMotion
     | ExplicitMotion
     | RandomWalkMotion,
     Field(discriminator="kind"),
 ]
 
 
-class RecordingSpec(_Spec):
-    """Measured bearings ``(T, M, C)`` in radians (null = not observed) and optional truth."""
+def _null_pair(value: Any) -> Any:
+    return (None, None) if value is None else value
 
-    bearings_rad: list[
-        Annotated[
-            list[Annotated[list[Angle | None], Field(max_length=MAX_CAMERAS)]],
-            Field(max_length=MAX_MARKERS),
-        ]
-    ] = Field(min_length=MIN_FRAMES, max_length=MAX_FRAMES)
-    truth_m: (
+
+Centroid = Annotated[tuple[Pixel | None, Pixel | None], BeforeValidator(_null_pair)]
+"""A recorded centroid (u, v) in pixels; null (or a null coordinate) = not observed."""
+
+
+class RecordingSpec(_Spec):
+    """Measurements and optional truth: bearings ``(T, M, C)`` in radians for bearing cameras,
+    or pixel centroids ``(T, M, C, 2)`` for pinhole cameras (null = not observed)."""
+
+    bearings_rad: (
         list[
             Annotated[
-                list[tuple[Coordinate | None, Coordinate | None]], Field(max_length=MAX_MARKERS)
+                list[Annotated[list[Angle | None], Field(max_length=MAX_CAMERAS)]],
+                Field(max_length=MAX_MARKERS),
             ]
         ]
         | None
+    ) = Field(None, min_length=MIN_FRAMES, max_length=MAX_FRAMES)
+    centroids_px: (
+        list[
+            Annotated[
+                list[Annotated[list[Centroid], Field(max_length=MAX_CAMERAS)]],
+                Field(max_length=MAX_MARKERS),
+            ]
+        ]
+        | None
+    ) = Field(None, min_length=MIN_FRAMES, max_length=MAX_FRAMES)
+    truth_m: (
+        list[Annotated[list[NullablePoint], Field(max_length=MAX_MARKERS)]] | None
     ) = Field(None, max_length=MAX_FRAMES)
 
+    @model_validator(mode="after")
+    def _one_measurement(self) -> RecordingSpec:
+        if (self.bearings_rad is None) == (self.centroids_px is None):
+            raise ValueError("a recording has exactly one of bearings_rad (bearing cameras) or "
+                             "centroids_px (pinhole cameras)")
+        return self
 
-SIMULATION_ONLY_FIELDS = ("body", "motion", "frames", "obstacles", "dropout_p")
+    @property
+    def measurement_name(self) -> str:
+        """``bearings_rad`` or ``centroids_px``: the measurements it holds."""
+        return "bearings_rad" if self.bearings_rad is not None else "centroids_px"
+
+    @property
+    def measurements(self) -> list[Any]:
+        """The recorded measurements, ``(T, M, C)`` bearings or ``(T, M, C, 2)`` centroids."""
+        rows = self.bearings_rad if self.bearings_rad is not None else self.centroids_px
+        assert rows is not None
+        return rows
+
+
+SIMULATION_ONLY_FIELDS = ("body", "motion", "frames", "obstacles", "occluders", "dropout_p")
 """Scene fields a recording replaces (its bearings are the capture, its length the frames)."""
 EXPLICIT_MOTION_REPLACES = ("body", "frames")
 """Scene fields an explicit motion replaces (its positions are the truth, its length the
 frames)."""
 
 
+_PLANAR_ONLY = ("obstacles", "noise_std_rad")
+_THREE_D_ONLY = ("occluders", "noise_std_px")
+
+
 class SceneSpec(_Spec):
-    """A 2D capture scene: ``body`` + ``motion`` to simulate, or ``recording`` to filter data.
+    """A capture scene: ``body`` + ``motion`` to simulate, or ``recording`` to filter data.
+
+    Its cameras' kind sets its dimension D (``dimension``): bearing cameras a planar scene
+    (D = 2: segment ``obstacles``, 2D points), pinhole cameras a 3D one (D = 3: ``occluders``,
+    3D points, centroids in pixels); every point of the body, motion, recording and prior has D
+    coordinates.
 
     With a recording or an explicit motion, ``frames`` comes from the data (given, it must be
     equal), and the fields the data replaces (``SIMULATION_ONLY_FIELDS``,
@@ -305,8 +682,18 @@ class SceneSpec(_Spec):
     those fields simply do not apply.
     """
 
-    cameras: list[CameraSpec] = Field(min_length=1, max_length=MAX_CAMERAS)
-    obstacles: list[ObstacleSpec] = Field(default_factory=list, max_length=MAX_OBSTACLES)
+    cameras: list[AnyCameraSpec] = Field(
+        min_length=1, max_length=MAX_CAMERAS, description="All of one kind: 'bearing' "
+        "(default; a planar scene) or 'pinhole' (a 3D scene)."
+    )
+    obstacles: list[ObstacleSpec] = Field(
+        default_factory=list, max_length=MAX_OBSTACLES, description="Planar scenes: opaque "
+        "segments."
+    )
+    occluders: list[OccluderSpec] = Field(
+        default_factory=list, max_length=MAX_OCCLUDERS, description="3D scenes: opaque boxes "
+        "and polygons."
+    )
     body: BodySpec | None = None
     motion: MotionSpec | None = None
     frames: Integer = Field(
@@ -314,7 +701,12 @@ class SceneSpec(_Spec):
         description="Number of frames T (a recording or an explicit motion: its length).",
     )
     frame_period_s: float = Field(1 / 200, ge=MIN_FRAME_PERIOD_S, le=MAX_FRAME_PERIOD_S)
-    noise_std_rad: BearingNoise = math.pi / 180
+    noise_std_rad: BearingNoise = Field(
+        math.pi / 180, description="Planar scenes: the cameras' bearing noise std."
+    )
+    noise_std_px: PixelNoise = Field(
+        0.3, description="3D scenes: the cameras' centroid noise std in pixels."
+    )
     dropout_p: float = Field(0.0, ge=0, lt=1, description="Chance a visible marker is missed.")
     recording: RecordingSpec | None = None
 
@@ -333,11 +725,42 @@ class SceneSpec(_Spec):
             data = _deep_merge(base, overrides)
         return _frames_from_data(data)
 
+    @model_serializer(mode="wrap")
+    def _fields_of_its_dimension(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        """Without the fields of the other dimension (planar: ``occluders``, ``noise_std_px``;
+        3D: ``obstacles``, ``noise_std_rad``), which it does not use."""
+        dumped: dict[str, Any] = handler(self)
+        unused = _PLANAR_ONLY if self.dimension == 3 else _THREE_D_ONLY
+        return {key: value for key, value in dumped.items() if key not in unused}
+
+    @property
+    def dimension(self) -> int:
+        """D: 3 with pinhole cameras, 2 with bearing cameras."""
+        return 3 if self.cameras[0].kind == "pinhole" else 2
+
+    @property
+    def bearing_cameras(self) -> list[CameraSpec]:
+        """The cameras of a planar scene (a TypeError in a 3D one)."""
+        cameras = [c for c in self.cameras if isinstance(c, CameraSpec)]
+        if len(cameras) != len(self.cameras):
+            raise TypeError("a 3D scene has pinhole cameras")
+        return cameras
+
+    @property
+    def pinhole_cameras(self) -> list[PinholeCameraSpec]:
+        """The cameras of a 3D scene (a TypeError in a planar one)."""
+        cameras = [c for c in self.cameras if isinstance(c, PinholeCameraSpec)]
+        if len(cameras) != len(self.cameras):
+            raise TypeError("a planar scene has bearing cameras")
+        return cameras
+
     @model_validator(mode="after")
     def _consistent(self) -> SceneSpec:
+        self._one_kind_of_camera()
+        _check_dimension(self)
         if self.recording is not None:
             self._nothing_simulated()
-            _check_recording(self.recording, len(self.cameras))
+            _check_recording(self.recording, len(self.cameras), self.dimension)
         elif self.motion is None:
             raise ValueError("a scene needs a motion (with a body) or a recording")
         elif self.motion.kind == "explicit":
@@ -351,20 +774,36 @@ class SceneSpec(_Spec):
             raise ValueError(f"motion '{self.motion.kind}' needs a body (cube or markers)")
         return self
 
+    def _one_kind_of_camera(self) -> None:
+        first = self.cameras[0].kind
+        for c, camera in enumerate(self.cameras):
+            if camera.kind != first:
+                raise SpecError(f"scene.cameras.{c}.kind", f"all cameras of a scene share one "
+                                f"kind: camera 0 is '{first}', camera {c} '{camera.kind}'")
+
     def _nothing_simulated(self) -> None:
         """SpecError for a field that only shapes a simulated capture, beside a recording."""
-        why = "scene.recording's bearings are the capture"
+        assert self.recording is not None
+        why = f"scene.recording's {self.recording.measurement_name} are the capture"
         for name in ("body", "motion"):
             if getattr(self, name) is not None:
                 raise SpecError(f"scene.{name}", f"not used with a recording ({why}): leave "
                                 f"scene.{name} out")
-        if self.obstacles:
-            raise SpecError("scene.obstacles", f"not used with a recording ({why}: its "
-                            "occlusions are already in it): leave scene.obstacles out")
+        for name in ("obstacles", "occluders"):
+            if getattr(self, name):
+                raise SpecError(f"scene.{name}", f"not used with a recording ({why}: its "
+                                f"occlusions are already in it): leave scene.{name} out")
         if self.dropout_p:
+            missing = self.recording.measurement_name.split("_")[0]
             raise SpecError("scene.dropout_p", f"not used with a recording ({why}: missing "
-                            "bearings are null): leave scene.dropout_p out")
+                            f"{missing} are null): leave scene.dropout_p out")
         for c, camera in enumerate(self.cameras):
+            if isinstance(camera, PinholeCameraSpec):
+                if camera.max_range_m is not None:
+                    raise SpecError(f"scene.cameras.{c}.max_range_m", f"not used with a "
+                                    f"recording ({why}: what a camera did not see is null): "
+                                    "leave it out")
+                continue
             if camera.fov_rad != FULL_TURN_RAD or camera.max_range_m is not None:
                 field = "fov_rad" if camera.fov_rad != FULL_TURN_RAD else "max_range_m"
                 raise SpecError(f"scene.cameras.{c}.{field}", f"not used with a recording "
@@ -395,8 +834,11 @@ def _frames_from_data(scene: dict[str, Any]) -> dict[str, Any]:
     both fields when given and different."""
     rows, source = None, ""
     if scene.get("recording") is not None:
-        source = "scene.recording.bearings_rad"
-        rows = _data_rows(scene["recording"], "bearings_rad")
+        recording = scene["recording"]
+        name = "bearings_rad" if _data_rows(recording, "bearings_rad") is not None else (
+            "centroids_px")
+        source = f"scene.recording.{name}"
+        rows = _data_rows(recording, name)
     elif _kind(scene.get("motion")) == "explicit":
         rows, source = _data_rows(scene["motion"], "positions_m"), "scene.motion.positions_m"
     if rows is None:
@@ -415,35 +857,107 @@ def _frames_from_data(scene: dict[str, Any]) -> dict[str, Any]:
     return scene
 
 
-def _check_recording(recording: RecordingSpec, cameras: int) -> None:
+def _check_dimension(scene: SceneSpec) -> None:
+    """SpecError naming the first field that does not fit the scene's dimension D (its cameras'
+    kind): planar-only fields in a 3D scene, 3D-only fields in a planar one, points whose
+    length is not D. A point field left at its default is the origin in either dimension."""
+    d = scene.dimension
+    planar = d == 2
+    kind = "planar (bearing-camera)" if planar else "3D (pinhole-camera)"
+    if planar and scene.occluders:
+        raise SpecError("scene.occluders", "occluders (boxes, polygons) are for 3D scenes "
+                        "(pinhole cameras): a planar scene has segment scene.obstacles")
+    if not planar and scene.obstacles:
+        raise SpecError("scene.obstacles", "segment obstacles are for planar scenes (bearing "
+                        "cameras): a 3D scene has scene.occluders (boxes, polygons)")
+    wrong_noise = "noise_std_px" if planar else "noise_std_rad"
+    if getattr(scene, wrong_noise) != SceneSpec.model_fields[wrong_noise].default:
+        other = "noise_std_rad" if planar else "noise_std_px"
+        raise SpecError(f"scene.{wrong_noise}", f"not used in a {kind} scene: its cameras' "
+                        f"noise is scene.{other}")
+
+    def points(path: str, rows: Any, indexed: bool = True) -> None:
+        for i, row in enumerate(rows):
+            if len(row) != d:
+                raise SpecError(f"{path}.{i}" if indexed else path, f"expected {d} coordinates "
+                                f"in a {kind} scene, got {len(row)}")
+
+    def only_3d(path: str, given: bool) -> None:
+        if planar and given:
+            raise SpecError(path, "only in 3D scenes (pinhole cameras)")
+
+    body = scene.body
+    if isinstance(body, MarkersBody):
+        points("scene.body.offsets_m", body.offsets_m)
+        only_3d("scene.body.normals", body.normals is not None)
+    if body is not None:
+        only_3d("scene.body.visibility_half_angle_deg", body.visibility_half_angle_deg is not None)
+    if isinstance(body, CubeBody) and not planar:
+        for name in ("projection_scale", "projection_angle_rad"):
+            if getattr(body, name) != CubeBody.model_fields[name].default:
+                raise SpecError(f"scene.body.{name}", "the planar cube's drawing: a 3D scene's "
+                                "cube is the real cube, leave it out")
+    motion = scene.motion
+    if motion is None:
+        return
+    only_3d("scene.motion", isinstance(motion, FigureEightMotion))
+    if isinstance(motion, _Rotating):
+        only_3d("scene.motion.orientation", motion.orientation is not None)
+    for name in ("start_m", "end_m", "centre_m"):
+        value = getattr(motion, name, None)
+        if value is not None and (name in motion.model_fields_set or len(value) > d):
+            points(f"scene.motion.{name}", [value], indexed=False)
+    if isinstance(motion, WaypointsMotion):
+        points("scene.motion.points_m", motion.points_m)
+    if isinstance(motion, ExplicitMotion):
+        points("scene.motion.positions_m.0", motion.positions_m[0][:1])
+        only_3d("scene.motion.segments", motion.segments is not None)
+        only_3d("scene.motion.visibility_half_angle_deg",
+                motion.visibility_half_angle_deg is not None)
+
+
+def _check_recording(recording: RecordingSpec, cameras: int, dimension: int) -> None:
     """SpecError naming the first row of the recording whose shape is wrong."""
-    bearings = recording.bearings_rad
-    frames, markers = len(bearings), len(bearings[0])
-    path = "scene.recording.bearings_rad"
-    expected = f"expected shape (T, M, C) = ({frames}, {markers}, {cameras}) (C = the cameras)"
+    name = recording.measurement_name
+    wanted = "bearings_rad" if dimension == 2 else "centroids_px"
+    if name != wanted:
+        kind = "bearing" if dimension == 2 else "pinhole"
+        raise SpecError(f"scene.recording.{name}", f"the scene's cameras are {kind} cameras: "
+                        f"their recording is scene.recording.{wanted}")
+    rows = recording.measurements
+    frames, markers = len(rows), len(rows[0])
+    path = f"scene.recording.{name}"
+    shape, what = ("(T, M, C)", "bearings") if dimension == 2 else ("(T, M, C, 2)", "centroids")
+    trailing = "" if dimension == 2 else ", 2"
+    expected = (f"expected shape {shape} = ({frames}, {markers}, {cameras}{trailing}) (C = the "
+                "cameras)")
     if markers == 0:
-        raise SpecError(f"{path}.0", "expected (T, M, C) bearings with M >= 1 markers")
-    for k, frame in enumerate(bearings):
+        raise SpecError(f"{path}.0", f"expected {shape} {what} with M >= 1 markers")
+    for k, frame in enumerate(rows):
         if len(frame) != markers:
             raise SpecError(f"{path}.{k}", f"{expected}: frame {k} has {len(frame)} markers, "
                             f"frame 0 has {markers}")
         for m, row in enumerate(frame):
             if len(row) != cameras:
                 raise SpecError(f"{path}.{k}.{m}", f"{expected}: frame {k}, marker {m + 1} has "
-                                f"{len(row)} bearings for {cameras} cameras")
+                                f"{len(row)} {what} for {cameras} cameras")
     truth = recording.truth_m
     if truth is None:
         return
     path = "scene.recording.truth_m"
     expected = (
-        f"expected shape (T, M, 2) = ({frames}, {markers}, 2) to match "
-        "scene.recording.bearings_rad"
+        f"expected shape (T, M, {dimension}) = ({frames}, {markers}, {dimension}) to match "
+        f"scene.recording.{name}"
     )
     if len(truth) != frames:
         raise SpecError(path, f"{expected}: it has {len(truth)} frames")
     for k, positions in enumerate(truth):
         if len(positions) != markers:
             raise SpecError(f"{path}.{k}", f"{expected}: frame {k} has {len(positions)} markers")
+        for m, position in enumerate(positions):
+            if len(position) != dimension:
+                raise SpecError(f"{path}.{k}.{m}", f"{expected}: frame {k}, marker {m + 1} has "
+                                f"{len(position)} coordinates")
 
 
 def _deep_merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
