@@ -1,0 +1,384 @@
+"""Proposals that see the measurement: the linearised optimal proposal (Doucet, Godsill &
+Andrieu 2000, "On sequential Monte Carlo sampling methods for Bayesian filtering", sec. II.D.2,
+local linearisation of the optimal importance function).
+
+The bootstrap proposal draws x_k from the prior p(x_k | x_{k-1}) and weights by p(z_k | x_k).
+When the likelihood is much narrower than the prior (a 0.3 px centroid pins a marker to about a
+millimetre while it moves about 13 mm per frame) almost no particle lands where the likelihood
+is and the effective sample size collapses. The optimal proposal
+p(x_k | x_{k-1}, z_k) ∝ p(z_k | x_k) p(x_k | x_{k-1}), with the weight increment
+p(z_k | x_{k-1}) (the predictive likelihood), draws every particle where the measurement says;
+for a linear-Gaussian measurement it is Gaussian and exact. Linearising the measurement
+h(x) ≈ h(x̂) + H (x - x̂) (H = dh/dp the sensor's Jacobian at x̂) makes it Gaussian for any
+sensor. Per particle i and marker m, with the predicted mean μ_i = F x_{k-1}^i, Q the motion
+model's process covariance, p the position block (the first D state components) and
+R = diag(sigma_c^2) over the measurement rows of the cameras that saw the marker:
+
+    r_i = z ⊖ h(x̂) - H (μ_i^p - x̂)         (⊖: ``sensor.residual``; wrapped for angles)
+    J = Q_pp^{-1} + H^T R^{-1} H,   b_i = H^T R^{-1} r_i,   Σ = J^{-1}
+    p_i ~ N(μ_i^p + Σ b_i, Σ)
+    log w_k^i = log w_{k-1}^i + log N(r_i; 0, S),   S = H Q_pp H^T + R
+
+computed in D x D algebra only (Woodbury and the determinant lemma, J = L L^T):
+r^T S^{-1} r = r^T R^{-1} r - |L^{-1} b|^2 and log det S = log det R + log det Q_pp + log det J;
+the draw is p_i = μ_i^p + L^{-T} (L^{-1} b_i + ε), ε ~ N(0, I). The log-weight increment is
+returned up to a constant per marker, as ``Sensor.log_likelihood`` is: without the
+-1/2 log det(2π R) of the rows measured (the same for every particle of a marker).
+
+The other state components (velocities) are drawn from the prior given the drawn position,
+v ~ N(μ_v + Q_vp Q_pp^{-1} (p - μ_p), Q_vv - Q_vp Q_pp^{-1} Q_pv): the measurement sees the
+position only, so that conditional is also the posterior's. Q may be singular (the piecewise-
+constant white-acceleration model has rank D: the conditional is a point, no draw) as long as
+its position block is not. No camera seeing the marker gives the prior and a zero increment.
+
+Where h is linearised (``Linearization``):
+
+- ``"particle"``: x̂ = μ_i^p, each particle's own predicted position (the paper's): one Jacobian
+  and one projection per particle, marker and camera;
+- ``"mean"``: x̂ = the marker's weighted mean predicted position: one Jacobian and projection per
+  marker; the particles' residuals follow from the linearisation (r_i = r̄ - H δ_i). Exact for a
+  linear sensor, and where the predicted cloud is small beside the distance to the cameras
+  (millimetres at metres, the curvature of h over it is far below the noise).
+
+Every draw comes from the Generator passed in, in bulk (one ``standard_normal`` call per frame
+for the positions, one for the velocities where their conditional is not a point).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from engine.compiled import kernel
+from engine.geometry import FloatArray
+from engine.sensors import Sensor
+
+Linearization = Literal["particle", "mean"]
+
+POINT_TOLERANCE = 1e-12
+"""A conditional covariance whose largest eigenvalue is below this fraction of the position
+block's is a point: its components follow the position deterministically."""
+
+
+@dataclass(frozen=True)
+class GaussianStep:
+    """x ~ N(μ, Q) factored position first, for the proposal: Q_pp^{-1} and log det Q_pp of the
+    position block (D x D), the gain A = Q_vp Q_pp^{-1} and a square root L_c (L_c L_c^T =
+    Q_vv - A Q_pv, ``None`` where it is a point) of the other components given the position."""
+
+    dimension: int
+    position_information: FloatArray
+    log_det_position: float
+    gain: FloatArray
+    conditional_factor: FloatArray | None
+
+    @classmethod
+    def of(cls, covariance: FloatArray, dimension: int) -> GaussianStep:
+        """The factors of the covariance ``(S, S)`` whose first ``dimension`` components are the
+        position (its position block must be positive definite)."""
+        d = dimension
+        q = np.asarray(covariance, dtype=float)
+        q_pp, q_vp, q_vv = q[:d, :d], q[d:, :d], q[d:, d:]
+        chol = np.linalg.cholesky(q_pp)  # raises for a singular position block
+        information = np.linalg.inv(q_pp)
+        information = 0.5 * (information + information.T)
+        log_det = float(2.0 * np.sum(np.log(np.diag(chol))))
+        gain = np.asarray(np.linalg.solve(q_pp, q_vp.T).T) if q.shape[0] > d else np.zeros((0, d))
+        factor: FloatArray | None = None
+        if q.shape[0] > d:
+            conditional = q_vv - gain @ q_vp.T
+            conditional = 0.5 * (conditional + conditional.T)
+            values, vectors = np.linalg.eigh(conditional)
+            if values.max() > POINT_TOLERANCE * max(float(np.trace(q_pp)), 1e-300):
+                factor = vectors * np.sqrt(np.clip(values, 0.0, None))
+        return cls(d, information, log_det, gain, factor)
+
+
+@dataclass(frozen=True)
+class LinearizedProposal:
+    """The linearised optimal proposal for one motion model (F, Q) and sensor (module
+    docstring): ``first`` at frame 0 from the prior, ``propose`` from each particle's previous
+    state."""
+
+    sensor: Sensor
+    transition: FloatArray
+    process: GaussianStep
+    linearization: Linearization = "mean"
+
+    @classmethod
+    def of(
+        cls,
+        sensor: Sensor,
+        transition: FloatArray,
+        process_covariance: FloatArray,
+        linearization: Linearization = "mean",
+    ) -> LinearizedProposal:
+        """The proposal for x_k = F x_{k-1} + q, q ~ N(0, Q), measured by ``sensor``."""
+        step = GaussianStep.of(process_covariance, sensor.dimension)
+        return cls(sensor, np.asarray(transition, dtype=float), step, linearization)
+
+    def propose(
+        self,
+        states: FloatArray,
+        weights: FloatArray,
+        measured: FloatArray,
+        rng: np.random.Generator,
+    ) -> tuple[FloatArray, FloatArray]:
+        """New states ``(N, M, S)`` from ``states`` ``(N, M, S)`` (normalised weights
+        ``(N, M)``: where the ``"mean"`` linearisation is taken) and one frame's measurements
+        ``(M, C, *Z)`` (NaN: not seen); and the log-weight increments ``(N, M)``."""
+        predicted = states @ self.transition.T
+        return self.draw(predicted, self.process, weights, measured, rng)
+
+    def first(
+        self,
+        prior_mean: FloatArray,
+        prior_covariance: FloatArray,
+        particles: int,
+        measured: FloatArray,
+        rng: np.random.Generator,
+    ) -> tuple[FloatArray, FloatArray]:
+        """Frame 0: states ``(N, M, S)`` drawn from the prior N(prior_mean ``(M, S)``,
+        prior_covariance ``(S, S)``) updated by the measurements (every increment is then the
+        same per marker: uniform weights)."""
+        predicted = np.broadcast_to(prior_mean, (particles, *prior_mean.shape))
+        step = GaussianStep.of(prior_covariance, self.sensor.dimension)
+        uniform = np.full(predicted.shape[:2], 1.0 / particles)
+        return self.draw(np.ascontiguousarray(predicted), step, uniform, measured, rng)
+
+    def draw(
+        self,
+        predicted: FloatArray,
+        step: GaussianStep,
+        weights: FloatArray,
+        measured: FloatArray,
+        rng: np.random.Generator,
+    ) -> tuple[FloatArray, FloatArray]:
+        """States drawn around the predicted means ``(N, M, S)`` with covariance ``step``, and
+        the log predictive likelihoods ``(N, M)`` (module docstring)."""
+        n, markers, _ = predicted.shape
+        d = step.dimension
+        mean_p = np.ascontiguousarray(predicted[..., :d])
+        row_weights = measurement_weights(self.sensor, measured)  # (M, K)
+        noise = rng.standard_normal((n, markers, d))
+        positions = np.empty((n, markers, d))
+        increments = np.empty((n, markers))
+        if self.linearization == "particle":
+            jacobian, residual = linearize(self.sensor, mean_p, measured)
+            _particle_update(
+                jacobian, residual, row_weights, step.position_information, step.log_det_position,
+                mean_p, noise, positions, increments,
+            )
+        else:
+            centre = np.einsum("nm,nmd->md", weights, mean_p)[None]
+            jacobian, residual = linearize(self.sensor, centre, measured)
+            _shared_update(
+                jacobian[0], residual[0], centre[0], row_weights, step.position_information,
+                step.log_det_position, mean_p, noise, positions, increments,
+            )
+        states = np.empty_like(predicted)
+        states[..., :d] = positions
+        if predicted.shape[-1] > d:
+            rest = predicted[..., d:] + (positions - mean_p) @ step.gain.T
+            if step.conditional_factor is not None:
+                extra = rng.standard_normal((n, markers, rest.shape[-1]))
+                rest += extra @ step.conditional_factor.T
+            states[..., d:] = rest
+        return states, increments
+
+
+def measurement_weights(sensor: Sensor, measured: FloatArray) -> FloatArray:
+    """R^{-1} on the rows: ``(M, K)`` with K = C prod(Z), 1 / sigma_c^2 where camera c measured
+    the component, 0 where not (NaN)."""
+    markers, cameras = measured.shape[:2]
+    per_camera = int(np.prod(measured.shape[2:], dtype=int))
+    inverse_variance = np.repeat(1.0 / np.asarray(sensor.noise_std, dtype=float) ** 2, per_camera)
+    flat = measured.reshape(markers, cameras * per_camera)
+    return np.asarray(np.where(np.isfinite(flat), inverse_variance, 0.0))
+
+
+def linearize(
+    sensor: Sensor, points_m: FloatArray, measured: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """The Jacobian ``(N, M, K, D)`` and residual z ⊖ h(x̂) ``(N, M, K)`` at points ``(N, M, D)``
+    (K = C prod(Z) measurement rows; NaN residual where z is not measured)."""
+    n, markers, d = points_m.shape
+    jacobian = np.asarray(sensor.jacobian(points_m), dtype=float).reshape(n, markers, -1, d)
+    predicted = sensor.project(points_m)
+    residual = np.asarray(sensor.residual(measured[None], predicted), dtype=float)
+    return jacobian, residual.reshape(n, markers, -1)
+
+
+@kernel
+def _cholesky_in_place(a: FloatArray) -> float:
+    """a (D, D) positive definite -> its lower Cholesky factor in the lower triangle; returns
+    sum_j log L_jj (half log det a); -inf if a is not positive definite."""
+    d = a.shape[0]
+    half_log_det = 0.0
+    for j in range(d):
+        s = a[j, j]
+        for k in range(j):
+            s -= a[j, k] * a[j, k]
+        if not s > 0.0:
+            return -math.inf
+        ljj = math.sqrt(s)
+        a[j, j] = ljj
+        half_log_det += math.log(ljj)
+        for i in range(j + 1, d):
+            t = a[i, j]
+            for k in range(j):
+                t -= a[i, k] * a[j, k]
+            a[i, j] = t / ljj
+    return half_log_det
+
+
+@kernel
+def _forward(lower: FloatArray, b: FloatArray, out: FloatArray) -> None:
+    """out = L^{-1} b (L lower triangular)."""
+    d = b.size
+    for i in range(d):
+        s = b[i]
+        for k in range(i):
+            s -= lower[i, k] * out[k]
+        out[i] = s / lower[i, i]
+
+
+@kernel
+def _backward_add(
+    lower: FloatArray, y: FloatArray, mean: FloatArray, tmp: FloatArray, out: FloatArray
+) -> None:
+    """out = mean + L^{-T} y (``tmp`` a work vector of the same size)."""
+    d = y.size
+    for i in range(d - 1, -1, -1):
+        s = y[i]
+        for k in range(i + 1, d):
+            s -= lower[k, i] * tmp[k]
+        tmp[i] = s / lower[i, i]
+    for i in range(d):
+        out[i] = mean[i] + tmp[i]
+
+
+@kernel
+def _accumulate(
+    jacobian: FloatArray,
+    residual: FloatArray,
+    row_weights: FloatArray,
+    information: FloatArray,
+    a: FloatArray,
+    b: FloatArray,
+) -> float:
+    """a = Q_pp^{-1} + H^T R^{-1} H, b = H^T R^{-1} r over the usable rows of one (particle,
+    marker): measured, finite residual and Jacobian; returns r^T R^{-1} r."""
+    rows, d = jacobian.shape
+    for i in range(d):
+        b[i] = 0.0
+        for j in range(d):
+            a[i, j] = information[i, j]
+    c = 0.0
+    for k in range(rows):
+        w = row_weights[k]
+        r = residual[k]
+        if w == 0.0 or not math.isfinite(r):
+            continue
+        finite = True
+        for i in range(d):
+            if not math.isfinite(jacobian[k, i]):
+                finite = False
+        if not finite:
+            continue
+        for i in range(d):
+            hi = w * jacobian[k, i]
+            b[i] += hi * r
+            for j in range(i + 1):
+                a[i, j] += hi * jacobian[k, j]
+        c += w * r * r
+    for i in range(d):
+        for j in range(i + 1, d):
+            a[i, j] = a[j, i]
+    return c
+
+
+@kernel
+def _particle_update(
+    jacobian: FloatArray,
+    residual: FloatArray,
+    row_weights: FloatArray,
+    information: FloatArray,
+    log_det_q: float,
+    mean_p: FloatArray,
+    noise: FloatArray,
+    positions: FloatArray,
+    increments: FloatArray,
+) -> None:
+    """The linearised update of every (particle, marker), each at its own Jacobian ``(N, M, K,
+    D)`` and residual ``(N, M, K)``: draws into ``positions`` ``(N, M, D)``, log predictive
+    likelihoods (up to the constant of R) into ``increments`` ``(N, M)``."""
+    n, markers, d = mean_p.shape
+    a = np.empty((d, d))
+    b = np.empty(d)
+    y = np.empty(d)
+    tmp = np.empty(d)
+    for i in range(n):
+        for m in range(markers):
+            c = _accumulate(jacobian[i, m], residual[i, m], row_weights[m], information, a, b)
+            half_log_det = _cholesky_in_place(a)
+            _forward(a, b, y)
+            quad = c
+            for j in range(d):
+                quad -= y[j] * y[j]
+                y[j] += noise[i, m, j]
+            _backward_add(a, y, mean_p[i, m], tmp, positions[i, m])
+            increments[i, m] = -0.5 * (quad + log_det_q + 2.0 * half_log_det)
+
+
+@kernel
+def _shared_update(
+    jacobian: FloatArray,
+    residual: FloatArray,
+    centre: FloatArray,
+    row_weights: FloatArray,
+    information: FloatArray,
+    log_det_q: float,
+    mean_p: FloatArray,
+    noise: FloatArray,
+    positions: FloatArray,
+    increments: FloatArray,
+) -> None:
+    """The linearised update with one linearisation point per marker: Jacobian ``(M, K, D)``
+    and residual ``(M, K)`` at ``centre`` ``(M, D)``; particle i's residual is
+    r̄ - H (μ_i - centre), so b_i = b̄ - H^T R^{-1} H δ_i and
+    r_i^T R^{-1} r_i = c̄ - 2 b̄^T δ_i + δ_i^T H^T R^{-1} H δ_i."""
+    n, markers, d = mean_p.shape
+    a = np.empty((d, d))
+    b = np.empty(d)
+    jz = np.empty((d, d))
+    bi = np.empty(d)
+    delta = np.empty(d)
+    y = np.empty(d)
+    tmp = np.empty(d)
+    for m in range(markers):
+        c = _accumulate(jacobian[m], residual[m], row_weights[m], information, a, b)
+        for p in range(d):
+            for q in range(d):
+                jz[p, q] = a[p, q] - information[p, q]
+        half_log_det = _cholesky_in_place(a)
+        constant = log_det_q + 2.0 * half_log_det
+        for i in range(n):
+            quad = c
+            for p in range(d):
+                delta[p] = mean_p[i, m, p] - centre[m, p]
+            for p in range(d):
+                s = 0.0
+                for q in range(d):
+                    s += jz[p, q] * delta[q]
+                bi[p] = b[p] - s
+                quad += delta[p] * (s - 2.0 * b[p])
+            _forward(a, bi, y)
+            for p in range(d):
+                quad -= y[p] * y[p]
+                y[p] += noise[i, m, p]
+            _backward_add(a, y, mean_p[i, m], tmp, positions[i, m])
+            increments[i, m] = -0.5 * (quad + constant)
