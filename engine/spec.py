@@ -461,9 +461,11 @@ class _Rotating(_Spec):
 
 
 class ReferenceMotion(_Spec):
-    """The thesis' path: centre (-10 + 20 t, 1.5 sin(2 pi t)) m, rotation (pi/2) t, t in s."""
+    """The thesis' path: centre (-10 + 20 t, 1.5 sin(2 pi t)) m, rotation (pi/2) t, t in s
+    (3D scenes: at height ``height_m``, the rotation about the vertical z)."""
 
     kind: Literal["reference"] = "reference"
+    height_m: Coordinate = Field(0.0, description="3D scenes: the path's height z.")
 
 
 class LineMotion(_Rotating):
@@ -478,7 +480,7 @@ class CircleMotion(_Rotating):
     """Constant-speed circle (3D scenes: in the horizontal plane through centre_m)."""
 
     kind: Literal["circle"] = "circle"
-    centre_m: AnyPoint = Field((0.0, 0.0), description="Default: the origin.")
+    centre_m: AnyPoint | None = Field(None, description="Default: the origin.")
     radius_m: Length
     revolutions: Factor = Field(1.0, description="Turns over the whole run.")
     start_angle_rad: Angle = 0.0
@@ -492,17 +494,20 @@ class WaypointsMotion(_Rotating):
 
 
 class FigureEightMotion(_Spec):
-    """3D scenes: a horizontal figure-eight (Gerono lemniscate) about ``centre_m``,
-    x = cx + (a/2) sin(phi), y = cy + (b/2) sin(phi) cos(phi) with a, b = ``size_m``, traversed
-    at the constant phase rate whose mean speed over a loop is ``mean_speed_m_s``. The body's
-    heading follows the path (yaw = the direction of travel) when ``yaw_follows_path``, and it
-    banks into the turns by ``tilt_rad`` sin(phi) (a roll about its direction of travel)."""
+    """3D scenes: a horizontal figure-eight (lemniscate of Gerono) about ``centre_m``:
+    x = cx + (a/2) sin(phi), y = cy + (b/2) sin(2 phi), z = cz + bob sin(2 phi), (a, b) =
+    ``size_m``, phi = start_phase_rad + 2 pi t / period at the period whose mean speed over a
+    loop is ``mean_speed_m_s`` (``engine.poses3d.figure_eight_path``). The body's x axis
+    follows the horizontal direction of travel when ``yaw_follows_path``, and the body banks into
+    the turns by ``tilt_rad`` sin(phi) (a roll about its own x axis)."""
 
     kind: Literal["figure_eight"] = "figure_eight"
     centre_m: Point3 = (0.0, 0.0, 0.0)
     size_m: tuple[Length, Length] = Field(description="Full extent along x and along y.")
     mean_speed_m_s: float = Field(gt=0, le=MAX_SPEED_M_S)
     start_phase_rad: Angle = 0.0
+    bob_amplitude_m: float = Field(0.0, ge=0, le=MAX_DISTANCE_M, description="Vertical bob, "
+                                   "twice per loop.")
     yaw_follows_path: Boolean = True
     tilt_rad: Angle = Field(0.0, description="Bank angle amplitude.")
 
@@ -518,7 +523,7 @@ class RandomWalkMotion(_Spec):
     """
 
     kind: Literal["random_walk"] = "random_walk"
-    start_m: AnyPoint = Field((0.0, 0.0), description="Default: the origin.")
+    start_m: AnyPoint | None = Field(None, description="Default: the origin.")
     step_std_m: Length = Field(0.1, description="Step std per frame of every marker.")
     seed: Integer = Field(0, ge=0, le=MAX_SEED, description="Seed of the walk's Generator.")
 
@@ -860,7 +865,7 @@ def _frames_from_data(scene: dict[str, Any]) -> dict[str, Any]:
 def _check_dimension(scene: SceneSpec) -> None:
     """SpecError naming the first field that does not fit the scene's dimension D (its cameras'
     kind): planar-only fields in a 3D scene, 3D-only fields in a planar one, points whose
-    length is not D. A point field left at its default is the origin in either dimension."""
+    length is not D."""
     d = scene.dimension
     planar = d == 2
     kind = "planar (bearing-camera)" if planar else "3D (pinhole-camera)"
@@ -901,11 +906,12 @@ def _check_dimension(scene: SceneSpec) -> None:
     if motion is None:
         return
     only_3d("scene.motion", isinstance(motion, FigureEightMotion))
+    only_3d("scene.motion.height_m", isinstance(motion, ReferenceMotion) and motion.height_m != 0)
     if isinstance(motion, _Rotating):
         only_3d("scene.motion.orientation", motion.orientation is not None)
     for name in ("start_m", "end_m", "centre_m"):
         value = getattr(motion, name, None)
-        if value is not None and (name in motion.model_fields_set or len(value) > d):
+        if value is not None:
             points(f"scene.motion.{name}", [value], indexed=False)
     if isinstance(motion, WaypointsMotion):
         points("scene.motion.points_m", motion.points_m)
@@ -999,10 +1005,13 @@ class FilterSpec(_Spec):
     )
     process_noise_m: Length = Field(0.1, description="Random-walk step std per frame.")
     prior_std_m: Length = 0.05
-    prior_offset_m: Point = (0.0, 0.0)
-    prior_mean_m: list[Point] | None = Field(
+    prior_offset_m: AnyPoint = Field(
+        (0.0, 0.0), description="Offset of the prior mean from the truth at frame 0 (D "
+        "coordinates; default none)."
+    )
+    prior_mean_m: list[AnyPoint] | None = Field(
         None, max_length=MAX_MARKERS,
-        description="Per-marker prior mean when no truth is known at frame 0.",
+        description="Per-marker prior mean when no truth is known at frame 0 (D coordinates).",
     )
     accel_noise_m_s2: PositiveFloat = Field(
         150.0, le=MAX_ACCELERATION_M_S2,
@@ -1048,6 +1057,12 @@ class FilterSpec(_Spec):
     bandwidth_scale: PositiveFloat = Field(
         1.0, le=MAX_FACTOR,
         description="Regularised filter: multiplier of the optimal Gaussian-kernel bandwidth."
+    )
+    proposal: Literal["auto", "bootstrap", "linearized"] = Field(
+        "auto", description="Per-marker particle filters: where particles are drawn. "
+        "'bootstrap' from the motion model (the thesis' filters); 'linearized' from the "
+        "linearised optimal proposal, which sees the frame's measurements (engine.filters."
+        "proposals); 'auto' (default): bootstrap in planar scenes, linearized in 3D ones."
     )
     ukf_alpha: PositiveFloat = Field(
         1e-3, le=1, description="UKF sigma-point spread alpha (dimensionless; Wan & van der "
@@ -1181,8 +1196,9 @@ _RIGID = ("ess_threshold", "angular_accel_noise_rad_s2", "prior_angular_velocity
           "rigid_noise", "rigid_layout", "rigid_markers", "layout_jitter_m")
 _BY_KIND = {"particle": _PARTICLE, "gaussian": _GAUSSIAN, "grid": ()}
 _OWN_FIELDS: dict[str, tuple[str, ...]] = {
-    "sis": ("ess_threshold",),
-    "regularized": ("bandwidth_scale",),
+    "bootstrap": ("proposal",),
+    "sis": ("ess_threshold", "proposal"),
+    "regularized": ("bandwidth_scale", "proposal"),
     "rigid": _RIGID,
     "iekf": ("iekf_iterations", "iekf_tolerance_m"),
     "ukf": ("ukf_alpha", "ukf_beta", "ukf_kappa"),
@@ -1263,6 +1279,10 @@ def method_fields(filter_fields: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+RADII_3D_MM = (5.0, 20.0, 100.0)
+"""Default radii of the P(error <= r) metrics of a 3D scene (a planar one: 100 mm)."""
+
+
 class RunSpec(_Spec):
     """One run: a scene, a filter, the seed of every random draw, and what to report."""
 
@@ -1285,4 +1305,26 @@ class RunSpec(_Spec):
     cloud_particles: Integer = Field(
         200, ge=0, le=2000, description="Particles kept per marker per sampled frame (0: none)."
     )
+
+    @model_validator(mode="after")
+    def _of_the_scene_dimension(self) -> RunSpec:
+        """The prior's points have the scene's D coordinates; a 3D scene's defaults: no prior
+        offset (0, 0, 0), radii ``RADII_3D_MM``."""
+        d = self.scene.dimension
+        offset = self.filter.prior_offset_m
+        if "prior_offset_m" not in self.filter.model_fields_set and offset == (0.0, 0.0):
+            offset = (0.0,) * d
+        if len(offset) != d:
+            raise SpecError("filter.prior_offset_m", f"expected {d} coordinates (the scene's "
+                            f"dimension), got {len(offset)}")
+        for m, mean in enumerate(self.filter.prior_mean_m or []):
+            if len(mean) != d:
+                raise SpecError(f"filter.prior_mean_m.{m}", f"expected {d} coordinates (the "
+                                f"scene's dimension), got {len(mean)}")
+        if offset != self.filter.prior_offset_m:
+            object.__setattr__(self, "filter", self.filter.model_copy(
+                update={"prior_offset_m": offset}))
+        if d == 3 and "radii_mm" not in self.model_fields_set:
+            object.__setattr__(self, "radii_mm", list(RADII_3D_MM))
+        return self
 
