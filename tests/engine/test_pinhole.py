@@ -290,3 +290,33 @@ def test_defaults_and_shape_checks() -> None:
                       focal_px=np.ones(2), principal_point_px=np.zeros((1, 2)),
                       image_size_px=np.ones((1, 2)))
     assert CAMERA_CLEARANCE_M > 0
+
+
+def test_from_specs_reads_both_pose_forms_intrinsics_and_defaults() -> None:
+    from engine.spec import PinholeCameraSpec
+
+    rvec = np.array([0.2, -0.4, 0.1])
+    specs = [
+        PinholeCameraSpec(kind="pinhole", position_m=(4.0, 0.0, 2.6), look_at_m=(0.0, 0.0, 0.9),
+                          focal_px=1400.0, image_size_px=(2048, 1088), k1=-0.1, p2=0.001,
+                          max_range_m=8.0),
+        PinholeCameraSpec(kind="pinhole", rotation_rodrigues=tuple(rvec),
+                          translation_m=(0.1, -0.2, 4.0), fx_px=1000.0, fy_px=1100.0,
+                          principal_point_px=(300.0, 200.0), image_size_px=(640, 480),
+                          noise_std_px=0.5),
+    ]
+    camera = PinholeCamera.from_specs(specs, default_noise=None)
+    expected_rotation = look_at_rotation((4.0, 0.0, 2.6), (0.0, 0.0, 0.9))
+    np.testing.assert_allclose(camera.rotation[0], expected_rotation)
+    np.testing.assert_allclose(camera.positions_m[0], [4.0, 0.0, 2.6], atol=1e-12)
+    np.testing.assert_allclose(camera.rotation[1], cv2.Rodrigues(rvec)[0], atol=1e-13)
+    np.testing.assert_allclose(camera.translation_m[1], [0.1, -0.2, 4.0])
+    np.testing.assert_array_equal(camera.focal_px, [[1400.0, 1400.0], [1000.0, 1100.0]])
+    np.testing.assert_array_equal(camera.principal_point_px, [[1024.0, 544.0], [300.0, 200.0]])
+    np.testing.assert_array_equal(camera.image_size_px, [[2048, 1088], [640, 480]])
+    np.testing.assert_array_equal(camera.distortion[0], [-0.1, 0.0, 0.0, 0.001, 0.0])
+    np.testing.assert_array_equal(camera.noise_std_px, [DEFAULT_NOISE_STD_PX, 0.5])
+    np.testing.assert_array_equal(camera.max_range_m, [8.0, np.inf])
+    assert PinholeCamera.from_specs(specs, default_noise=0.2).noise_std_px[0] == 0.2
+    # the look-at camera sees its target at the principal point
+    np.testing.assert_allclose(camera.project(np.array([[0.0, 0.0, 0.9]]))[0, 0], [1024.0, 544.0])
