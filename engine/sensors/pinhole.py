@@ -49,9 +49,18 @@ UNDISTORT_ITERATIONS = 20
 """Fixed-point iterations of ``undistort`` (OpenCV's default is 5: enough for mild lenses; 20
 converge to rounding for the distortions a mocap lens has)."""
 
+TRIANGULATION_UNDISTORT_ITERATIONS = 5
+"""Fixed-point iterations of the undistortion that starts ``triangulate`` (OpenCV's default):
+the DLT needs a start only, Gauss-Newton then fits the full distorted model, so more
+iterations change the result by rounding only and cost the most time of the triangulation."""
+
 GAUSS_NEWTON_STEPS = 5
-"""Gauss-Newton steps of ``triangulate`` after the linear DLT (quadratic convergence from the
-DLT's start: the last steps move the point by far less than a micrometre)."""
+"""At most this many Gauss-Newton steps of ``triangulate`` after the linear DLT."""
+
+GAUSS_NEWTON_TOLERANCE_M = 1e-9
+"""``triangulate`` stops after a Gauss-Newton step shorter than this (from the DLT's start at
+sub-pixel noise that is the second or third step; the covariance is then H^-1 at the point
+before that last step, a nanometre away)."""
 
 SINGULAR_RELATIVE = 1e-12
 """A normal matrix whose determinant is below this times its trace cubed is singular (parallel
@@ -371,11 +380,13 @@ class PinholeCamera:
         ``(T, M, 3, 3)`` (NaN where fewer than 2 cameras saw the marker or their sight lines
         are parallel).
 
-        1. Undistort every centroid to (a_c, b_c) (``undistort``).
+        1. Undistort every centroid to (a_c, b_c) (``undistort``, with
+           ``TRIANGULATION_UNDISTORT_ITERATIONS``).
         2. Linear DLT: with P_c = [R_c | t_c] (rows P_c^1..3), each seeing camera gives the
            rows (a_c P_c^3 - P_c^1) X~ = 0 and (b_c P_c^3 - P_c^2) X~ = 0 in X~ = (x, 1);
            their least-squares solution in x (3 x 3 normal equations).
-        3. ``GAUSS_NEWTON_STEPS`` steps on the reprojection error sum_c |z_c - h_c(x)|^2 /
+        3. Up to ``GAUSS_NEWTON_STEPS`` steps (until one is shorter than
+           ``GAUSS_NEWTON_TOLERANCE_M``) on the reprojection error sum_c |z_c - h_c(x)|^2 /
            sigma_c^2: x <- x + H^-1 g, H = sum_c J_c^T J_c / sigma_c^2, g = sum_c J_c^T (z_c -
            h_c(x)) / sigma_c^2, J_c = ``jacobian`` (a camera the point is behind of is left
            out of the step).
@@ -391,8 +402,9 @@ class PinholeCamera:
             np.ascontiguousarray(measured.reshape(frames * markers, cameras, 2)),
             self._table,
             1.0 / self.noise_std_px,
-            UNDISTORT_ITERATIONS,
+            TRIANGULATION_UNDISTORT_ITERATIONS,
             GAUSS_NEWTON_STEPS,
+            GAUSS_NEWTON_TOLERANCE_M,
             SINGULAR_RELATIVE,
             points,
             covariance,

@@ -177,18 +177,21 @@ def triangulate_points(
     inverse_std: FloatArray,
     undistort_iterations: int,
     gauss_newton_steps: int,
+    tolerance_m: float,
     relative: float,
     points_out: FloatArray,
     covariance_out: FloatArray,
 ) -> None:
     """Triangulate each of P points from its centroids ``measured_px`` ``(P, C, 2)`` (NaN: not
     seen) into ``points_out`` ``(P, 3)`` and ``covariance_out`` ``(P, 3, 3)``: undistortion,
-    the DLT's 3 x 3 normal equations, Gauss-Newton on the whitened reprojection error
+    the DLT's 3 x 3 normal equations, Gauss-Newton on the whitened reprojection error (at most
+    ``gauss_newton_steps``, until a step is shorter than ``tolerance_m``)
     (``engine.sensors.pinhole.PinholeCamera.triangulate_with_covariance`` gives the maths).
     NaN points where fewer than 2 cameras saw or the DLT is singular; NaN covariance also where
     the final normal matrix is (fewer than 2 cameras in front of the point)."""
     count, ncam, _ = measured_px.shape
     clearance = CAMERA_CLEARANCE_M
+    converged2 = tolerance_m * tolerance_m
     for p in range(count):
         for i in range(3):
             points_out[p, i] = np.nan
@@ -280,10 +283,11 @@ def triangulate_points(
                 s00, s01, s02, s11, s12, s22, g0, g1, g2, relative
             )
             ok = ok and used >= 2
-            if iteration == gauss_newton_steps:
+            if iteration == gauss_newton_steps or not ok:
                 break
-            if ok:
-                x, y, z = x + d0, y + d1, z + d2
+            x, y, z = x + d0, y + d1, z + d2
+            if d0 * d0 + d1 * d1 + d2 * d2 < converged2:
+                break  # H^-1 of a point within the tolerance of x serves as its covariance
         points_out[p, 0], points_out[p, 1], points_out[p, 2] = x, y, z
         if ok:
             covariance_out[p, 0, 0], covariance_out[p, 1, 1] = i00, i11
