@@ -2,7 +2,8 @@
 
 ``seed-cube``: the 2.1 m cube on the reference path, 201 frames, 5 cameras on a 15 m circle from
 90 degrees, three segment obstacles, noise pi/180. Variants drop obstacles, add cameras, or swap
-the obstacles for a corridor of two walls.
+the obstacles for a corridor of two walls. The 3D presets (``lab-8-cams``,
+``lab-8-cams-occluded``, ``seed-cube-3d``, ``gait-lab``) are ``engine.presets3d``'s.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import math
 from typing import Any
 
 from engine.errors import SpecError
+from engine.presets3d import PRESET_DESCRIPTIONS_3D, PRESETS_3D
 
 Segment = tuple[tuple[float, float], tuple[float, float]]
 
@@ -41,7 +43,7 @@ def _scene(cameras: int, obstacles: list[Segment]) -> dict[str, Any]:
     }
 
 
-PRESETS: dict[str, dict[str, Any]] = {
+PLANAR_PRESETS: dict[str, dict[str, Any]] = {
     "seed-cube": _scene(5, SEED_OBSTACLES_M),
     "seed-cube-1-obstacle": _scene(5, SEED_OBSTACLES_M[:1]),
     "seed-cube-2-obstacles": _scene(5, SEED_OBSTACLES_M[:2]),
@@ -51,6 +53,22 @@ PRESETS: dict[str, dict[str, Any]] = {
     "corridor-6-cams": _scene(6, CORRIDOR_WALLS_M),
     "corridor-7-cams": _scene(7, CORRIDOR_WALLS_M),
 }
+"""The planar presets (pinned against ``../shared/fixtures``)."""
+
+_THESIS = "2.1 m cube on the thesis' path, 201 frames at 200 Hz, noise pi/180 rad"
+PRESETS: dict[str, str] = {
+    "seed-cube": f"The thesis' scene: {_THESIS}, 5 cameras on a 15 m circle, 3 segment "
+    "obstacles.",
+    "seed-cube-1-obstacle": f"seed-cube with its first obstacle only ({_THESIS}).",
+    "seed-cube-2-obstacles": f"seed-cube with its first two obstacles ({_THESIS}).",
+    "seed-cube-6-cams": f"seed-cube with 6 cameras on the circle ({_THESIS}).",
+    "seed-cube-7-cams": f"seed-cube with 7 cameras on the circle ({_THESIS}).",
+    "corridor-5-cams": f"A corridor of two 12 m walls, 5 cameras ({_THESIS}).",
+    "corridor-6-cams": f"A corridor of two 12 m walls, 6 cameras ({_THESIS}).",
+    "corridor-7-cams": f"A corridor of two 12 m walls, 7 cameras ({_THESIS}).",
+    **PRESET_DESCRIPTIONS_3D,
+}
+"""Every preset's name and a one-line description (``python -m engine presets``)."""
 
 
 def preset_scene(name: object) -> dict[str, Any]:
@@ -59,5 +77,7 @@ def preset_scene(name: object) -> dict[str, Any]:
         raise SpecError(
             "scene.preset", f"unknown preset {name!r}; expected one of {sorted(PRESETS)}"
         )
-    scene = PRESETS[name]
+    if name in PRESETS_3D:
+        return PRESETS_3D[name]()
+    scene = PLANAR_PRESETS[name]
     return {**scene, "cameras": [dict(c) for c in scene["cameras"]]}

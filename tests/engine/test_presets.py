@@ -8,7 +8,7 @@ import pytest
 
 from engine.body_motion import marker_truth
 from engine.measurement import simulate_capture
-from engine.presets import PRESETS
+from engine.presets import PLANAR_PRESETS
 from engine.scene import build_scene
 from engine.spec import SceneSpec
 
@@ -24,7 +24,7 @@ def _fixture(shared_dir, name, cameras):
     return truth, occluded
 
 
-@pytest.mark.parametrize("name", sorted(PRESETS))
+@pytest.mark.parametrize("name", sorted(PLANAR_PRESETS))
 def test_preset_matches_fixture(shared_dir, name):
     scene_spec = SceneSpec.model_validate({"preset": name})
     scene = build_scene(scene_spec)
