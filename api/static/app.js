@@ -394,7 +394,7 @@ async function drawResult(id, root, shown) {
   sceneView.draw();
   errorPlot(root, ov, result);
   chronogram(root.querySelector("#chronogram-canvas"), ov, result.hypothesis_violations || [],
-    result.observability_violations || []);
+    result.observability_violations || [], result.inconsistent_frames || []);
   seriesPlot(root.querySelector("#ess-plot"), ov.frames, ov.ess, "ESS", { log: true });
 }
 
@@ -436,6 +436,7 @@ function checks(root, result) {
   count.textContent = "Thesis' count check (every marker seen by at least 2 cameras): " +
     (result.hypothesis_holds ? "holds in every frame."
       : `breaks in ${v.length} frames (${frameRuns(v)}).`);
+  consistencyCheck(root, result);
   const geometric = root.querySelector(".observability");
   if (result.observable_holds === undefined) {
     geometric.textContent = "Geometric observability: not computed for this result.";
@@ -449,6 +450,29 @@ function checks(root, result) {
     ? "every marker's position is determined in every frame."
     : `some marker's position is undetermined in ${u.length} frames (${frameRuns(u)}).`);
 }
+/* The filter's own consistency test (issue 15): the frames whose measurements its prediction
+   does not explain (normalised innovations beyond the chi-square 0.1 % tail), and the frames
+   where the rigid filter re-initialised from the triangulated markers. */
+function consistencyCheck(root, result) {
+  let line = root.querySelector(".consistency");
+  if (!line) {
+    line = document.createElement("p"); line.className = "check consistency";
+    root.querySelector(".observability").after(line);
+  }
+  const frames = result.inconsistent_frames;
+  if (frames === undefined || frames === null) {
+    line.textContent = "Filter consistency: not computed for this result."; return;
+  }
+  const reinit = (result.consistency && result.consistency.reinitialised_frames) || [];
+  line.classList.toggle("broken", frames.length > 0);
+  line.dataset.inconsistentFrames = String(frames.length);
+  line.textContent = "Filter consistency (its prediction explains the measurements): " +
+    (frames.length === 0 ? "consistent in every frame."
+      : `filter inconsistent in ${frames.length} frames (${frameRuns(frames)}): ` +
+        "motion faster than the model?") +
+    (reinit.length ? ` Re-initialised from triangulation at frames ${reinit.join(", ")}.` : "");
+}
+
 function downloads(root, id) {
   const list = root.querySelector(".downloads");
   const links = [["result (JSON)", `/jobs/${id}/result`]];
@@ -554,14 +578,15 @@ function seriesPlot(target, frames, values, label, options = {}) {
 }
 
 /* Cameras not seeing each marker (shade), the frames breaking the thesis' count check (red
-   ticks, top row), the frames where some marker is not observable (purple ticks, second row)
-   and, per cell, a purple stripe where that marker's position is not determined. */
-function chronogram(canvas, ov, broken, unobservableFrames) {
+   ticks, top row), the frames where some marker is not observable (purple ticks, second row),
+   the frames where the filter is inconsistent (orange ticks, third row) and, per cell, a
+   purple stripe where that marker's position is not determined. */
+function chronogram(canvas, ov, broken, unobservableFrames, inconsistentFrames = []) {
   const ctx = canvas.getContext("2d");
   const bins = ov.frames.length, frames = ov.frame_count;
   const markers = ov.cameras_not_seeing.length ? ov.cameras_not_seeing[0].length : 0;
   const cameras = ov.cameras_m.length;
-  const left = 40, top = 26, width = canvas.width - left - 10;
+  const left = 40, top = 37, width = canvas.width - left - 10;
   const rowHeight = Math.max(2, Math.floor((canvas.height - top - 24) / Math.max(1, markers)));
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   let cells = 0, unobservable = 0;
@@ -587,12 +612,14 @@ function chronogram(canvas, ov, broken, unobservableFrames) {
     ctx.fillText(`M${m + 1}`, 4, top + m * rowHeight + Math.min(rowHeight, 12) * 0.8);
   }
   ctx.font = "9px sans-serif";
-  ctx.fillText("count", 4, 9); ctx.fillText("geom.", 4, 20);
+  ctx.fillText("count", 4, 9); ctx.fillText("geom.", 4, 20); ctx.fillText("filter", 4, 31);
   const tick = Math.max(1, width / frames);
   ctx.fillStyle = "#c62828";
   for (const k of broken) ctx.fillRect(left + (k * width) / frames, 2, tick, 8);
   ctx.fillStyle = "#7b1fa2";
   for (const k of unobservableFrames) ctx.fillRect(left + (k * width) / frames, 13, tick, 8);
+  ctx.fillStyle = "#ef6c00";
+  for (const k of inconsistentFrames) ctx.fillRect(left + (k * width) / frames, 24, tick, 8);
   ctx.fillStyle = "#333"; ctx.font = "11px sans-serif";
   ctx.fillText("frame 0", left, top + markers * rowHeight + 14);
   ctx.fillText(`${frames - 1}`, left + width - 30, top + markers * rowHeight + 14);
@@ -600,6 +627,7 @@ function chronogram(canvas, ov, broken, unobservableFrames) {
   canvas.dataset.broken = String(broken.length);
   canvas.dataset.unobservableFrames = String(unobservableFrames.length);
   canvas.dataset.unobservableCells = String(unobservable);
+  canvas.dataset.inconsistentFrames = String(inconsistentFrames.length);
 }
 
 class SceneView {
