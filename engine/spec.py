@@ -64,6 +64,7 @@ from engine.limits import (
 from engine.methods import CAPABILITIES, METHOD_NAMES
 from engine.methods import MethodName as _MethodLiteral
 from engine.methods import MotionModelName as _MotionModelLiteral
+from engine.occluders import polygon_plane_error
 
 MAX_SEED = 2**63 - 1
 """Seeds are 63-bit: every JSON stack (and the API's) carries them exactly."""
@@ -303,15 +304,6 @@ class BoxOccluderSpec(_Spec):
     yaw_rad: Angle = 0.0
 
 
-def plane_error_m(vertices_m: Any) -> float:
-    """Largest distance of a vertex ``(V, 3)`` to the vertices' least-squares plane (the one
-    through their mean, normal to the smallest singular direction), in metres."""
-    points = np.asarray(vertices_m, dtype=float)
-    centred = points - points.mean(axis=0)
-    normal = np.linalg.svd(centred)[2][-1]
-    return float(np.abs(centred @ normal).max())
-
-
 class PolygonOccluderSpec(_Spec):
     """An opaque planar polygon (3D scenes: a wall, a panel, a table top): 3+ coplanar
     vertices in order (convex or not, not self-intersecting)."""
@@ -326,7 +318,7 @@ class PolygonOccluderSpec(_Spec):
         extent = float(np.linalg.norm(points[:, None] - points[None], axis=-1).max())
         if extent == 0 or np.linalg.svd(points - points.mean(axis=0))[1][1] <= 1e-12 * extent:
             raise ValueError("a polygon needs 3+ vertices that are not all on one line")
-        error = plane_error_m(points)
+        error = polygon_plane_error(points)
         if error > COPLANAR_TOLERANCE * extent:
             raise ValueError(
                 f"a polygon's vertices must be coplanar: one is {error:.3g} m from their plane "

@@ -1,0 +1,276 @@
+"""The 3D scene spec: pinhole cameras, occluders, 3D bodies and motions, centroid recordings.
+Every bad input is a pydantic error naming the field and the rule."""
+
+import math
+
+import pytest
+from pydantic import ValidationError
+
+from engine.spec import (
+    CameraSpec,
+    PinholeCameraSpec,
+    RunSpec,
+    SceneSpec,
+)
+
+CAMERA = {"kind": "pinhole", "position_m": [4.5, 0, 2.6], "look_at_m": [0, 0, 0.9],
+          "focal_px": 1400, "image_size_px": [2048, 1088]}
+CUBE = {"kind": "cube", "edge_m": 0.5}
+WALK = {"kind": "random_walk", "start_m": [0, 0, 1]}
+
+
+def _scene(**fields):
+    return {"cameras": [CAMERA, {**CAMERA, "position_m": [-4.5, 0, 2.6]}], "body": CUBE,
+            "motion": WALK, **fields}
+
+
+def _errors(scene):
+    """(loc, message) of each error, the SpecError's field where the error is one."""
+    with pytest.raises(ValidationError) as info:
+        RunSpec.model_validate({"scene": scene})
+    out = []
+    for e in info.value.errors():
+        field = getattr((e.get("ctx") or {}).get("error"), "field", None)
+        out.append((field or ".".join(map(str, e["loc"])), e["msg"]))
+    return out
+
+
+def _named(scene, field, words):
+    errors = _errors(scene)
+    assert any(loc == field and words in msg for loc, msg in errors), errors
+
+
+def test_a_3d_scene_validates_and_round_trips():
+    spec = RunSpec.model_validate({"scene": _scene(
+        occluders=[
+            {"kind": "box", "centre_m": [0, 0, 0.5], "size_m": [1, 1, 1], "yaw_rad": 0.3},
+            {"kind": "polygon", "vertices_m": [[2, -1, 0], [2, 1, 0], [2, 1, 2], [2, -1, 2]]},
+        ],
+    )})
+    scene = spec.scene
+    assert scene.dimension == 3 and len(scene.pinhole_cameras) == 2
+    assert isinstance(scene.cameras[0], PinholeCameraSpec)
+    assert scene.cameras[0].principal_point == (1024, 544)
+    assert scene.cameras[0].focal_lengths_px == (1400, 1400)
+    assert scene.noise_std_px == 0.3
+    dumped = spec.model_dump(mode="json")
+    assert "obstacles" not in dumped["scene"] and "noise_std_rad" not in dumped["scene"]
+    assert RunSpec.model_validate(dumped) == spec
+    with pytest.raises(TypeError):
+        _ = scene.bearing_cameras
+
+
+def test_planar_specs_are_unchanged_and_default_to_bearing_cameras():
+    spec = SceneSpec.model_validate({"preset": "seed-cube"})
+    assert spec.dimension == 2 and all(isinstance(c, CameraSpec) for c in spec.cameras)
+    assert all(c.kind == "bearing" for c in spec.cameras) and spec.bearing_cameras
+    dumped = spec.model_dump(mode="json")
+    assert "occluders" not in dumped and "noise_std_px" not in dumped
+    assert SceneSpec.model_validate(dumped) == spec
+    assert SceneSpec.model_validate(
+        {"cameras": [{"kind": "bearing", "position_m": [0, 1]}], "body": {"kind": "cube"},
+         "motion": {"kind": "reference"}}
+    ).cameras[0].position_m == (0, 1)
+
+
+@pytest.mark.parametrize(
+    ("camera", "words"),
+    [
+        ({"look_at_m": None}, "exactly one complete camera pose"),
+        ({"rotation_rodrigues": [0, 0, 0], "translation_m": [0, 0, 1]}, "not both"),
+        ({"look_at_m": [4.5, 0, 2.6]}, "look_at_m must differ from position_m"),
+        ({"look_at_m": [4.5, 0, 0]}, "up must not be parallel"),
+        ({"up": [0, 0, 0]}, "up must be a non-zero direction"),
+        ({"fx_px": 1000}, "exactly one focal length"),
+        ({"focal_px": None, "fx_px": 1000}, "exactly one focal length"),
+        ({"principal_point_px": [3000, 10]}, "inside the image"),
+        ({"principal_point_px": [10, -1]}, "inside the image"),
+    ],
+)
+def test_bad_pinhole_cameras_name_the_rule(camera, words):
+    _named(_scene(cameras=[{**CAMERA, **camera}]), "scene.cameras.0", words)
+
+
+@pytest.mark.parametrize(
+    ("camera", "field", "words"),
+    [
+        ({"image_size_px": [0, 1088]}, "scene.cameras.0.image_size_px.0", "greater than or equal"),
+        ({"image_size_px": [2048.0, 1088]}, "scene.cameras.0.image_size_px.0", "integer expected"),
+        ({"k1": math.inf}, "scene.cameras.0.k1", "finite"),
+        ({"p2": 1e9}, "scene.cameras.0.p2", "less than or equal"),
+        ({"noise_std_px": 0}, "scene.cameras.0.noise_std_px", "greater than 0"),
+        ({"focal_px": -1}, "scene.cameras.0.focal_px", "greater than 0"),
+        ({"position_m": [0, 0]}, "scene.cameras.0.position_m.2", "Field required"),
+        ({"kind": "fisheye"}, "scene.cameras.0", "unknown camera kind 'fisheye'"),
+        ({"heading_rad": 1}, "scene.cameras.0.heading_rad", "Extra inputs"),
+    ],
+)
+def test_bad_pinhole_fields_are_named(camera, field, words):
+    _named(_scene(cameras=[{**CAMERA, **camera}]), field, words)
+
+
+def test_opencv_extrinsics_are_a_pose():
+    camera = {**CAMERA, "position_m": None, "look_at_m": None,
+              "rotation_rodrigues": [0.1, 0.2, 0.3], "translation_m": [0, 0, 5],
+              "focal_px": None, "fx_px": 1000, "fy_px": 1010, "principal_point_px": [1000, 500]}
+    spec = SceneSpec.model_validate(_scene(cameras=[camera]))
+    assert spec.cameras[0].focal_lengths_px == (1000, 1010)
+    assert spec.cameras[0].principal_point == (1000, 500)
+    _named(_scene(cameras=[{**camera, "up": [0, 1, 0]}]), "scene.cameras.0", "up orients")
+
+
+def test_one_kind_of_camera_per_scene():
+    _named(_scene(cameras=[CAMERA, {"position_m": [0, 1]}]), "scene.cameras.1.kind",
+           "share one kind")
+
+
+def test_occluders_only_in_3d_and_obstacles_only_in_2d():
+    box = {"kind": "box", "centre_m": [0, 0, 0], "size_m": [1, 1, 1]}
+    planar = {"preset": "seed-cube", "obstacles": [], "occluders": [box]}
+    _named(planar, "scene.occluders", "for 3D scenes")
+    _named(_scene(obstacles=[{"start_m": [0, 0], "end_m": [1, 1]}]), "scene.obstacles",
+           "for planar scenes")
+
+
+def test_polygons_are_coplanar_and_not_degenerate():
+    square = [[0, 0, 0], [1, 0, 0], [1, 0, 1], [0, 0, 1]]
+    assert SceneSpec.model_validate(
+        _scene(occluders=[{"kind": "polygon", "vertices_m": square}])
+    ).occluders[0].kind == "polygon"
+    bent = [*square[:3], [0, 1e-3, 1]]
+    _named(_scene(occluders=[{"kind": "polygon", "vertices_m": bent}]),
+           "scene.occluders.0.polygon.vertices_m", "coplanar")
+    # Within the 1e-6 relative tolerance: accepted.
+    nearly = [*square[:3], [0, 1e-7, 1]]
+    SceneSpec.model_validate(_scene(occluders=[{"kind": "polygon", "vertices_m": nearly}]))
+    line = [[0, 0, 0], [1, 0, 0], [2, 0, 0]]
+    _named(_scene(occluders=[{"kind": "polygon", "vertices_m": line}]),
+           "scene.occluders.0.polygon.vertices_m", "not all on one line")
+    _named(_scene(occluders=[{"kind": "polygon", "vertices_m": square[:2]}]),
+           "scene.occluders.0.polygon.vertices_m", "at least 3")
+
+
+@pytest.mark.parametrize(
+    ("fields", "field", "words"),
+    [
+        ({"body": {"kind": "markers", "offsets_m": [[0, 0], [1, 0]]}}, "scene.body.offsets_m.0",
+         "expected 3 coordinates"),
+        ({"body": {"kind": "markers", "offsets_m": [[0, 0, 0], [1, 0]]}}, "scene.body.offsets_m",
+         "same length"),
+        ({"body": {"kind": "markers", "offsets_m": [[0, 0, 0]], "normals": [[0, 0, 0]]}},
+         "scene.body.normals.0", "non-zero"),
+        ({"body": {"kind": "markers", "offsets_m": [[0, 0, 0]], "normals": []}},
+         "scene.body.normals", "one normal per marker"),
+        ({"body": {"kind": "markers", "offsets_m": [[0, 0, 0]], "visibility_half_angle_deg": 60}},
+         "scene.body.visibility_half_angle_deg", "needs scene.body.normals"),
+        ({"body": {"kind": "cube", "visibility_half_angle_deg": 181}},
+         "scene.body.cube.visibility_half_angle_deg", "less than or equal to 180"),
+        ({"body": {"kind": "cube", "projection_scale": 0.7}}, "scene.body.projection_scale",
+         "real cube"),
+        ({"motion": {"kind": "line", "start_m": [0, 0], "end_m": [1, 0, 0]}},
+         "scene.motion.start_m", "expected 3 coordinates"),
+        ({"motion": {"kind": "waypoints", "points_m": [[0, 0, 0], [1, 0]]}},
+         "scene.motion.points_m.1", "expected 3 coordinates"),
+        ({"motion": {"kind": "line", "start_m": [0, 0, 0], "end_m": [1, 0, 0],
+                     "rotation_rate_rad_s": 1,
+                     "orientation": {"kind": "spin", "axis": [0, 0, 1], "rate_rad_s": 1}}},
+         "scene.motion.rotation_rate_rad_s", "not both"),
+        ({"motion": {"kind": "line", "start_m": [0, 0, 0], "end_m": [1, 0, 0],
+                     "orientation": {"kind": "spin", "axis": [0, 0, 0], "rate_rad_s": 1}}},
+         "scene.motion.line.orientation.spin.axis", "non-zero"),
+        ({"motion": {"kind": "circle", "radius_m": 1,
+                     "orientation": {"kind": "waypoints", "times_s": [0, 1, 1],
+                                     "rotvecs_rad": [[0, 0, 0]] * 3}}},
+         "scene.motion.circle.orientation.waypoints", "strictly increasing"),
+        ({"motion": {"kind": "circle", "radius_m": 1,
+                     "orientation": {"kind": "waypoints", "times_s": [0, 1],
+                                     "rotvecs_rad": [[0, 0, 0]] * 3}}},
+         "scene.motion.circle.orientation.waypoints", "one rotation vector per key time"),
+        ({"motion": {"kind": "figure_eight", "size_m": [3, 1], "mean_speed_m_s": 0}},
+         "scene.motion.figure_eight.mean_speed_m_s", "greater than 0"),
+        ({"noise_std_rad": 0.01}, "scene.noise_std_rad", "not used in a 3D"),
+    ],
+)
+def test_3d_bodies_and_motions_name_the_field(fields, field, words):
+    _named(_scene(**fields), field, words)
+
+
+@pytest.mark.parametrize(
+    ("fields", "field"),
+    [
+        ({"motion": {"kind": "figure_eight", "size_m": [3, 1], "mean_speed_m_s": 1}},
+         "scene.motion"),
+        ({"motion": {"kind": "line", "start_m": [0, 0], "end_m": [1, 0],
+                     "orientation": {"kind": "spin", "axis": [0, 0, 1], "rate_rad_s": 1}}},
+         "scene.motion.orientation"),
+        ({"body": {"kind": "markers", "offsets_m": [[0, 0]], "normals": [[0, 0, 1]]}},
+         "scene.body.normals"),
+        ({"motion": {"kind": "reference", "height_m": 1.0}}, "scene.motion.height_m"),
+        ({"noise_std_px": 0.5}, "scene.noise_std_px"),
+    ],
+)
+def test_3d_only_fields_in_a_planar_scene_are_named(fields, field):
+    scene = {"cameras": [{"position_m": [0, 10]}], "body": {"kind": "cube"},
+             "motion": {"kind": "reference"}, **fields}
+    errors = _errors(scene)
+    assert any(loc == field for loc, _ in errors), errors
+
+
+def test_explicit_3d_positions_segments_and_prior_points():
+    positions = [[[0, 0, 1], [0.1, 0, 1], [None, None, None]]] * 5
+    scene = {"cameras": [CAMERA], "motion": {"kind": "explicit", "positions_m": positions,
+                                             "segments": [[1, 2, 3]],
+                                             "visibility_half_angle_deg": 80}}
+    spec = RunSpec.model_validate({"scene": scene,
+                                   "filter": {"prior_mean_m": [[0, 0, 1]] * 3}})
+    assert spec.scene.frames == 5 and spec.scene.dimension == 3
+    _named({**scene, "motion": {**scene["motion"], "segments": [[1, 4]]}},
+           "scene.motion.segments.0", "marker 4 > M = 3")
+    _named({**scene, "motion": {**scene["motion"], "segments": [[1, 2], [2]]}},
+           "scene.motion.segments.1", "in two segments")
+    _named({**scene, "motion": {"kind": "explicit", "positions_m": [[[0, 0]]] * 5}},
+           "scene.motion.positions_m.0.0", "expected 3 coordinates")
+    _named({**scene, "motion": {"kind": "explicit", "positions_m": [[[0, 0, 0]], [[0, 0]]]}},
+           "scene.motion.positions_m.1.0", "has 2 coordinates")
+    with pytest.raises(ValidationError) as info:
+        RunSpec.model_validate({"scene": scene, "filter": {"prior_mean_m": [[0, 0]] * 3}})
+    assert "filter.prior_mean_m.0" in str(info.value)
+    with pytest.raises(ValidationError) as info:
+        RunSpec.model_validate({"scene": scene, "filter": {"prior_offset_m": [0, 0]}})
+    assert "filter.prior_offset_m" in str(info.value)
+
+
+def test_recorded_centroids_for_pinhole_cameras():
+    two = [CAMERA, {**CAMERA, "position_m": [-4.5, 0, 2.6]}]
+    centroids = [[[[100.5, 200.0], None]], [[[None, 3.0], [5.0, 6.0]]]]
+    spec = SceneSpec.model_validate({"cameras": two, "recording": {
+        "centroids_px": centroids, "truth_m": [[[0, 0, 1]], [[None, None, None]]]}})
+    assert spec.frames == 2 and spec.recording is not None
+    assert spec.recording.measurement_name == "centroids_px"
+    assert spec.recording.measurements[0][0] == [(100.5, 200.0), (None, None)]
+    _named({"cameras": two, "recording": {"bearings_rad": [[[0.1, 0.2]]] * 2}},
+           "scene.recording.bearings_rad", "scene.recording.centroids_px")
+    _named({"cameras": two, "recording": {"centroids_px": [[[[1, 2]]], [[[1, 2]]]]}},
+           "scene.recording.centroids_px.0.0", "1 centroids for 2 cameras")
+    _named({"cameras": two, "recording": {"centroids_px": centroids,
+                                          "truth_m": [[[0, 0]], [[0, 0]]]}},
+           "scene.recording.truth_m.0.0", "(T, M, 3)")
+    _named({"cameras": two, "recording": {"centroids_px": centroids,
+                                          "bearings_rad": [[[0, 0]]] * 2}},
+           "scene.recording", "exactly one of bearings_rad")
+    _named({"cameras": [{"position_m": [0, 1]}], "recording": {"centroids_px": centroids}},
+           "scene.recording.centroids_px", "scene.recording.bearings_rad")
+    _named({"cameras": two, "recording": {"centroids_px": centroids},
+            "occluders": [{"kind": "box", "centre_m": [0, 0, 0], "size_m": [1, 1, 1]}]},
+           "scene.occluders", "not used with a recording")
+
+
+def test_the_openapi_schema_lists_both_camera_kinds():
+    schema = RunSpec.model_json_schema()
+    cameras = schema["$defs"]["SceneSpec"]["properties"]["cameras"]["items"]
+    refs = {option["$ref"].rsplit("/", 1)[-1] for option in cameras["anyOf"]}
+    assert refs == {"CameraSpec", "PinholeCameraSpec"}
+    pinhole = schema["$defs"]["PinholeCameraSpec"]["properties"]
+    assert {"position_m", "look_at_m", "up", "rotation_rodrigues", "translation_m", "focal_px",
+            "fx_px", "fy_px", "principal_point_px", "image_size_px", "k1", "k2", "p1", "p2",
+            "k3", "noise_std_px", "max_range_m"} <= set(pinhole)
