@@ -40,8 +40,7 @@ def seed_cube_problem() -> TrackingProblem:
     scene = build_scene(SceneSpec.model_validate({"preset": "seed-cube"}))
     capture = simulate_capture(scene, random_streams(1)[0])
     assert scene.truth_m is not None
-    return TrackingProblem(capture.bearings_rad, scene.cameras_m, scene.noise_std_rad,
-                           scene.truth_m[0], scene.frame_period_s)
+    return TrackingProblem(scene.sensor, capture.measured, scene.truth_m[0], scene.frame_period_s)
 
 
 def bench_filters(repeats: int) -> None:

@@ -5,11 +5,12 @@ x_k = F x_{k-1} + q_k, q_k ~ N(0, Q): ``transition`` F, ``process_covariance`` Q
 ``backward_covariance`` Q_b, the covariance of the transition density f(x_k | x_{k-1}) =
 N(x_k; F x_{k-1}, Q_b) that the backward-simulation smoother evaluates (Q itself where Q is
 non-singular; see ``continuous_white_acceleration`` where it is not). The per-marker models
-(``MotionModel``: ``state_dim`` D, the first two state components are the position in metres)
+(``MotionModel``: ``state_dim``, the first ``dimension`` D state components are the position in
+metres; D = 2 for planar scenes, 3 for pinhole ones)
 add ``prior_covariance`` for the Kalman family and ``sample_prior`` / ``propagate`` on
 ``(N, M, D)`` states for the particle filters. The rigid pose's motion is ``PoseMotion``. The
-registry maps a spec name to a factory ``(FilterSpec, frame_period_s) -> model``
-(``motion_model_of``).
+registry maps a spec name to a factory ``(FilterSpec, frame_period_s, dimension) -> model``
+(``motion_model_of(spec, frame_period_s, problem.dimension)``).
 
 Adding a motion model: a dataclass with these methods and one ``MOTION_MODELS`` entry (and its
 name in ``engine.methods.MotionModelName`` and the methods' ``CAPABILITIES`` that support it).
@@ -69,25 +70,27 @@ class MotionModel(LinearGaussianMotion, Protocol):
 
 @dataclass(frozen=True)
 class RandomWalk:
-    """x_k = x_{k-1} + sigma_w w_k, w_k ~ N(0, I_2): the thesis' model (F = I, Q = sigma_w^2 I)."""
+    """x_k = x_{k-1} + sigma_w w_k, w_k ~ N(0, I_D): the thesis' model (F = I, Q = sigma_w^2 I),
+    state the position in D = ``dimension`` coordinates."""
 
     step_std_m: float
+    dimension: int = 2
 
     @property
     def state_dim(self) -> int:
-        return 2
+        return self.dimension
 
     def transition(self) -> FloatArray:
-        return np.eye(2)
+        return np.eye(self.dimension)
 
     def process_covariance(self) -> FloatArray:
-        return self.step_std_m**2 * np.eye(2)
+        return self.step_std_m**2 * np.eye(self.dimension)
 
     def backward_covariance(self) -> FloatArray:
         return self.process_covariance()
 
     def prior_covariance(self, position_std_m: float) -> FloatArray:
-        return position_std_m**2 * np.eye(2)
+        return position_std_m**2 * np.eye(self.dimension)
 
     def sample_prior(
         self, mean_m: FloatArray, std_m: float, particles: int, rng: np.random.Generator
@@ -102,41 +105,45 @@ class RandomWalk:
 
 @dataclass(frozen=True)
 class ConstantVelocity:
-    """Nearly-constant velocity, state (x, y, v_x, v_y), piecewise-constant white acceleration.
+    """Nearly-constant velocity, state (p, v) = (x, y[, z], v_x, v_y[, v_z]) in D = ``dimension``
+    coordinates (state 2D), piecewise-constant white acceleration.
 
-    With a ~ N(0, sigma_a^2 I) held over a frame of dt seconds:
+    With a ~ N(0, sigma_a^2 I_D) held over a frame of dt seconds:
     p_k = p_{k-1} + dt v_{k-1} + dt^2/2 a,  v_k = v_{k-1} + dt a, so
     F = [[I, dt I], [0, I]],  Q = sigma_a^2 [[dt^4/4 I, dt^3/2 I], [dt^3/2 I, dt^2 I]].
-    The prior velocity is N(0, prior_velocity_std^2 I).
+    The prior velocity is N(0, prior_velocity_std^2 I_D).
     """
 
     accel_std_m_s2: float
     frame_period_s: float
     prior_velocity_std_m_s: float
+    dimension: int = 2
 
     @property
     def state_dim(self) -> int:
-        return 4
+        return 2 * self.dimension
 
     def transition(self) -> FloatArray:
-        f = np.eye(4)
-        f[0, 2] = f[1, 3] = self.frame_period_s
+        d = self.dimension
+        f = np.eye(2 * d)
+        f[:d, d:] = self.frame_period_s * np.eye(d)
         return f
 
     def process_covariance(self) -> FloatArray:
         dt, var = self.frame_period_s, self.accel_std_m_s2**2
         block = var * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
-        covariance: FloatArray = np.kron(block, np.eye(2)).astype(float)
+        covariance: FloatArray = np.kron(block, np.eye(self.dimension)).astype(float)
         return covariance
 
     def backward_covariance(self) -> FloatArray:
-        """Q has rank 2 (no density): the continuous white-acceleration Q_b instead."""
+        """Q has rank D (no density): the continuous white-acceleration Q_b instead."""
         return continuous_white_acceleration(
-            np.full(2, self.accel_std_m_s2**2), self.frame_period_s
+            np.full(self.dimension, self.accel_std_m_s2**2), self.frame_period_s
         )
 
     def prior_covariance(self, position_std_m: float) -> FloatArray:
-        return np.diag([position_std_m**2] * 2 + [self.prior_velocity_std_m_s**2] * 2)
+        d = self.dimension
+        return np.diag([position_std_m**2] * d + [self.prior_velocity_std_m_s**2] * d)
 
     def sample_prior(
         self, mean_m: FloatArray, std_m: float, particles: int, rng: np.random.Generator
@@ -152,7 +159,7 @@ class ConstantVelocity:
     def propagate(self, states: FloatArray, rng: np.random.Generator) -> FloatArray:
         states = np.ascontiguousarray(states)
         _add_constant_velocity_step(
-            states.reshape(-1, 4), self.frame_period_s, self.accel_std_m_s2, rng
+            states.reshape(-1, self.state_dim), self.frame_period_s, self.accel_std_m_s2, rng
         )
         return states
 
@@ -256,39 +263,46 @@ def _add_scaled_normals(values: FloatArray, scale: float, rng: np.random.Generat
 def _add_constant_velocity_step(
     states: FloatArray, dt: float, accel_std: float, rng: np.random.Generator
 ) -> None:
-    """One step of ``ConstantVelocity`` on ``(N M, 4)`` rows, accelerations drawn row by row
-    as ``rng.standard_normal((N M, 2))`` would draw them."""
+    """One step of ``ConstantVelocity`` on ``(N M, 2 D)`` rows (p, v), accelerations drawn row
+    by row as ``rng.standard_normal((N M, D))`` would draw them."""
     half_dt2 = dt * dt / 2
+    d = states.shape[1] // 2
+    accel = np.empty(d)
     for i in range(states.shape[0]):
-        ax = accel_std * rng.standard_normal()
-        ay = accel_std * rng.standard_normal()
-        states[i, 0] += dt * states[i, 2] + half_dt2 * ax
-        states[i, 1] += dt * states[i, 3] + half_dt2 * ay
-        states[i, 2] += dt * ax
-        states[i, 3] += dt * ay
+        for j in range(d):
+            accel[j] = accel_std * rng.standard_normal()
+        for j in range(d):  # written out so that the rounding (and FMAs) are the planar ones
+            a = accel[j]
+            v = states[i, d + j]
+            states[i, j] = states[i, j] + (dt * v + half_dt2 * a)
+            states[i, d + j] = v + dt * a
 
 
-def _random_walk(spec: FilterSpec, frame_period_s: float) -> RandomWalk:
-    return RandomWalk(step_std_m=spec.process_noise_m)
+def _random_walk(spec: FilterSpec, frame_period_s: float, dimension: int = 2) -> RandomWalk:
+    return RandomWalk(step_std_m=spec.process_noise_m, dimension=dimension)
 
 
-def _constant_velocity(spec: FilterSpec, frame_period_s: float) -> ConstantVelocity:
+def _constant_velocity(
+    spec: FilterSpec, frame_period_s: float, dimension: int = 2
+) -> ConstantVelocity:
     return ConstantVelocity(
         accel_std_m_s2=spec.accel_noise_m_s2,
         frame_period_s=frame_period_s,
         prior_velocity_std_m_s=spec.prior_velocity_std_m_s,
+        dimension=dimension,
     )
 
 
-MOTION_MODELS: dict[str, Callable[[FilterSpec, float], MotionModel]] = {
+MOTION_MODELS: dict[str, Callable[[FilterSpec, float, int], MotionModel]] = {
     "random_walk": _random_walk,
     "constant_velocity": _constant_velocity,
 }
 
 
-def motion_model_of(spec: FilterSpec, frame_period_s: float) -> MotionModel:
-    """The spec's per-marker motion model (``MOTION_MODELS[spec.motion_model]``)."""
-    return MOTION_MODELS[spec.motion_model](spec, frame_period_s)
+def motion_model_of(spec: FilterSpec, frame_period_s: float, dimension: int = 2) -> MotionModel:
+    """The spec's per-marker motion model (``MOTION_MODELS[spec.motion_model]``) for positions
+    of D = ``dimension`` coordinates (the problem's: ``problem.dimension``)."""
+    return MOTION_MODELS[spec.motion_model](spec, frame_period_s, dimension)
 
 
 def pose_motion_of(spec: FilterSpec, frame_period_s: float, jitter_dim: int = 0) -> PoseMotion:

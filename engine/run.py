@@ -26,7 +26,7 @@ from engine.metrics import (
     observability_violations,
     observable_markers,
 )
-from engine.motion_models import MOTION_MODELS
+from engine.motion_models import motion_model_of
 from engine.pcrb import rmse_bound_mm, sensor_pcrb_series_mm
 from engine.result import RunResult, finite_or_none
 from engine.scene import Scene, build_scene
@@ -56,7 +56,8 @@ def scene_size(spec: RunSpec) -> tuple[int, int]:
     """(T, M) of the spec's scene, without simulating it."""
     scene = spec.scene
     if scene.recording is not None:
-        return len(scene.recording.bearings_rad), len(scene.recording.bearings_rad[0])
+        rows = scene.recording.measurements
+        return len(rows), len(rows[0])
     motion = scene.motion
     if motion is not None and motion.kind == "explicit":
         return len(motion.positions_m), len(motion.positions_m[0])
@@ -70,7 +71,10 @@ def work_terms(spec: RunSpec) -> tuple[int, int]:
     markers x cameras x obstacles x frames (0 for a recording: nothing is simulated)."""
     frames, markers = scene_size(spec)
     cameras = len(spec.scene.cameras)
-    obstacles = 0 if spec.scene.recording is not None else len(spec.scene.obstacles)
+    obstacles = (
+        0 if spec.scene.recording is not None
+        else len(spec.scene.obstacles) + len(spec.scene.occluders)
+    )
     likelihood = spec.filter.particles * markers * cameras * frames
     return likelihood, markers * cameras * obstacles * frames
 
@@ -88,7 +92,10 @@ def check_budget(spec: RunSpec, max_work_units: int) -> int:
     if units > max_work_units:
         frames, markers = scene_size(spec)
         cameras = len(spec.scene.cameras)
-        obstacles = 0 if spec.scene.recording is not None else len(spec.scene.obstacles)
+        obstacles = (
+            0 if spec.scene.recording is not None
+            else len(spec.scene.obstacles) + len(spec.scene.occluders)
+        )
         raise SpecError(
             "filter.particles" if likelihood >= occlusion else "scene.obstacles",
             f"{WORK_UNITS_FORMULA} = {spec.filter.particles} x {markers} x {cameras} x "
@@ -132,27 +139,10 @@ def check_runnable(spec: RunSpec) -> None:
     FILTERS[filt.method].check(filt, markers)  # motion model, smoother, scene
 
 
-def triangulate(bearings_rad: FloatArray, cameras_m: FloatArray) -> FloatArray:
-    """Least-squares intersection of the bearing lines, per frame and marker: ``(T, M, 2)``.
-
-    Line c: n_c . (p - camera_c) = 0 with n_c = (-sin z_c, cos z_c); p solves
-    (sum n n^T) p = sum n n^T camera_c. NaN where fewer than two non-parallel lines exist.
-    """
-    observed = ~np.isnan(bearings_rad)
-    z = np.where(observed, bearings_rad, 0.0)
-    normals = np.stack([-np.sin(z), np.cos(z)], axis=-1) * observed[..., None]  # (T, M, C, 2)
-    a = np.einsum("tmci,tmcj->tmij", normals, normals)
-    b = np.einsum("tmci,tmcj,cj->tmi", normals, normals, cameras_m)
-    det = a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] * a[..., 1, 0]
-    good = det > 1e-6
-    safe = np.where(good[..., None, None], a, np.eye(2))
-    points = np.linalg.solve(safe, b[..., None])[..., 0]
-    return np.where(good[..., None], points, np.nan)
-
-
 def prior_mean(scene: Scene, capture: Capture, spec: FilterSpec) -> FloatArray:
-    """Prior mean ``(M, 2)``: the truth at frame 0 plus ``prior_offset_m``; else the spec's
-    ``prior_mean_m``; else the first triangulated position of the marker."""
+    """Prior mean ``(M, D)``: the truth at frame 0 plus ``prior_offset_m``; else the spec's
+    ``prior_mean_m``; else the first triangulated position of the marker
+    (``scene.sensor.triangulate``)."""
     markers = scene.markers
     if spec.prior_mean_m is not None:
         if len(spec.prior_mean_m) != markers:
@@ -162,7 +152,7 @@ def prior_mean(scene: Scene, capture: Capture, spec: FilterSpec) -> FloatArray:
             )
         fallback = np.asarray(spec.prior_mean_m, dtype=float)
     else:
-        points = triangulate(capture.bearings_rad, scene.cameras_m)
+        points = scene.sensor.triangulate(capture.measured)
         fallback = np.full((markers, scene.dimension), np.nan)
         for m in range(markers):
             found = np.flatnonzero(~np.isnan(points[:, m, 0]))
@@ -180,6 +170,17 @@ def prior_mean(scene: Scene, capture: Capture, spec: FilterSpec) -> FloatArray:
             "never seen by two cameras at once; give filter.prior_mean_m",
         )
     return mean
+
+
+def build_problem(scene: Scene, capture: Capture, spec: FilterSpec) -> TrackingProblem:
+    """What the filter is given: the scene's sensor, the captured measurements, the prior mean
+    (``prior_mean``) and the frame period."""
+    return TrackingProblem(
+        sensor=scene.sensor,
+        measured=capture.measured,
+        prior_mean_m=prior_mean(scene, capture, spec),
+        frame_period_s=scene.frame_period_s,
+    )
 
 
 def run(
@@ -206,18 +207,12 @@ def run(
     scene = build_scene(spec.scene)
     capture = (
         recorded_capture(scene)
-        if scene.recorded_bearings_rad is not None
+        if scene.recorded is not None
         else simulate_capture(scene, measurement_rng)
     )
     simulation_runtime_s = time.perf_counter() - started
 
-    problem = TrackingProblem(
-        bearings_rad=capture.bearings_rad,
-        cameras_m=scene.cameras_m,
-        noise_std_rad=scene.noise_std_rad,
-        prior_mean_m=prior_mean(scene, capture, spec.filter),
-        frame_period_s=scene.frame_period_s,
-    )
+    problem = build_problem(scene, capture, spec.filter)
     observers: list[Any] = []
     mass = None
     if scene.truth_m is not None:
@@ -322,12 +317,12 @@ def consistency_of(
     if isinstance(own, ConsistencyTrace):
         return own
     filt = spec.filter
-    model = MOTION_MODELS[filt.motion_model](filt, scene.frame_period_s)
+    model = motion_model_of(filt, scene.frame_period_s, scene.dimension)
     d = scene.dimension
     return posterior_predictive_consistency(
         output.estimates_m,
         output.covariances_m2,
-        capture.bearings_rad,
+        capture.measured,
         scene.sensor,
         prior_mean(scene, capture, filt),
         filt.prior_std_m,
@@ -442,7 +437,7 @@ def assemble_result(
         "estimates_m": output.estimates_m,
         "covariances_m2": output.covariances_m2,
         "errors_mm": errors,
-        "bearings_rad": capture.bearings_rad,
+        scene.sensor.measurement_name: capture.measured,
         "visible": capture.visible,
         "occluded": capture.occluded,
         "cameras_not_seeing": not_seeing,
@@ -474,7 +469,7 @@ def bound_of_run(
     per-marker motion model, and what it was computed under (``engine.pcrb``)."""
     assert scene.truth_m is not None
     filt = spec.filter
-    model = MOTION_MODELS[filt.motion_model](filt, scene.frame_period_s)
+    model = motion_model_of(filt, scene.frame_period_s, scene.dimension)
     filtered, smoothed = sensor_pcrb_series_mm(
         scene.truth_m,
         scene.sensor,

@@ -360,7 +360,7 @@ def smooth_gaussian(
 ) -> SmoothedOutput:
     """RTS from the filter's outputs (random walk: the state is the position) or from its
     recorded full states."""
-    model = motion_model_of(spec, problem.frame_period_s)
+    model = motion_model_of(spec, problem.frame_period_s, problem.dimension)
     F = np.asarray(model.transition(), dtype=float)
     Q = np.asarray(model.process_covariance(), dtype=float)
     if states is None:
@@ -387,7 +387,8 @@ def filter_and_smooth(
     started = time.perf_counter()
     if spec.smoother == "rts":
         states = None
-        if motion_model_of(spec, problem.frame_period_s).state_dim == problem.dimension:
+        model = motion_model_of(spec, problem.frame_period_s, problem.dimension)
+        if model.state_dim == problem.dimension:
             # The state is the position: the filter's outputs are all RTS needs.
             output = FILTERS[spec.method](problem, spec, rng, hooks)
         else:

@@ -1,9 +1,10 @@
 """The narrow interface every estimator implements.
 
-A filter is a function ``(problem, spec, rng, hooks) -> FilterOutput``. It sees the measured
-bearings and the cameras, never the truth. Per-frame posteriors are exposed to observers as
-weighted samples (a particle cloud, or draws from a Gaussian), so metrics that need the truth
-(posterior mass near it) and cloud snapshots are computed outside the filter.
+A filter is a function ``(problem, spec, rng, hooks) -> FilterOutput``. It sees the
+measurements and the sensor that took them (``engine.sensors``), never the truth. Per-frame
+posteriors are exposed to observers as weighted samples (a particle cloud, or draws from a
+Gaussian), so metrics that need the truth (posterior mass near it) and cloud snapshots are
+computed outside the filter.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from numpy.typing import NDArray
 
 from engine.errors import Cancelled
 from engine.geometry import BoolArray, FloatArray
-from engine.sensors import BearingCamera
+from engine.sensors import BearingCamera, Sensor
 from engine.spec import FilterSpec
 
 if TYPE_CHECKING:  # collectors import this module
@@ -28,20 +29,35 @@ if TYPE_CHECKING:  # collectors import this module
 class TrackingProblem:
     """What a filter is given.
 
-    bearings_rad ``(T, M, C)`` (NaN = not observed), cameras_m ``(C, 2)``, noise_std_rad
-    ``(C,)``, prior_mean_m ``(M, 2)`` (the prior is N(prior_mean_m, prior_std_m^2 I)).
+    sensor: the C cameras as their measurement model (``engine.sensors.Sensor``: what filters
+    call, never a camera model directly); measured ``(T, M, C, *Z)`` (Z =
+    ``sensor.measurement_shape``; NaN = not observed); prior_mean_m ``(M, D)`` (the prior is
+    N(prior_mean_m, prior_std_m^2 I)), frame_period_s.
     """
 
-    bearings_rad: FloatArray
-    cameras_m: FloatArray
-    noise_std_rad: FloatArray
+    sensor: Sensor
+    measured: FloatArray
     prior_mean_m: FloatArray
     frame_period_s: float
+
+    @classmethod
+    def of_bearings(
+        cls,
+        bearings_rad: FloatArray,
+        cameras_m: FloatArray,
+        noise_std_rad: FloatArray,
+        prior_mean_m: FloatArray,
+        frame_period_s: float,
+    ) -> TrackingProblem:
+        """A planar problem: bearings ``(T, M, C)`` of all-seeing bearing cameras at
+        ``cameras_m`` ``(C, 2)`` with noise std ``noise_std_rad`` ``(C,)``."""
+        sensor = BearingCamera(positions_m=cameras_m, noise_std_rad=noise_std_rad)
+        return cls(sensor, bearings_rad, prior_mean_m, frame_period_s)
 
     @property
     def shape(self) -> tuple[int, int, int]:
         """(T, M, C)."""
-        t, m, c = self.bearings_rad.shape
+        t, m, c = self.measured.shape[:3]
         return t, m, c
 
     @property
@@ -49,15 +65,10 @@ class TrackingProblem:
         """D, the dimension of marker positions (from the prior's positions ``(M, D)``)."""
         return int(self.prior_mean_m.shape[-1])
 
-    @property
-    def sensor(self) -> BearingCamera:
-        """The cameras as their measurement model (``engine.sensors``): what filters call."""
-        return BearingCamera(positions_m=self.cameras_m, noise_std_rad=self.noise_std_rad)
-
 
 @dataclass(frozen=True)
 class FilterOutput:
-    """Per frame and marker: posterior mean ``(T, M, 2)``, covariance ``(T, M, 2, 2)``,
+    """Per frame and marker: posterior mean ``(T, M, D)``, covariance ``(T, M, D, D)``,
     effective sample size ``(T, M)`` (for the Kalman family: the number of posterior draws S
     handed to observers), whether the marker's filter
     resampled ``(T, M)``, and whether its update was degenerate ``(T, M)`` (every particle's
@@ -72,7 +83,7 @@ class FilterOutput:
 
 
 FrameObserver = Callable[[int, FloatArray, FloatArray], None]
-"""Called as ``observer(k, positions_m (N, M, 2), weights (N, M))`` with each frame's posterior.
+"""Called as ``observer(k, positions_m (N, M, D), weights (N, M))`` with each frame's posterior.
 
 The arrays are the filter's own, valid during the call: an observer copies what it keeps."""
 
@@ -111,7 +122,7 @@ class Cloud(Protocol):
     markers: NDArray[np.intp]
 
     def step(self, frame: int, out: OutputBuffers) -> tuple[FloatArray, FloatArray]:
-        """Advance to ``frame``, fill its outputs; return positions ``(N, M', 2)``, weights
+        """Advance to ``frame``, fill its outputs; return positions ``(N, M', D)``, weights
         ``(N, M')`` of its markers."""
         ...
 
@@ -126,5 +137,5 @@ class Cloud(Protocol):
         ...
 
     def positions_of_states(self, states: FloatArray) -> FloatArray:
-        """Marker positions ``(S, M', 2)`` of recorded states ``(S, K, D)``."""
+        """Marker positions ``(S, M', D)`` of recorded states ``(S, K, D_state)``."""
         ...

@@ -101,7 +101,7 @@ def ekf_update(problem: TrackingProblem, spec: FilterSpec) -> GaussianUpdate:
     sensor = problem.sensor
 
     def update(k: int, x: FloatArray, P: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
-        return iterated_update(x, P, problem.bearings_rad[k], sensor, 1, 0.0)
+        return iterated_update(x, P, problem.measured[k], sensor, 1, 0.0)
 
     return update
 
@@ -112,7 +112,7 @@ def iekf_update(problem: TrackingProblem, spec: FilterSpec) -> GaussianUpdate:
 
     def update(k: int, x: FloatArray, P: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
         return iterated_update(
-            x, P, problem.bearings_rad[k], sensor, spec.iekf_iterations, spec.iekf_tolerance_m
+            x, P, problem.measured[k], sensor, spec.iekf_iterations, spec.iekf_tolerance_m
         )
 
     return update

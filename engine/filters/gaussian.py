@@ -216,7 +216,7 @@ def run_gaussian_filter(
     update: GaussianUpdate,
 ) -> FilterOutput:
     """The frame loop shared by the Kalman family: predict (not at frame 0), update, record."""
-    model = motion_model_of(spec, problem.frame_period_s)
+    model = motion_model_of(spec, problem.frame_period_s, problem.dimension)
     F = np.asarray(model.transition(), dtype=float)
     Q = np.asarray(model.process_covariance(), dtype=float)
     track = GaussianTrack(problem, spec, rng, hooks)

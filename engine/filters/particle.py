@@ -97,7 +97,7 @@ def sensor_likelihood_of(problem: TrackingProblem, markers: NDArray[np.intp]) ->
     sensor = problem.sensor
 
     def log_likelihood(frame: int, positions_m: FloatArray) -> FloatArray:
-        return sensor.log_likelihood(positions_m, problem.bearings_rad[frame, markers])
+        return sensor.log_likelihood(positions_m, problem.measured[frame, markers])
 
     return log_likelihood
 
@@ -185,7 +185,7 @@ class MarkerClouds:
         self.n = spec.particles
         self.spec, self.rng = spec, rng
         self.ess_fraction, self.regularised = ess_fraction, regularised
-        self.model = motion_model_of(spec, problem.frame_period_s)
+        self.model = motion_model_of(spec, problem.frame_period_s, problem.dimension)
         self.resample = RESAMPLERS[spec.resampling]
         self.log_likelihood = log_likelihood or sensor_likelihood_of(problem, self.markers)
         self.dimension = problem.dimension

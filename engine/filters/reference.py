@@ -58,10 +58,11 @@ def bootstrap_step(
     if propagate:  # 1. propose from the prior: x_k^i ~ p(x_k | x_{k-1}^i)
         particles_m = particles_m + step_std_m * rng.standard_normal(particles_m.shape)
     # 2. weight by the likelihood: w_k^i proportional to p(z_k | x_k^i)
-    offset = particles_m[:, :, None, :] - problem.cameras_m  # (N, M, C, 2)
+    cameras_m, noise_std_rad = problem.sensor.positions_m, problem.sensor.noise_std
+    offset = particles_m[:, :, None, :] - cameras_m  # (N, M, C, 2)
     predicted_rad = np.arctan2(offset[..., 1], offset[..., 0])
     innovation_rad = np.angle(np.exp(1j * (bearings_rad - predicted_rad)))  # wrap to (-pi, pi]
-    log_w = np.nansum(-0.5 * (innovation_rad / problem.noise_std_rad) ** 2, axis=2)  # (N, M)
+    log_w = np.nansum(-0.5 * (innovation_rad / noise_std_rad) ** 2, axis=2)  # (N, M)
     best = log_w.max(axis=0)
     w = np.exp(log_w - best)
     w /= w.sum(axis=0)
@@ -102,7 +103,7 @@ def reference_bootstrap(
     degenerate = np.empty((frames, markers), dtype=bool)
     for k in range(frames):
         particles_m, frame = bootstrap_step(
-            particles_m, problem.bearings_rad[k], problem, spec.process_noise_m, rng, k > 0
+            particles_m, problem.measured[k], problem, spec.process_noise_m, rng, k > 0
         )
         estimates_m[k], covariances_m2[k], ess[k], degenerate[k] = frame
     resampled = np.ones((frames, markers), dtype=bool)

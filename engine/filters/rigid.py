@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from engine.consistency import LOST_AFTER_FRAMES, ConsistencyTrace, bearing_nis, nis_threshold
+from engine.consistency import LOST_AFTER_FRAMES, ConsistencyTrace, nis_threshold, sensor_nis
 from engine.errors import SpecError
 from engine.filters.adaptive_noise import AdaptiveNoise, prior_spread_multipliers
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
@@ -109,7 +109,7 @@ class PoseCloud:
         if spec.rigid_layout == "learned":
             # The prior layout counts as PRIOR_LAYOUT_FRAMES samples for the markers measured at
             # frame 0; the others' prior offsets are replaced when they are first triangulated.
-            seen_at_0 = (~np.isnan(problem.bearings_rad[0, markers])).sum(axis=1) >= 2
+            seen_at_0 = (~np.isnan(problem.measured[0, markers])).sum(axis=1) >= 2
             weight = np.where(seen_at_0, PRIOR_LAYOUT_FRAMES, 0.0)
             if pilot_layout is not None:  # the pilot pass's layout, weighed as its samples
                 self.offsets_m = in_prior_frame(pilot_layout.offsets_m, self.offsets_m, seen_at_0)
@@ -177,12 +177,8 @@ class PoseCloud:
         mean, cov = weighted_moments(
             positions, np.broadcast_to(weights[:, None], (self.n, self.markers.size))
         )
-        nis, dof = bearing_nis(
-            mean,
-            cov,
-            self.problem.bearings_rad[frame, self.markers],
-            self.problem.cameras_m,
-            self.problem.noise_std_rad,
+        nis, dof = sensor_nis(
+            mean, cov, self.problem.measured[frame, self.markers], self.problem.sensor
         )
         self.nis[frame], self.dof[frame] = nis, dof
         self.predicted_m = mean
@@ -234,10 +230,8 @@ class PoseCloud:
         """The rigid markers triangulated at ``frame`` ``(M_r, 2)``, NaN where fewer than two
         cameras saw one (all frames computed on first use)."""
         if self.triangulated_m is None:
-            from engine.run import triangulate  # engine.run imports the filters
-
-            bearings = self.problem.bearings_rad[:, self.markers]
-            self.triangulated_m = triangulate(bearings, self.problem.cameras_m)
+            measured = self.problem.measured[:, self.markers]
+            self.triangulated_m = self.problem.sensor.triangulate(measured)
         return self.triangulated_m[frame]
 
     def learn_layout(self, frame: int, weights: FloatArray) -> None:
@@ -299,7 +293,7 @@ class PoseCloud:
         if self.consistency_check(frame, positions) and self.reinitialise(frame):
             positions = self.marker_positions()
         log_lik = self.sensor.log_likelihood(
-            positions, self.problem.bearings_rad[frame, cols]
+            positions, self.problem.measured[frame, cols]
         ).sum(axis=1)
         best = log_lik.max()
         finite = bool(np.isfinite(best))

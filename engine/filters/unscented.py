@@ -107,12 +107,12 @@ def unscented_update(
 
 def ukf_update(problem: TrackingProblem, spec: FilterSpec) -> GaussianUpdate:
     """The UKF's per-frame update, its sigma-point weights from the motion model's D."""
-    d = motion_model_of(spec, problem.frame_period_s).state_dim
+    d = motion_model_of(spec, problem.frame_period_s, problem.dimension).state_dim
     weights = merwe_weights(d, spec.ukf_alpha, spec.ukf_beta, spec.ukf_kappa)
     sensor = problem.sensor
 
     def update(k: int, x: FloatArray, P: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
-        return unscented_update(x, P, problem.bearings_rad[k], sensor, weights)
+        return unscented_update(x, P, problem.measured[k], sensor, weights)
 
     return update
 

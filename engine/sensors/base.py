@@ -17,6 +17,16 @@ the filters, the bound and the simulation need of it:
   sample axis S (sigma points), ``(M, C, *Z)``;
 - ``log_likelihood(positions, measured)``: log p(z | x) up to a constant per marker for positions
   ``(N, M, D)`` and one frame's measurements ``(M, C, *Z)`` (NaN = not seen): ``(N, M)``;
+- ``triangulate(measured)``: measurements ``(T, M, C, *Z)`` (NaN = not seen) -> positions
+  ``(T, M, D)`` per frame and marker (no motion model), NaN where fewer than 2 usable cameras;
+- ``position_fixes(measured)``: ``PositionFixes``, per-frame position fixes with covariances
+  (the linear pseudo-measurements the ``kf`` filter updates with); any sensor can give
+  ``PositionFixes.of_triangulation(self, measured)``: its ``triangulate`` points with the
+  inverse Fisher information of the cameras that saw the marker (``information_covariance``);
+- ``from_specs(cameras, default_noise)`` (classmethod): the sensor of a scene spec's cameras of
+  its kind (``default_noise``: the scene's noise level for cameras that give none);
+- ``measurement_name``: the key the measurements are stored, served and uploaded under
+  (``bearings_rad``, ``centroids_px``);
 - ``positions_m``: ``(C, D)`` the cameras' centres;
 - ``noise_std``: ``(C,)`` the noise std of each camera's measurement components (Gaussian,
   independent components).
@@ -27,7 +37,11 @@ sensor (``TrackingProblem.sensor``) and never calls a camera model directly.
 
 from __future__ import annotations
 
-from typing import ClassVar, Protocol
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
 
 from engine.geometry import BoolArray, FloatArray
 
@@ -41,6 +55,12 @@ class Sensor(Protocol):
 
     kind: ClassVar[str]
     measurement_shape: ClassVar[tuple[int, ...]]
+    measurement_name: ClassVar[str]
+
+    @classmethod
+    def from_specs(cls, cameras: Sequence[Any], default_noise: float | None) -> Sensor:
+        """The sensor of a scene spec's cameras (all of this kind)."""
+        ...
 
     @property
     def positions_m(self) -> FloatArray:
@@ -75,3 +95,64 @@ class Sensor(Protocol):
     def sample_mean(self, samples: FloatArray, weights: FloatArray) -> FloatArray: ...
 
     def log_likelihood(self, positions_m: FloatArray, measured: FloatArray) -> FloatArray: ...
+
+    def triangulate(self, measured: FloatArray) -> FloatArray: ...
+
+    def position_fixes(self, measured: FloatArray) -> PositionFixes: ...
+
+
+@dataclass(frozen=True)
+class PositionFixes:
+    """Per-frame position fixes of every marker from its measurements alone: points
+    ``(T, M, D)`` and covariances ``(T, M, D, D)`` where ``valid`` ``(T, M)`` (0 and the
+    identity elsewhere), and ``degenerate`` ``(T, M)``: the marker was measured by two or more
+    cameras but gives no fix, or a camera had to be left out."""
+
+    points_m: FloatArray
+    covariances_m2: FloatArray
+    valid: BoolArray
+    degenerate: BoolArray
+
+    @classmethod
+    def of_triangulation(cls, sensor: Sensor, measured: FloatArray) -> PositionFixes:
+        """``sensor.triangulate`` points with ``information_covariance``; valid where both
+        are finite, degenerate where two or more cameras measured the marker but not."""
+        points = sensor.triangulate(measured)
+        cov = information_covariance(sensor, measured, points)
+        valid = np.asarray(np.isfinite(points).all(axis=-1) & np.isfinite(cov).all(axis=(-2, -1)))
+        frames, markers = valid.shape
+        seen = ~np.isnan(measured.reshape(frames, markers, sensor.cameras, -1)).any(axis=-1)
+        d = points.shape[-1]
+        return cls(
+            points_m=np.where(valid[..., None], points, 0.0),
+            covariances_m2=np.where(valid[..., None, None], cov, np.eye(d)),
+            valid=valid,
+            degenerate=(seen.sum(axis=-1) >= 2) & ~valid,
+        )
+
+
+def information_covariance(
+    sensor: Sensor, measured: FloatArray, points_m: FloatArray
+) -> FloatArray:
+    """Covariances ``(T, M, D, D)`` of per-frame position fixes ``(T, M, D)`` from measurements
+    ``(T, M, C, *Z)``: the inverse of the Fisher information of the cameras that saw the marker
+    at the point, J = sum_c H_cᵀ H_c / sigma_c² (H_c = ``sensor.jacobian``, a camera's rows;
+    the Gauss-Newton normal matrix of the reprojection error). NaN where the point is NaN or J
+    is singular (fewer usable rows than D)."""
+    frames, markers, d = points_m.shape
+    size = 1
+    for extent in sensor.measurement_shape:
+        size *= extent
+    known = np.asarray(np.isfinite(points_m).all(axis=-1))  # (T, M)
+    safe = np.where(known[..., None], points_m, 0.0)
+    H = sensor.jacobian(safe).reshape(frames, markers, -1, d)  # (T, M, R, D)
+    seen = ~np.isnan(measured.reshape(frames, markers, -1))  # (T, M, R)
+    weight = np.where(seen, 1.0 / np.repeat(sensor.noise_std, size) ** 2, 0.0)
+    H = np.where(seen[..., None] & np.isfinite(H), H, 0.0)
+    info = np.einsum("tmr,tmri,tmrj->tmij", weight, H, H)
+    finite = known & np.isfinite(info).all(axis=(-2, -1))
+    safe_info = np.where(finite[..., None, None], info, np.eye(d))
+    good = finite & (np.linalg.eigvalsh(safe_info)[..., 0] > 1e-12 * np.abs(safe_info).max(
+        axis=(-2, -1)))
+    cov = np.linalg.inv(np.where(good[..., None, None], safe_info, np.eye(d)))
+    return np.where(good[..., None, None], 0.5 * (cov + np.swapaxes(cov, -1, -2)), np.nan)

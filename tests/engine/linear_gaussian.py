@@ -72,7 +72,7 @@ def gaussian_log_likelihood(observations: np.ndarray) -> LogLikelihood:
 def problem(prior_mean: np.ndarray, frames: int) -> TrackingProblem:
     """A TrackingProblem of the right shape (its bearings are unused by this likelihood)."""
     markers = prior_mean.shape[0]
-    return TrackingProblem(
+    return TrackingProblem.of_bearings(
         bearings_rad=np.full((frames, markers, 1), np.nan),
         cameras_m=np.zeros((1, 2)),
         noise_std_rad=np.ones(1),

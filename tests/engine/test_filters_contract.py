@@ -24,13 +24,7 @@ def _problem(preset="corridor-5-cams"):
     scene = build_scene(spec.scene)
     capture = simulate_capture(scene, random_streams(1)[0])
     assert scene.truth_m is not None
-    return TrackingProblem(
-        capture.bearings_rad,
-        scene.cameras_m,
-        scene.noise_std_rad,
-        scene.truth_m[0],
-        scene.frame_period_s,
-    )
+    return TrackingProblem(scene.sensor, capture.measured, scene.truth_m[0], scene.frame_period_s)
 
 
 def _run(method, hooks, seed=3):

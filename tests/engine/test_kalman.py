@@ -18,24 +18,31 @@ from filterpy.kalman import (
 from engine import RunSpec, SpecError, run
 from engine.filters import FILTERS, FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.gaussian import safe_cholesky
-from engine.filters.kalman import triangulate_weighted
 from engine.measurement import simulate_capture
 from engine.motion_models import MOTION_MODELS, MotionModel, motion_model_of
 from engine.run import random_streams
 from engine.scene import build_scene
+from engine.sensors import BearingCamera
 from engine.spec import FilterSpec, SceneSpec
 
 RTOL = 1e-9
+
+
+def triangulate_weighted(bearings_rad, cameras_m, noise_std_rad):
+    """The bearing camera's position fixes as a tuple (points, covariances, valid,
+    degenerate)."""
+    fixes = BearingCamera(cameras_m, noise_std_rad).position_fixes(bearings_rad)
+    return fixes.points_m, fixes.covariances_m2, fixes.valid, fixes.degenerate
 
 
 def _problem(preset: str, seed: int = 3, **scene: object) -> tuple[TrackingProblem, np.ndarray]:
     built = build_scene(SceneSpec.model_validate({"preset": preset, **scene}))
     capture = simulate_capture(built, random_streams(seed)[0])
     assert built.truth_m is not None
-    problem = TrackingProblem(
-        bearings_rad=capture.bearings_rad,
+    problem = TrackingProblem.of_bearings(
+        bearings_rad=capture.measured,
         cameras_m=built.cameras_m,
-        noise_std_rad=built.noise_std_rad,
+        noise_std_rad=built.sensor.noise_std,
         prior_mean_m=built.truth_m[0] + 0.03,
         frame_period_s=built.frame_period_s,
     )
@@ -110,12 +117,12 @@ def _filterpy_ekf(
             if k > 0:
                 _restart(f, restart, k, m)
                 f.predict()
-            z = problem.bearings_rad[k, m]
+            z = problem.measured[k, m]
             seen = ~np.isnan(z)
             if seen.any():
-                cams = problem.cameras_m[seen]
+                cams = problem.sensor.positions_m[seen]
                 f.update(z[seen], _jacobian(cams), _hx(cams),
-                         R=np.diag(problem.noise_std_rad[seen] ** 2), residual=_residual)
+                         R=np.diag(problem.sensor.noise_std[seen] ** 2), residual=_residual)
             means[k, m], covs[k, m] = f.x[:2], f.P[:2, :2]
     return means, covs
 
@@ -131,7 +138,7 @@ def _filterpy_ukf(
         points = MerweScaledSigmaPoints(motion.state_dim, alpha=spec.ukf_alpha,
                                         beta=spec.ukf_beta, kappa=spec.ukf_kappa)
         f = UnscentedKalmanFilter(dim_x=motion.state_dim, dim_z=problem.shape[2], dt=1.0,
-                                  hx=_hx(problem.cameras_m), fx=lambda x, dt: F @ x,
+                                  hx=_hx(problem.sensor.positions_m), fx=lambda x, dt: F @ x,
                                   points=points, z_mean_fn=_angle_mean, residual_z=_residual)
         f.x = _prior_state(problem, motion, m)
         f.P, f.Q = motion.prior_covariance(spec.prior_std_m), motion.process_covariance()
@@ -140,11 +147,11 @@ def _filterpy_ukf(
             if k > 0:
                 _restart(f, restart, k, m)
                 f.predict()
-            z = problem.bearings_rad[k, m]
+            z = problem.measured[k, m]
             seen = ~np.isnan(z)
             if seen.any():
-                f.update(z[seen], R=np.diag(problem.noise_std_rad[seen] ** 2),
-                         hx=_hx(problem.cameras_m[seen]))
+                f.update(z[seen], R=np.diag(problem.sensor.noise_std[seen] ** 2),
+                         hx=_hx(problem.sensor.positions_m[seen]))
             means[k, m], covs[k, m] = f.x[:2], f.P[:2, :2]
     return means, covs
 
@@ -153,7 +160,7 @@ def _filterpy_kf(
     problem: TrackingProblem, spec: FilterSpec, restart: FilterOutput | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     points, pseudo_covs, valid, _ = triangulate_weighted(
-        problem.bearings_rad, problem.cameras_m, problem.noise_std_rad
+        problem.measured, problem.sensor.positions_m, problem.sensor.noise_std
     )
     frames, markers, _ = problem.shape
     means, covs = np.empty((frames, markers, 2)), np.empty((frames, markers, 2, 2))
@@ -200,7 +207,7 @@ def test_means_and_covariances_equal_filterpy(
     preset: str, method: str, fields: dict[str, float]
 ) -> None:
     problem, _ = _problem(preset)
-    assert np.isnan(problem.bearings_rad).any()  # occlusions: some updates skip cameras
+    assert np.isnan(problem.measured).any()  # occlusions: some updates skip cameras
     spec = FilterSpec.model_validate({"method": method, **fields})
     ours = _run(method, problem, **fields)
     mean_gap, cov_gap = _relative_gap(ours, ORACLES[method](problem, spec))
@@ -278,7 +285,7 @@ def test_bearings_across_pi_are_wrapped() -> None:
     z = np.arctan2(truth[..., 1, None] - cameras[:, 1], truth[..., 0, None] - cameras[:, 0])
     z = _wrap(z + sigma * rng.standard_normal(z.shape))
     assert (z[:, 0, 0] > 3.0).any() and (z[:, 0, 0] < -3.0).any()
-    problem = TrackingProblem(z, cameras, np.full(3, sigma), truth[0], 1 / 200)
+    problem = TrackingProblem.of_bearings(z, cameras, np.full(3, sigma), truth[0], 1 / 200)
     for method in ["ekf", "iekf", "ukf", "kf"]:
         out = _run(method, problem, process_noise_m=0.05)
         error = np.linalg.norm(out.estimates_m - truth, axis=-1)
@@ -311,7 +318,7 @@ def test_iekf_converges_to_the_map_estimate_where_the_ekf_does_not() -> None:
     sigma = 0.01
     z = np.arctan2(truth[1] - cameras[:, 1], truth[0] - cameras[:, 0])
     prior = np.array([[0.0, 0.0]])
-    problem = TrackingProblem(z[None, None], cameras, np.full(3, sigma), prior, 1 / 200)
+    problem = TrackingProblem.of_bearings(z[None, None], cameras, np.full(3, sigma), prior, 1 / 200)
     P0 = 1.0 * np.eye(2)
     iekf = _run("iekf", problem, prior_std_m=1.0, iekf_iterations=50, iekf_tolerance_m=1e-13)
     ekf = _run("ekf", problem, prior_std_m=1.0)
@@ -336,7 +343,7 @@ def test_singular_innovation_is_flagged_and_finite(method: str) -> None:
     frames = 5
     cameras = np.array([[-10.0, 0.0], [-20.0, 0.0]])
     z = np.zeros((frames, 1, 2))
-    problem = TrackingProblem(z, cameras, np.zeros(2), np.array([[0.0, 0.0]]), 1 / 200)
+    problem = TrackingProblem.of_bearings(z, cameras, np.zeros(2), np.array([[0.0, 0.0]]), 1 / 200)
     out = _run(method, problem)
     assert out.degenerate.all()
     for array in (out.estimates_m, out.covariances_m2, out.ess):
@@ -348,7 +355,7 @@ def test_a_camera_on_top_of_the_marker_is_left_out_and_flagged(method: str) -> N
     cameras = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]])
     truth = np.array([[0.0, 0.0]])
     z = np.array([[[0.7, math.pi, -math.pi / 2]]])  # camera 1's "bearing" is meaningless
-    problem = TrackingProblem(z, cameras, np.full(3, 0.01), truth, 1 / 200)
+    problem = TrackingProblem.of_bearings(z, cameras, np.full(3, 0.01), truth, 1 / 200)
     out = _run(method, problem, prior_std_m=0.01)
     assert out.degenerate[0, 0]
     assert np.isfinite(out.estimates_m).all() and np.isfinite(out.covariances_m2).all()
@@ -366,10 +373,10 @@ def test_kf_triangulation_on_a_camera_is_flagged() -> None:
 @pytest.mark.parametrize("method", METHODS)
 def test_long_occlusion_predicts_exactly_and_recovers(method: str) -> None:
     problem, truth = _problem("seed-cube", seed=5)
-    bearings = problem.bearings_rad.copy()
+    bearings = problem.measured.copy()
     bearings[40:120] = np.nan  # every camera blind to every marker for 80 frames
-    blind = TrackingProblem(bearings, problem.cameras_m, problem.noise_std_rad,
-                            problem.prior_mean_m, problem.frame_period_s)
+    blind = TrackingProblem(problem.sensor, bearings, problem.prior_mean_m,
+                            problem.frame_period_s)
     out = _run(method, blind)
     assert np.isfinite(out.estimates_m).all() and np.isfinite(out.covariances_m2).all()
     assert not out.degenerate.any()

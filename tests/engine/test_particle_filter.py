@@ -106,7 +106,7 @@ def test_non_finite_likelihood_falls_back_to_prediction():
 def test_particle_methods_honour_the_interface(method):
     """Shapes, finiteness, ESS bounds and progress/observer hooks."""
     rng = np.random.default_rng(0)
-    problem = TrackingProblem(
+    problem = TrackingProblem.of_bearings(
         bearings_rad=rng.uniform(-np.pi, np.pi, (12, 2, 3)),
         cameras_m=np.array([[0.0, 10.0], [10.0, 0.0], [-10.0, -10.0]]),
         noise_std_rad=np.full(3, 0.02),

@@ -29,7 +29,7 @@ import pytest
 from engine.filters import FILTERS, FilterHooks, TrackingProblem
 from engine.filters.reference import bootstrap_step, reference_bootstrap
 from engine.measurement import simulate_capture
-from engine.run import prior_mean, random_streams
+from engine.run import build_problem, random_streams
 from engine.scene import build_scene
 from engine.spec import RunSpec
 
@@ -44,20 +44,13 @@ def _problem(preset: str, seed: int) -> tuple[TrackingProblem, RunSpec, np.rando
     measurement_rng, filter_rng = random_streams(spec.seed)
     scene = build_scene(spec.scene)
     capture = simulate_capture(scene, measurement_rng)
-    problem = TrackingProblem(
-        bearings_rad=capture.bearings_rad,
-        cameras_m=scene.cameras_m,
-        noise_std_rad=scene.noise_std_rad,
-        prior_mean_m=prior_mean(scene, capture, spec.filter),
-        frame_period_s=scene.frame_period_s,
-    )
-    return problem, spec, filter_rng
+    return build_problem(scene, capture, spec.filter), spec, filter_rng
 
 
 @pytest.mark.parametrize(("preset", "seed"), [("seed-cube", 1), ("seed-cube-2-obstacles", 7)])
 def test_compiled_bootstrap_follows_the_reference_step(preset, seed):
     problem, spec, rng = _problem(preset, seed)
-    assert np.isnan(problem.bearings_rad).any()  # occluded cameras are part of the test
+    assert np.isnan(problem.measured).any()  # occluded cameras are part of the test
     reference_rng = np.random.Generator(type(rng.bit_generator)())
     reference_rng.bit_generator.state = rng.bit_generator.state
     compiled = FILTERS["bootstrap"](problem, spec.filter, rng, FilterHooks())
@@ -80,7 +73,7 @@ def test_reference_step_is_the_thesis_algorithm_on_one_marker():
     """One frame on a hand-checked case: one camera at the origin, one particle on its line of
     sight and one off it: the weights are 1 and exp(-1/2 (e / sigma)^2) before normalising."""
     sigma = 0.1
-    problem = TrackingProblem(
+    problem = TrackingProblem.of_bearings(
         bearings_rad=np.zeros((1, 1, 1)),
         cameras_m=np.zeros((1, 2)),
         noise_std_rad=np.array([sigma]),
@@ -90,7 +83,7 @@ def test_reference_step_is_the_thesis_algorithm_on_one_marker():
     off_rad = 0.1
     particles = np.array([[[1.0, 0.0]], [[np.cos(off_rad), np.sin(off_rad)]]])
     _, frame = bootstrap_step(
-        particles, problem.bearings_rad[0], problem, 0.1, np.random.default_rng(0), False
+        particles, problem.measured[0], problem, 0.1, np.random.default_rng(0), False
     )
     w_off = np.exp(-0.5 * (off_rad / sigma) ** 2)
     w = np.array([1.0, w_off]) / (1.0 + w_off)

@@ -30,9 +30,8 @@ def _distinct_particles(method):
     capture = simulate_capture(scene, measurement_rng)
     assert scene.truth_m is not None
     problem = TrackingProblem(
-        capture.bearings_rad,
-        scene.cameras_m,
-        scene.noise_std_rad,
+        scene.sensor,
+        capture.measured,
         scene.truth_m[0],
         scene.frame_period_s,
     )

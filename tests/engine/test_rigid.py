@@ -87,7 +87,7 @@ def test_consistent_when_the_body_moves_as_the_model_says():
         # Prior mean drawn from the prior around the truth (a consistent start).
         offsets_at_0 = truth[0] - truth[0].mean(axis=0)
         prior = truth[0].mean(axis=0) + offsets_at_0 + 0 * rng.standard_normal(2)
-        problem = TrackingProblem(bearings, cameras, noise, prior, 0.02)
+        problem = TrackingProblem.of_bearings(bearings, cameras, noise, prior, 0.02)
         out = rigid(problem, spec, np.random.default_rng(100 + seed), FilterHooks())
         e = out.estimates_m - truth
         nees.append(np.einsum("tmi,tmij,tmj->tm", e, np.linalg.inv(out.covariances_m2), e))

@@ -37,7 +37,9 @@ def pose_model_scene(seed, frames, accel_m_s2, angular_accel_rad_s2, noise_rad=0
     d = truth[..., None, :] - CAMERAS
     bearings = np.arctan2(d[..., 1], d[..., 0])
     bearings = bearings + noise_rad * rng.standard_normal(bearings.shape)
-    problem = TrackingProblem(bearings, CAMERAS, np.full(len(CAMERAS), noise_rad), truth[0], DT)
+    problem = TrackingProblem.of_bearings(
+        bearings, CAMERAS, np.full(len(CAMERAS), noise_rad), truth[0], DT
+    )
     return problem, truth
 
 

@@ -8,7 +8,8 @@ import pytest
 
 from engine import Cancelled, RunSpec, SpecError, run
 from engine.result import ARRAY_AXES
-from engine.run import check_budget, triangulate
+from engine.run import check_budget
+from engine.sensors import BearingCamera
 
 SMALL = {"scene": {"preset": "seed-cube", "frames": 40}, "filter": {"particles": 300}, "seed": 7}
 
@@ -185,10 +186,11 @@ def test_triangulation_recovers_a_noise_free_point():
     point = np.array([1.0, 2.0])
     d = point - cameras
     bearings = np.arctan2(d[:, 1], d[:, 0])[None, None, :]
-    np.testing.assert_allclose(triangulate(bearings, cameras)[0, 0], point, atol=1e-9)
+    sensor = BearingCamera(positions_m=cameras, noise_std_rad=np.full(3, 0.01))
+    np.testing.assert_allclose(sensor.triangulate(bearings)[0, 0], point, atol=1e-9)
     one = bearings.copy()
     one[..., 1:] = np.nan
-    assert np.isnan(triangulate(one, cameras)).all()
+    assert np.isnan(sensor.triangulate(one)).all()
 
 
 def test_work_budget():

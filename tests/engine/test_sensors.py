@@ -216,14 +216,14 @@ def test_scenes_and_problems_hand_out_registered_sensors():
     assert scene.dimension == 2
     assert isinstance(scene.sensor, SENSORS[scene.sensor.kind])
     np.testing.assert_array_equal(scene.sensor.positions_m, scene.cameras_m)
-    np.testing.assert_array_equal(scene.sensor.fov_rad, scene.fov_rad)
-    problem = TrackingProblem(
-        np.full((2, 3, scene.cameras), np.nan), scene.cameras_m, scene.noise_std_rad,
-        np.zeros((3, 2)), 0.02,
-    )
-    assert problem.dimension == 2
+    spec = SceneSpec.model_validate(preset_scene("seed-cube-2-obstacles"))
+    np.testing.assert_array_equal(scene.sensor.fov_rad, [c.fov_rad for c in spec.cameras])
+    problem = TrackingProblem(scene.sensor, np.full((2, 3, scene.cameras), np.nan),
+                              np.zeros((3, 2)), 0.02)
+    assert problem.dimension == 2 and problem.shape == (2, 3, scene.cameras)
     assert isinstance(problem.sensor, SENSORS[problem.sensor.kind])
-    np.testing.assert_array_equal(problem.sensor.noise_std, scene.noise_std_rad)
+    np.testing.assert_array_equal(problem.sensor.noise_std,
+                                  [spec.noise_std_rad] * scene.cameras)
 
 
 def _paired_frame(seed: int):

@@ -10,7 +10,7 @@ from pydantic import ValidationError
 
 from engine import RunSpec, SpecError, run
 from engine.cli import main
-from engine.filters import FILTERS, FilterHooks, FilterOutput, TrackingProblem
+from engine.filters import FILTERS, FilterHooks, FilterOutput
 from engine.filters.particle import CloudHistory, MarkerClouds, run_clouds
 from engine.smoothing import (
     filter_and_smooth,
@@ -224,19 +224,13 @@ def test_smoother_fields_are_validated():
 def test_filter_and_smooth_matches_the_registered_filter():
     spec = _spec("bootstrap", "ffbsi")
     from engine.measurement import simulate_capture
-    from engine.run import prior_mean, random_streams
+    from engine.run import build_problem, random_streams
     from engine.scene import build_scene
 
     measurement_rng, _ = random_streams(spec.seed)
     scene = build_scene(spec.scene)
     capture = simulate_capture(scene, measurement_rng)
-    problem = TrackingProblem(
-        capture.bearings_rad,
-        scene.cameras_m,
-        scene.noise_std_rad,
-        prior_mean(scene, capture, spec.filter),
-        scene.frame_period_s,
-    )
+    problem = build_problem(scene, capture, spec.filter)
     out, smoothed, _, _ = filter_and_smooth(
         problem, spec.filter, np.random.default_rng(5), FilterHooks()
     )
@@ -375,15 +369,9 @@ def test_backward_kernel_is_the_clouds_motion_model(method, fields):
 
 def _tiny_problem(spec):
     from engine.measurement import simulate_capture
-    from engine.run import prior_mean, random_streams
+    from engine.run import build_problem, random_streams
     from engine.scene import build_scene
 
     scene = build_scene(spec.scene)
     capture = simulate_capture(scene, random_streams(spec.seed)[0])
-    return TrackingProblem(
-        capture.bearings_rad,
-        scene.cameras_m,
-        scene.noise_std_rad,
-        prior_mean(scene, capture, spec.filter),
-        scene.frame_period_s,
-    )
+    return build_problem(scene, capture, spec.filter)
