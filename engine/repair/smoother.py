@@ -1,0 +1,249 @@
+"""``smoother``, mocap-pf's own gap repair: a linear-Gaussian model of each marker given the
+others, whose noise comes from the data, and the posterior mean and std of every filled sample.
+
+For marker m in a gap segment with donors D (``engine.repair.gaps``), per axis k,
+
+    y_k(t) = f_k(t) + e_k(t) + v_k(t),
+
+- ``f`` the *mean model*: the marker predicted from its donors in the same frame, either the
+  rigid-body motion of its cluster (``baselines.rigid_predict``: Kabsch) or the weighted PCA of
+  the marker intercorrelations (``baselines.pca_predict_with``), whichever predicts held-out
+  blocks of the training frames better (blocked cross-validation, 5 blocks); without a donor
+  (no other marker visible) ``f`` is the marker's mean position and only its own motion speaks;
+- ``e`` the model's error, a zero-mean Gauss-Markov process with the Matern-3/2 covariance
+  ``k(tau) = s^2 (1 + sqrt(3) |tau| / l) exp(-sqrt(3) |tau| / l)`` (tau in frames): the
+  stationary solution of the linear SDE ``d[e, e'] = [[0, 1], [-lambda^2, -2 lambda]] [e, e'] dt
+  + [0, q] dW``, ``lambda = sqrt(3) / l`` (a 2-state linear-Gaussian state-space model; its
+  Kalman/RTS smoother and the Gaussian conditioning below give the same posterior);
+- ``v`` white measurement noise, variance ``r``.
+
+The noise is estimated from the data: ``e + v`` is observed at the training frames (marker and
+donors visible), and ``(r, s^2, l)`` are fitted by least squares (relative, in log-parameters,
+``scipy.optimize.least_squares``) to its empirical semivariogram
+``gamma(h) = E[(e(t+h) - e(t))^2] / 2 = r + s^2 (1 - (1 + sqrt(3) h/l) exp(-sqrt(3) h/l))`` at
+lags up to twice the gap. The in-sample error of the mean model is smaller than its error on
+frames it was not fitted to; ``s^2`` and ``r`` are scaled by the ratio of the cross-validated to
+the in-sample mean squared error (>= 1), so that the interval is honest where the model has to
+extrapolate.
+
+The posterior of ``e`` at the gap frames G given the observed ``e + v`` at the training frames O
+within reach (``scipy.linalg.cho_factor``):
+
+    mean = K_GO (K_OO + r I)^-1 z_O,   var = s^2 + r - diag(K_GO (K_OO + r I)^-1 K_OG),
+
+so the fill is ``f + mean`` (it meets the measured samples at both ends, as the end ramp of the
+baselines does by hand) and its std ``sqrt(var)`` per axis (the std of the measured sample the
+marker would have had). A sample whose std (``std_m``: per-axis RMS) is above
+``max_fill_std_m`` stays missing (cause ``too_uncertain``, or ``out_of_volume`` where no marker
+was visible); a marker never seen stays missing.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+from scipy.optimize import least_squares
+
+from engine.geometry import BoolArray, FloatArray
+from engine.repair.baselines import (
+    Clusters,
+    Predictor,
+    pca_predict_with,
+    rigid_donors,
+    rigid_predict,
+)
+from engine.repair.gaps import (
+    IntArray,
+    Segment,
+    donor_segments,
+    find_gaps,
+    training_frames,
+    visible,
+)
+from engine.repair.result import RepairOptions, RepairResult, missing_causes
+
+CV_BLOCKS = 5
+SQRT3 = float(np.sqrt(3.0))
+
+
+def matern32(tau: FloatArray, variance: float, length: float) -> FloatArray:
+    """``k(tau) = s^2 (1 + sqrt(3)|tau|/l) exp(-sqrt(3)|tau|/l)``."""
+    a = SQRT3 * np.abs(tau) / length
+    out: FloatArray = variance * (1.0 + a) * np.exp(-a)
+    return out
+
+
+def semivariogram(z: FloatArray, lags: IntArray) -> tuple[FloatArray, FloatArray]:
+    """Empirical ``gamma(h) = mean((z(t+h) - z(t))^2) / 2`` over the pairs with both values
+    finite, and the pair counts, at each lag of ``lags``."""
+    gamma = np.full(len(lags), np.nan)
+    count = np.zeros(len(lags))
+    for i, h in enumerate(lags):
+        d = z[h:] - z[:-h]
+        ok = np.isfinite(d)
+        count[i] = ok.sum()
+        if count[i]:
+            gamma[i] = 0.5 * float(np.mean(d[ok] ** 2))
+    return gamma, count
+
+
+def fit_noise(z: FloatArray, max_lag: int) -> tuple[float, float, float]:
+    """``(r, s^2, l)`` of the module docstring fitted to the semivariogram of ``z (T,)`` (NaN:
+    not observed) at lags 1..max_lag (geometric)."""
+    lags = np.unique(np.round(np.geomspace(1, max(max_lag, 2), 16)).astype(int))
+    gamma, count = semivariogram(z, lags)
+    ok = (count >= 5) & (gamma > 0)
+    if ok.sum() < 3:
+        var = float(np.nanvar(z)) if np.isfinite(z).sum() > 1 else 1e-6
+        return 1e-3 * var + 1e-12, max(var, 1e-12), float(max_lag)
+    h, g, n = lags[ok].astype(float), gamma[ok], count[ok]
+
+    def model(p: FloatArray) -> FloatArray:
+        r, s2, length = np.exp(p)
+        a = SQRT3 * h / length
+        out: FloatArray = r + s2 * (1.0 - (1.0 + a) * np.exp(-a))
+        return out
+
+    def residual(p: FloatArray) -> FloatArray:
+        out: FloatArray = np.log(model(p) / g) * np.sqrt(n / n.max())
+        return out
+
+    x0 = np.log([max(g[0] * 0.1, 1e-14), max(g[-1], 1e-14), max(h[-1] / 2, 1.0)])
+    fit = least_squares(
+        residual, x0, bounds=(np.log([1e-14, 1e-14, 0.5]), np.log([1.0, 10.0, 1e5]))
+    )
+    r, s2, length = np.exp(fit.x)
+    return float(r), float(s2), float(length)
+
+
+def gp_posterior(
+    z: FloatArray, observed: IntArray, frames: IntArray, r: float, s2: float, length: float
+) -> tuple[FloatArray, FloatArray]:
+    """Posterior mean and variance (incl. ``r``) of ``e + v`` at ``frames`` given ``z`` at
+    ``observed`` (module docstring)."""
+    t_o = observed.astype(float)
+    K = matern32(t_o[:, None] - t_o[None, :], s2, length)
+    K[np.diag_indices_from(K)] += r
+    factor = cho_factor(K, lower=True, check_finite=False)
+    Kgo = matern32(frames.astype(float)[:, None] - t_o[None, :], s2, length)
+    mean = Kgo @ cho_solve(factor, z[observed], check_finite=False)
+    solved = cho_solve(factor, Kgo.T, check_finite=False)
+    var = s2 + r - np.einsum("go,og->g", Kgo, solved)
+    return mean, np.maximum(var, r)
+
+
+def _blocked_cv_mse(
+    positions_m: FloatArray, marker: int, donors: IntArray, train: BoolArray, predictor: Predictor
+) -> tuple[float, float]:
+    """In-sample and blocked cross-validated mean squared error of ``predictor`` over the
+    training frames."""
+    frames = np.flatnonzero(train)
+    fitted = predictor(positions_m, marker, donors, train, frames)
+    in_mse = float(np.mean((fitted - positions_m[frames, marker]) ** 2))
+    if len(frames) < 4 * CV_BLOCKS:
+        return in_mse, in_mse
+    errors = []
+    for block in np.array_split(frames, CV_BLOCKS):
+        held = train.copy()
+        held[block] = False
+        pred = predictor(positions_m, marker, donors, held, block)
+        errors.append((pred - positions_m[block, marker]) ** 2)
+    return in_mse, float(np.mean(np.concatenate(errors)))
+
+
+def _mean_model(
+    positions_m: FloatArray,
+    seen: BoolArray,
+    marker: int,
+    segment: Segment,
+    clusters: Clusters,
+    options: RepairOptions,
+) -> tuple[str, Predictor | None, IntArray, BoolArray, float]:
+    """The mean model of a segment: name, predictor (None: the marker's mean position), donors,
+    training frames and the CV / in-sample error ratio (module docstring)."""
+    if segment.donors.size == 0:
+        return "dynamics", None, segment.donors, seen[:, marker].copy(), 1.0
+    candidates: list[tuple[str, Predictor, IntArray, BoolArray]] = []
+    donors, train = training_frames(seen, marker, segment.donors)
+    if donors.size and train.sum() >= 10:
+        candidates.append(("pca", pca_predict_with(options.pca_sigma_m), donors, train))
+    rigid_set = rigid_donors(clusters, options.rigid_donors)(positions_m, marker, segment.donors)
+    if rigid_set.size >= 3:
+        rigid_set, rigid_train = training_frames(seen, marker, rigid_set)
+        if rigid_set.size >= 3 and rigid_train.sum() >= 10:
+            candidates.append(("rigid", rigid_predict, rigid_set, rigid_train))
+    if not candidates:
+        return "dynamics", None, np.zeros(0, dtype=int), seen[:, marker].copy(), 1.0
+    best: tuple[float, str, Predictor, IntArray, BoolArray, float] | None = None
+    for name, predictor, d, tr in candidates:
+        in_mse, cv_mse = _blocked_cv_mse(positions_m, marker, d, tr, predictor)
+        if best is None or cv_mse < best[0]:
+            best = (cv_mse, name, predictor, d, tr, max(cv_mse / max(in_mse, 1e-30), 1.0))
+    assert best is not None
+    return best[1], best[2], best[3], best[4], best[5]
+
+
+def smoother(
+    positions_m: FloatArray, rate_hz: float, clusters: Clusters, options: RepairOptions
+) -> RepairResult:
+    """Repair every gap with the posterior of the model of the module docstring."""
+    positions = np.asarray(positions_m, dtype=float)
+    frames_n, markers = positions.shape[:2]
+    seen = visible(positions)
+    out = positions.copy()
+    std_axes = np.where(seen[..., None], 0.0, np.full(positions.shape, np.nan))
+    filled = np.zeros(seen.shape, dtype=bool)
+    uncertain = np.zeros(seen.shape, dtype=bool)
+    models: list[set[str]] = [set() for _ in range(markers)]
+    for gap in find_gaps(seen, options.targets):
+        if options.max_gap_frames is not None and gap.stop - gap.start > options.max_gap_frames:
+            continue
+        m = gap.marker
+        for segment in donor_segments(seen, gap):
+            name, predictor, donors, train, ratio = _mean_model(
+                positions, seen, m, segment, clusters, options
+            )
+            gap_frames = np.arange(segment.start, segment.stop)
+            train_frames = np.flatnonzero(train)
+            every = np.concatenate((train_frames, gap_frames))
+            if predictor is None:
+                level = np.nanmean(positions[train, m], axis=0)
+                mean_all = np.broadcast_to(level, (len(every), 3))
+            else:
+                mean_all = predictor(positions, m, donors, train, every)
+            z = np.full((frames_n, 3), np.nan)
+            z[train_frames] = positions[train_frames, m] - mean_all[: len(train_frames)]
+            length_gap = len(gap_frames)
+            fill = mean_all[len(train_frames) :].copy()
+            var = np.zeros((length_gap, 3))
+            for k in range(3):
+                r, s2, length = fit_noise(z[:, k], max(2 * length_gap, 10))
+                r, s2 = r * ratio, s2 * ratio
+                reach = max(length_gap, int(4 * length), 10)
+                near = train_frames[
+                    (train_frames >= segment.start - reach) & (train_frames < segment.stop + reach)
+                ]
+                if near.size == 0:
+                    var[:, k] = s2 + r
+                    continue
+                mu, v = gp_posterior(z[:, k], near, gap_frames, r, s2, length)
+                fill[:, k] += mu
+                var[:, k] = v
+            std = np.sqrt(var.mean(axis=1))
+            ok = std <= options.max_fill_std_m
+            out[gap_frames[ok], m] = fill[ok]
+            std_axes[gap_frames[ok], m] = np.sqrt(var[ok])
+            filled[gap_frames[ok], m] = True
+            uncertain[gap_frames[~ok], m] = True
+            if ok.any():
+                models[m].add(name)
+    std_m = np.sqrt(np.mean(std_axes**2, axis=-1))
+    return RepairResult(
+        method="smoother",
+        positions_m=out,
+        filled=filled,
+        std_m=std_m,
+        still_missing_by_cause=missing_causes(positions, out, uncertain),
+        std_axes_m=std_axes,
+        models=tuple("+".join(sorted(s)) for s in models),
+    )
