@@ -4,9 +4,11 @@ sample_mean, log_likelihood). A new camera kind is one module here and one entry
 
 from engine.sensors.base import CAMERA_CLEARANCE_M, Sensor
 from engine.sensors.bearing import BearingCamera
+from engine.sensors.pinhole import PinholeCamera
 
 SENSORS: dict[str, type[Sensor]] = {
     "bearing": BearingCamera,
+    "pinhole": PinholeCamera,
 }
 
-__all__ = ["CAMERA_CLEARANCE_M", "SENSORS", "BearingCamera", "Sensor"]
+__all__ = ["CAMERA_CLEARANCE_M", "SENSORS", "BearingCamera", "PinholeCamera", "Sensor"]

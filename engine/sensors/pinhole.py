@@ -12,7 +12,11 @@ which is ``cv2.projectPoints`` (``tests/engine/test_pinhole.py`` holds it to 1e-
 defined in front of the camera only (z_cam > ``CAMERA_CLEARANCE_M``; NaN elsewhere). The
 Jacobian is the chain
 
-    dh/dx = diag(f_x, f_y) [d(a', b')/d(a, b)] [[1/z, 0, -a/z], [0, 1/z, -b/z]] R_c.
+    dh/dx = diag(f_x, f_y) [d(a', b')/d(a, b)] [[1/z, 0, -a/z], [0, 1/z, -b/z]] R_c,
+
+    with rho = d radial / d(r^2) = k1 + 2 k2 r^2 + 3 k3 r^4:
+    da'/da = radial + 2 a^2 rho + 2 p1 b + 6 p2 a,   da'/db = db'/da = 2 a b rho + 2 p1 a + 2 p2 b,
+    db'/db = radial + 2 b^2 rho + 6 p1 b + 2 p2 a.
 
 A camera sees a point in front of it that projects inside the image [0, w) x [0, h), within
 range, and on the lens' monotonic branch (the radial map r -> r radial(r) still increasing
@@ -29,18 +33,21 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import ClassVar, Protocol
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from engine.geometry import BoolArray, FloatArray
-from engine.sensors.base import CAMERA_CLEARANCE_M
+from engine.sensors.base import CAMERA_CLEARANCE_M, PositionFixes
 from engine.sensors.pinhole_kernel import (
     accumulate_log_likelihood,
     pack_cameras,
     triangulate_points,
 )
+
+if TYPE_CHECKING:  # the spec is only read, never imported at run time by the sensors
+    from engine.spec import PinholeCameraSpec
 
 DEFAULT_NOISE_STD_PX = 0.3
 """Centroid noise std of a camera that gives none (and a scene that gives none)."""
@@ -59,7 +66,7 @@ GAUSS_NEWTON_STEPS = 5
 
 GAUSS_NEWTON_TOLERANCE_M = 1e-9
 """``triangulate`` stops after a Gauss-Newton step shorter than this (from the DLT's start at
-sub-pixel noise that is the second or third step; the covariance is then H^-1 at the point
+sub-pixel noise, typically the second or third step; the covariance is then H^-1 at the point
 before that last step, a nanometre away)."""
 
 SINGULAR_RELATIVE = 1e-12
@@ -67,34 +74,6 @@ SINGULAR_RELATIVE = 1e-12
 sight lines): no point."""
 
 _UP_PARALLEL_SINE = 1e-9
-
-
-class PinholeCameraFields(Protocol):
-    """What ``PinholeCamera.from_specs`` reads of a camera spec (``engine.spec``'s
-    ``PinholeCameraSpec``): the pose in one of two forms, intrinsics, noise, range."""
-
-    @property
-    def position_m(self) -> Sequence[float] | None: ...
-    @property
-    def look_at_m(self) -> Sequence[float] | None: ...
-    @property
-    def up(self) -> Sequence[float]: ...
-    @property
-    def rotation_rodrigues(self) -> Sequence[float] | None: ...
-    @property
-    def translation_m(self) -> Sequence[float] | None: ...
-    @property
-    def focal_lengths_px(self) -> tuple[float, float]: ...
-    @property
-    def principal_point(self) -> tuple[float, float]: ...
-    @property
-    def image_size_px(self) -> tuple[int, int]: ...
-    @property
-    def distortion(self) -> tuple[float, float, float, float, float]: ...
-    @property
-    def noise_std_px(self) -> float | None: ...
-    @property
-    def max_range_m(self) -> float | None: ...
 
 
 def look_at_rotation(
@@ -182,7 +161,7 @@ class PinholeCamera:
 
     @classmethod
     def from_specs(
-        cls, cameras: Sequence[PinholeCameraFields], default_noise: float | None
+        cls, cameras: Sequence[PinholeCameraSpec], default_noise: float | None
     ) -> PinholeCamera:
         """The cameras of a scene spec: pose from ``rotation_rodrigues`` + ``translation_m``
         (OpenCV extrinsics) or ``position_m`` + ``look_at_m`` + ``up`` (``look_at_rotation``,
@@ -410,3 +389,21 @@ class PinholeCamera:
             covariance,
         )
         return points.reshape(frames, markers, 3), covariance.reshape(frames, markers, 3, 3)
+
+    def position_fixes(self, measured: FloatArray) -> PositionFixes:
+        """Per-frame position fixes of centroids ``(T, M, C, 2)``: the ``triangulate`` points
+        with their Gauss-Newton covariances H^-1 (``triangulate_with_covariance``, the inverse
+        Fisher information of the cameras that saw the marker, as
+        ``PositionFixes.of_triangulation`` computes it, without a second pass); valid where
+        both are finite, degenerate where two or more cameras saw the marker but not."""
+        points, covariance = self.triangulate_with_covariance(measured)
+        valid: BoolArray = np.asarray(
+            np.isfinite(points).all(axis=-1) & np.isfinite(covariance).all(axis=(-2, -1))
+        )
+        seen = ~np.isnan(np.asarray(measured, dtype=float)).any(axis=-1)
+        return PositionFixes(
+            points_m=np.where(valid[..., None], points, 0.0),
+            covariances_m2=np.where(valid[..., None, None], covariance, np.eye(3)),
+            valid=valid,
+            degenerate=(seen.sum(axis=-1) >= 2) & ~valid,
+        )

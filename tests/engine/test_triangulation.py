@@ -170,3 +170,25 @@ def test_covariance_predicts_the_spread_of_the_estimates() -> None:
     np.testing.assert_allclose(sample, np.eye(3), atol=0.1)  # ~0.03 sampling error
     np.testing.assert_allclose(errors.mean(axis=0), 0.0,
                                atol=4 * np.sqrt(np.diag(predicted) / draws).max())
+
+
+def test_position_fixes_are_the_generic_triangulation_fixes() -> None:
+    """The sensor's own fixes (one compiled pass) equal ``PositionFixes.of_triangulation``
+    (its points, then the inverse Fisher information from the numpy Jacobian)."""
+    from engine.sensors.base import PositionFixes
+
+    rng = np.random.default_rng(26)
+    camera = ring_of_cameras(rng)
+    truth = points_in_the_volume(rng, 20, 4)
+    measured = camera.project(truth) + rng.normal(size=(20, 4, 8, 2)) * 0.3
+    measured[rng.random((20, 4, 8)) < 0.6] = np.nan
+    fixes = camera.position_fixes(measured)
+    generic = PositionFixes.of_triangulation(camera, measured)
+    counts = (~np.isnan(measured).any(axis=-1)).sum(axis=-1)
+    assert (counts < 2).any() and (counts >= 2).any()
+    np.testing.assert_array_equal(fixes.valid, counts >= 2)
+    np.testing.assert_array_equal(fixes.valid, generic.valid)
+    np.testing.assert_array_equal(fixes.degenerate, generic.degenerate)
+    np.testing.assert_array_equal(fixes.points_m, generic.points_m)
+    np.testing.assert_allclose(fixes.covariances_m2, generic.covariances_m2, rtol=1e-8,
+                               atol=1e-18)
