@@ -22,8 +22,9 @@ from engine.filters.base import Cloud as Cloud  # re-exported
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.collectors import NO_HISTORY, CloudHistory, HistoryCollector, OutputBuffers
 from engine.filters.collectors import weighted_moments as weighted_moments  # re-exported
+from engine.filters.proposals import Linearization, LinearizedProposal
 from engine.geometry import BoolArray, FloatArray
-from engine.motion_models import motion_model_of
+from engine.motion_models import MotionModel, motion_model_of
 from engine.resampling import RESAMPLERS
 from engine.spec import FilterSpec
 
@@ -32,6 +33,11 @@ LOG_UNDERFLOW = float(np.log(np.finfo(float).tiny))
 
 LogLikelihood = Callable[[int, FloatArray], FloatArray]
 """``log_likelihood(k, positions (N, M', D)) -> (N, M')`` for the markers a cloud tracks."""
+
+LINEARIZATION: Linearization = "mean"
+"""Where the linearised proposal linearises the sensor (``engine.filters.proposals``): at each
+marker's weighted mean prediction, one Jacobian per marker (``bench/bench_3d.py`` measures it
+against one per particle: the same errors, a fraction of the time)."""
 
 
 def normalise_log_weights(log_weights: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -103,6 +109,23 @@ def sensor_likelihood_of(problem: TrackingProblem, markers: NDArray[np.intp]) ->
 
 
 
+def proposal_of(
+    problem: TrackingProblem, spec: FilterSpec, model: MotionModel
+) -> LinearizedProposal | None:
+    """The spec's proposal on ``problem``: None for the bootstrap proposal (the motion model's
+    prior), else the linearised optimal proposal of ``model`` and the problem's sensor.
+    ``proposal`` 'auto' is the bootstrap in planar scenes (the thesis' filters, unchanged) and
+    the linearised proposal in 3D ones."""
+    kind = spec.proposal
+    if kind == "auto":
+        kind = "bootstrap" if problem.dimension == 2 else "linearized"
+    if kind == "bootstrap":
+        return None
+    return LinearizedProposal.of(
+        problem.sensor, model.transition(), model.process_covariance(), LINEARIZATION
+    )
+
+
 def gather_rows(states: FloatArray, ancestors: NDArray[np.intp]) -> FloatArray:
     """``states[ancestors[i, m], m]`` for ``(N, M, D)`` states and ``(N, M)`` ancestors."""
     out = np.empty_like(states)
@@ -162,6 +185,9 @@ class MarkerClouds:
 
     At frame k: propagate x_k ~ p(x_k | x_{k-1}) (the prior at k = 0), then
     log w_k = log w_{k-1} + log p(z_k | x_k), normalised by log-sum-exp; ESS = 1 / sum w^2;
+    with the linearised proposal (``proposal_of``), x_k is drawn from it instead and the
+    increment is its predictive likelihood (``engine.filters.proposals``; at k = 0 from the
+    prior updated by frame 0's measurements);
     resample a marker's filter when its ESS < ess_fraction * N (``inf``: every frame). A marker
     whose every particle likelihood underflows is flagged degenerate; the log domain still
     ranks its particles, so no weight becomes NaN. A non-finite likelihood skips the update.
@@ -188,6 +214,11 @@ class MarkerClouds:
         self.model = motion_model_of(spec, problem.frame_period_s, problem.dimension)
         self.resample = RESAMPLERS[spec.resampling]
         self.log_likelihood = log_likelihood or sensor_likelihood_of(problem, self.markers)
+        self.problem = problem
+        self.proposal = None if log_likelihood else proposal_of(problem, spec, self.model)
+        if log_likelihood and spec.proposal == "linearized":
+            raise ValueError("the linearized proposal needs the problem's sensor, not a "
+                             "log-likelihood of its own")
         self.dimension = problem.dimension
         self.states = self.model.sample_prior(
             problem.prior_mean_m[self.markers], spec.prior_std_m, self.n, rng
@@ -212,10 +243,14 @@ class MarkerClouds:
         return states[..., : self.dimension]
 
     def step(self, frame: int, out: OutputBuffers) -> tuple[FloatArray, FloatArray]:
-        if frame > 0:
-            self.states = self.model.propagate(self.states, self.rng)
-        positions = self.states[..., : self.dimension]
-        log_lik = self.log_likelihood(frame, positions)
+        if self.proposal is not None:
+            log_lik = self.propose(frame, self.proposal)
+            positions = self.states[..., : self.dimension]
+        else:
+            if frame > 0:
+                self.states = self.model.propagate(self.states, self.rng)
+            positions = self.states[..., : self.dimension]
+            log_lik = self.log_likelihood(frame, positions)
         best = column_max(log_lik)  # NaN or +-inf anywhere in a column shows here
         self.log_weights, weights = normalise_log_weights(
             add_usable(self.log_weights, log_lik, np.isfinite(best))
@@ -230,6 +265,21 @@ class MarkerClouds:
         # The posterior handed on is the weighted cloud before resampling. No copy: resampling
         # replaces self.states, and the next propagation runs after the observers have read it.
         return positions, weights
+
+    def propose(self, frame: int, proposal: LinearizedProposal) -> FloatArray:
+        """Draw frame k's states from the linearised proposal (at k = 0 from the prior
+        N(prior mean, prior covariance) updated by the measurements); the log-weight increments
+        ``(N, M')``."""
+        measured = self.problem.measured[frame, self.markers]
+        if frame == 0:
+            mean = np.zeros((self.markers.size, self.model.state_dim))
+            mean[:, : self.dimension] = self.problem.prior_mean_m[self.markers]
+            cov = self.model.prior_covariance(self.spec.prior_std_m)
+            self.states, increments = proposal.first(mean, cov, self.n, measured, self.rng)
+        else:
+            weights = np.exp(self.log_weights)
+            self.states, increments = proposal.propose(self.states, weights, measured, self.rng)
+        return increments
 
     def resample_columns(self, frame: int, due: BoolArray, weights: FloatArray) -> None:
         """Resample the columns ``due`` (their weights become uniform); the others keep their

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from numpy.typing import NDArray
 
 from engine.compiled import kernel
 from engine.geometry import FloatArray
@@ -130,8 +131,7 @@ class LinearizedProposal:
         """New states ``(N, M, S)`` from ``states`` ``(N, M, S)`` (normalised weights
         ``(N, M)``: where the ``"mean"`` linearisation is taken) and one frame's measurements
         ``(M, C, *Z)`` (NaN: not seen); and the log-weight increments ``(N, M)``."""
-        predicted = states @ self.transition.T
-        return self.draw(predicted, self.process, weights, measured, rng)
+        return self.draw(states, self.transition, self.process, weights, measured, rng)
 
     def first(
         self,
@@ -144,50 +144,61 @@ class LinearizedProposal:
         """Frame 0: states ``(N, M, S)`` drawn from the prior N(prior_mean ``(M, S)``,
         prior_covariance ``(S, S)``) updated by the measurements (every increment is then the
         same per marker: uniform weights)."""
-        predicted = np.broadcast_to(prior_mean, (particles, *prior_mean.shape))
+        mean = np.ascontiguousarray(np.broadcast_to(prior_mean, (particles, *prior_mean.shape)))
         step = GaussianStep.of(prior_covariance, self.sensor.dimension)
-        uniform = np.full(predicted.shape[:2], 1.0 / particles)
-        return self.draw(np.ascontiguousarray(predicted), step, uniform, measured, rng)
+        uniform = np.full(mean.shape[:2], 1.0 / particles)
+        return self.draw(mean, np.eye(mean.shape[-1]), step, uniform, measured, rng)
 
     def draw(
         self,
-        predicted: FloatArray,
+        states: FloatArray,
+        transition: FloatArray,
         step: GaussianStep,
         weights: FloatArray,
         measured: FloatArray,
         rng: np.random.Generator,
     ) -> tuple[FloatArray, FloatArray]:
-        """States drawn around the predicted means ``(N, M, S)`` with covariance ``step``, and
-        the log predictive likelihoods ``(N, M)`` (module docstring)."""
-        n, markers, _ = predicted.shape
+        """States drawn around the predicted means F x ``(N, M, S)`` with covariance ``step``,
+        and the log predictive likelihoods ``(N, M)`` (module docstring)."""
+        n, markers, s = states.shape
         d = step.dimension
-        mean_p = np.ascontiguousarray(predicted[..., :d])
         row_weights = measurement_weights(self.sensor, measured)  # (M, K)
         noise = rng.standard_normal((n, markers, d))
-        positions = np.empty((n, markers, d))
+        extra = (
+            rng.standard_normal((n, markers, s - d))
+            if step.conditional_factor is not None
+            else np.zeros((0, 0, 0))
+        )
+        factor = np.zeros((0, 0)) if step.conditional_factor is None else step.conditional_factor
+        out = np.empty_like(states)
         increments = np.empty((n, markers))
         if self.linearization == "particle":
+            predicted = np.ascontiguousarray(states @ transition.T)
+            mean_p = np.ascontiguousarray(predicted[..., :d])
             jacobian, residual = linearize(self.sensor, mean_p, measured)
+            positions = np.empty((n, markers, d))
             _particle_update(
                 jacobian, residual, row_weights, step.position_information, step.log_det_position,
                 mean_p, noise, positions, increments,
             )
-        else:
-            centre = np.einsum("nm,nmd->md", weights, mean_p)[None]
-            jacobian, residual = linearize(self.sensor, centre, measured)
-            _shared_update(
-                jacobian[0], residual[0], centre[0], row_weights, step.position_information,
-                step.log_det_position, mean_p, noise, positions, increments,
-            )
-        states = np.empty_like(predicted)
-        states[..., :d] = positions
-        if predicted.shape[-1] > d:
-            rest = predicted[..., d:] + (positions - mean_p) @ step.gain.T
-            if step.conditional_factor is not None:
-                extra = rng.standard_normal((n, markers, rest.shape[-1]))
-                rest += extra @ step.conditional_factor.T
-            states[..., d:] = rest
-        return states, increments
+            _follow_position(predicted, positions, step.gain, factor, extra, out)
+            return out, increments
+        states = np.ascontiguousarray(states)
+        centre = (_weighted_state_mean(states, weights) @ transition.T)[None, :, :d]
+        jacobian, residual = linearize(self.sensor, np.ascontiguousarray(centre), measured)
+        terms = _marker_terms(
+            jacobian[0], residual[0], row_weights, step.position_information, step.log_det_position
+        )
+        _shared_draw(states, *nonzeros(transition), centre[0], *terms, *nonzeros(step.gain),
+                     factor, noise, extra, out, increments)
+        return out, increments
+
+
+def nonzeros(matrix: FloatArray) -> tuple[NDArray[np.intp], NDArray[np.intp], FloatArray]:
+    """(rows, columns, values) of a matrix's non-zero entries: F and the velocity gain are
+    mostly zeros (F = [[I, dt I], [0, I]]), and the draw multiplies by them per particle."""
+    rows, columns = np.nonzero(matrix)
+    return rows.astype(np.intp), columns.astype(np.intp), np.asarray(matrix[rows, columns], float)
 
 
 def measurement_weights(sensor: Sensor, measured: FloatArray) -> FloatArray:
@@ -335,50 +346,188 @@ def _particle_update(
 
 
 @kernel
-def _shared_update(
+def _follow_position(
+    predicted: FloatArray,
+    positions: FloatArray,
+    gain: FloatArray,
+    factor: FloatArray,
+    extra: FloatArray,
+    out: FloatArray,
+) -> None:
+    """out = (p, v) with p the drawn positions ``(N, M, D)`` and v = v̄ + A (p - p̄) [+ L_c ε]
+    (``factor`` L_c empty: a point)."""
+    n, markers, s = predicted.shape
+    d = positions.shape[2]
+    noisy = factor.shape[0] > 0
+    for i in range(n):
+        for m in range(markers):
+            for p in range(d):
+                out[i, m, p] = positions[i, m, p]
+            for v in range(s - d):
+                value = predicted[i, m, d + v]
+                for p in range(d):
+                    value += gain[v, p] * (positions[i, m, p] - predicted[i, m, p])
+                if noisy:
+                    for u in range(s - d):
+                        value += factor[v, u] * extra[i, m, u]
+                out[i, m, d + v] = value
+
+
+@kernel
+def _weighted_state_mean(states: FloatArray, weights: FloatArray) -> FloatArray:
+    """sum_i w_im x_im: ``(M, S)``."""
+    n, markers, s = states.shape
+    out = np.zeros((markers, s))
+    for i in range(n):
+        for m in range(markers):
+            w = weights[i, m]
+            for j in range(s):
+                out[m, j] += w * states[i, m, j]
+    return out
+
+
+@kernel
+def _marker_terms(
     jacobian: FloatArray,
     residual: FloatArray,
-    centre: FloatArray,
     row_weights: FloatArray,
     information: FloatArray,
     log_det_q: float,
-    mean_p: FloatArray,
-    noise: FloatArray,
-    positions: FloatArray,
-    increments: FloatArray,
-) -> None:
-    """The linearised update with one linearisation point per marker: Jacobian ``(M, K, D)``
-    and residual ``(M, K)`` at ``centre`` ``(M, D)``; particle i's residual is
-    r̄ - H (μ_i - centre), so b_i = b̄ - H^T R^{-1} H δ_i and
-    r_i^T R^{-1} r_i = c̄ - 2 b̄^T δ_i + δ_i^T H^T R^{-1} H δ_i."""
-    n, markers, d = mean_p.shape
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Per marker, from the Jacobian ``(M, K, D)`` and residual ``(M, K)`` at its
+    linearisation point x̂: with J_z = H^T R^{-1} H, b̄ = H^T R^{-1} r̄, Σ = (Q_pp^{-1} + J_z)^{-1}
+    = U U^T (U = L^{-T}),
+
+        m̄ = Σ b̄,  G = Σ J_z,  g = H^T S^{-1} r̄ = b̄ - J_z m̄,  A = H^T S^{-1} H = J_z - J_z G,
+        q̄ = r̄^T S^{-1} r̄ = r̄^T R^{-1} r̄ - b̄^T m̄,  κ = log det Q_pp + log det J,
+
+    so that a particle predicted at μ (δ = μ - x̂, r = r̄ - H δ) draws p = μ + m̄ - G δ + U ε and
+    has the increment -1/2 (q̄ - 2 g^T δ + δ^T A δ + κ). Returns (m̄ ``(M, D)``, G, U
+    ``(M, D, D)``, g ``(M, D)``, A ``(M, D, D)``, q̄ ``(M,)``, κ ``(M,)``)."""
+    markers, _, d = jacobian.shape
+    mean_shift = np.empty((markers, d))
+    g_gain = np.empty((markers, d, d))
+    root = np.zeros((markers, d, d))
+    g_vec = np.empty((markers, d))
+    a_mat = np.empty((markers, d, d))
+    q_bar = np.empty(markers)
+    kappa = np.empty(markers)
     a = np.empty((d, d))
     b = np.empty(d)
     jz = np.empty((d, d))
-    bi = np.empty(d)
-    delta = np.empty(d)
-    y = np.empty(d)
-    tmp = np.empty(d)
+    inverse = np.zeros((d, d))
     for m in range(markers):
         c = _accumulate(jacobian[m], residual[m], row_weights[m], information, a, b)
         for p in range(d):
             for q in range(d):
                 jz[p, q] = a[p, q] - information[p, q]
         half_log_det = _cholesky_in_place(a)
-        constant = log_det_q + 2.0 * half_log_det
-        for i in range(n):
-            quad = c
+        kappa[m] = log_det_q + 2.0 * half_log_det
+        # L^{-1}, lower triangular, column by column
+        for j in range(d):
+            for i in range(d):
+                inverse[i, j] = 0.0
+            inverse[j, j] = 1.0 / a[j, j]
+            for i in range(j + 1, d):
+                t = 0.0
+                for k in range(j, i):
+                    t -= a[i, k] * inverse[k, j]
+                inverse[i, j] = t / a[i, i]
+        for p in range(d):
+            for q in range(d):
+                root[m, p, q] = inverse[q, p]  # U = L^{-T}
+        # Σ = U U^T; m̄ = Σ b̄; G = Σ J_z
+        for p in range(d):
+            s = 0.0
+            for q in range(d):
+                sigma_pq = 0.0
+                for k in range(d):
+                    sigma_pq += root[m, p, k] * root[m, q, k]
+                s += sigma_pq * b[q]
+                a[p, q] = sigma_pq  # a now holds Σ (its factor is no longer needed)
+            mean_shift[m, p] = s
+        for p in range(d):
+            for q in range(d):
+                t = 0.0
+                for k in range(d):
+                    t += a[p, k] * jz[k, q]
+                g_gain[m, p, q] = t
+        q_bar[m] = c
+        for p in range(d):
+            t = 0.0
+            for k in range(d):
+                t += jz[p, k] * mean_shift[m, k]
+            g_vec[m, p] = b[p] - t
+            q_bar[m] -= b[p] * mean_shift[m, p]
+            for q in range(d):
+                t = 0.0
+                for k in range(d):
+                    t += jz[p, k] * g_gain[m, k, q]
+                a_mat[m, p, q] = jz[p, q] - t
+    return mean_shift, g_gain, root, g_vec, a_mat, q_bar, kappa
+
+
+@kernel
+def _shared_draw(
+    states: FloatArray,
+    f_rows: NDArray[np.intp],
+    f_columns: NDArray[np.intp],
+    f_values: FloatArray,
+    centre: FloatArray,
+    mean_shift: FloatArray,
+    g_gain: FloatArray,
+    root: FloatArray,
+    g_vec: FloatArray,
+    a_mat: FloatArray,
+    q_bar: FloatArray,
+    kappa: FloatArray,
+    gain_rows: NDArray[np.intp],
+    gain_columns: NDArray[np.intp],
+    gain_values: FloatArray,
+    factor: FloatArray,
+    noise: FloatArray,
+    extra: FloatArray,
+    out: FloatArray,
+    increments: FloatArray,
+) -> None:
+    """Every particle's draw and increment from its marker's terms (``_marker_terms``), its
+    prediction μ = F x and its normals: p = μ_p + m̄ - G δ + U ε, v = μ_v + A_v (p - μ_p)
+    [+ L_c ε'], increment -1/2 (q̄ - 2 g^T δ + δ^T A δ + κ), δ = μ_p - x̂. F and the velocity
+    gain A_v come as their non-zero entries (``nonzeros``)."""
+    n, markers, s = states.shape
+    d = centre.shape[1]
+    noisy = factor.shape[0] > 0
+    predicted = np.empty(s)
+    delta = np.empty(d)
+    velocity = np.empty(s - d)
+    for i in range(n):
+        for m in range(markers):
+            for j in range(s):
+                predicted[j] = 0.0
+            for e in range(f_values.size):
+                predicted[f_rows[e]] += f_values[e] * states[i, m, f_columns[e]]
+            quad = q_bar[m] + kappa[m]
             for p in range(d):
-                delta[p] = mean_p[i, m, p] - centre[m, p]
+                delta[p] = predicted[p] - centre[m, p]
             for p in range(d):
-                s = 0.0
+                t = 0.0
                 for q in range(d):
-                    s += jz[p, q] * delta[q]
-                bi[p] = b[p] - s
-                quad += delta[p] * (s - 2.0 * b[p])
-            _forward(a, bi, y)
+                    t += a_mat[m, p, q] * delta[q]
+                quad += delta[p] * (t - 2.0 * g_vec[m, p])
+            increments[i, m] = -0.5 * quad
             for p in range(d):
-                quad -= y[p] * y[p]
-                y[p] += noise[i, m, p]
-            _backward_add(a, y, mean_p[i, m], tmp, positions[i, m])
-            increments[i, m] = -0.5 * (quad + constant)
+                t = predicted[p] + mean_shift[m, p]
+                for q in range(d):
+                    t += root[m, p, q] * noise[i, m, q] - g_gain[m, p, q] * delta[q]
+                out[i, m, p] = t
+            for v in range(s - d):
+                velocity[v] = predicted[d + v]
+            for e in range(gain_values.size):
+                p = gain_columns[e]
+                velocity[gain_rows[e]] += gain_values[e] * (out[i, m, p] - predicted[p])
+            for v in range(s - d):
+                t = velocity[v]
+                if noisy:
+                    for u in range(s - d):
+                        t += factor[v, u] * extra[i, m, u]
+                out[i, m, d + v] = t
