@@ -32,10 +32,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import engine.filters.particle as particle_filters
 from engine.filters import FILTERS, FilterHooks, TrackingProblem
+from engine.measurement import simulate_capture
 from engine.motion_models import motion_model_of
 from engine.pcrb import rmse_bound_mm, sensor_pcrb_series_mm
+from engine.run import random_streams
+from engine.scene import build_scene
 from engine.sensors.pinhole import PinholeCamera, look_at_rotation
-from engine.spec import FilterSpec
+from engine.spec import FilterSpec, SceneSpec
 
 FRAME_PERIOD_S = 0.01
 BOX_M = (0.40, 0.30, 0.20)
@@ -98,6 +101,19 @@ def make_problem(sensor: PinholeCamera, measured: np.ndarray, truth: np.ndarray
                            frame_period_s=FRAME_PERIOD_S)
 
 
+def preset_problem(name: str, seed: int, frames: int | None
+                   ) -> tuple[TrackingProblem, np.ndarray, np.ndarray]:
+    """A 3D preset's capture (the engine's simulation, measurement stream of ``seed``), the
+    truth and the visibility mask, the first ``frames`` frames."""
+    scene = build_scene(SceneSpec.model_validate({"preset": name}))
+    capture = simulate_capture(scene, random_streams(seed)[0])
+    assert scene.truth_m is not None
+    cut = slice(0, frames)
+    truth, measured = scene.truth_m[cut], capture.measured[cut]
+    problem = TrackingProblem(scene.sensor, measured, truth[0], scene.frame_period_s)
+    return problem, truth, capture.visible[cut]
+
+
 def filter_spec(method: str, particles: int, motion: tuple[str, float], **extra: Any
                 ) -> FilterSpec:
     """The method's spec under ``motion``: ('constant_velocity', white-noise acceleration std
@@ -119,7 +135,7 @@ def run_once(problem: TrackingProblem, spec: FilterSpec, seed: int) -> tuple[Any
 def bound(problem: TrackingProblem, truth: np.ndarray, visible: np.ndarray,
           spec: FilterSpec) -> np.ndarray:
     """Per-marker PCRB on the RMSE ``(M,)`` in mm under the spec's motion model."""
-    model = motion_model_of(spec, FRAME_PERIOD_S, 3)
+    model = motion_model_of(spec, problem.frame_period_s, 3)
     filtered, _ = sensor_pcrb_series_mm(
         truth, problem.sensor, visible, model.transition(), model.process_covariance(),
         model.prior_covariance(spec.prior_std_m),
@@ -157,6 +173,8 @@ def main() -> None:
                         help="step std(s) per frame of the random-walk model, m")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--preset", default=None,
+                        help="a 3D preset (e.g. lab-8-cams) instead of the scene built here")
     parser.add_argument("--resampling", default="multinomial")
     parser.add_argument("--linearization", nargs="+", default=["mean"],
                         choices=["mean", "particle"],
@@ -164,15 +182,20 @@ def main() -> None:
     parser.add_argument("--no-bootstrap", action="store_true")
     args = parser.parse_args()
     frames, repeats = (100, 1) if args.quick else (args.frames, args.repeats)
-    sensor = lab_cameras()
-    truth = figure_eight_truth(frames)
-    measured, visible = capture(sensor, truth, args.seed)
-    problem = make_problem(sensor, measured, truth)
+    if args.preset:
+        problem, truth, visible = preset_problem(args.preset, args.seed, frames)
+    else:
+        sensor = lab_cameras()
+        truth = figure_eight_truth(frames)
+        measured, visible = capture(sensor, truth, args.seed)
+        problem = make_problem(sensor, measured, truth)
     seen = visible.sum(axis=-1)
-    speed = np.linalg.norm(np.diff(truth, axis=0), axis=-1).mean() / FRAME_PERIOD_S
-    print(f"lab: {sensor.cameras} pinhole cameras, {truth.shape[1]} markers, {frames} frames at "
-          f"{1 / FRAME_PERIOD_S:.0f} Hz, mean marker speed {speed:.2f} m/s, cameras per "
-          f"marker-frame {seen.min()}..{seen.max()} (median {np.median(seen):.0f})")
+    dt = problem.frame_period_s
+    speed = np.linalg.norm(np.diff(truth, axis=0), axis=-1).mean() / dt
+    print(f"{args.preset or 'lab (built here)'}: {problem.sensor.cameras} cameras, "
+          f"{truth.shape[1]} markers, {truth.shape[0]} frames at {1 / dt:.0f} Hz, mean marker "
+          f"speed {speed:.2f} m/s, cameras per marker-frame {seen.min()}..{seen.max()} "
+          f"(median {np.median(seen):.0f})")
     print(f"{'method':<28} {'N':>6} {'RMSE mm':>9} {'/PCRB':>8} {'ESS/N':>8} {'wall s':>8} "
           f"{'CPU s':>8}   (worst marker; ESS/N median)")
     motions = [("constant_velocity", a) for a in args.accel] + [
