@@ -204,3 +204,19 @@ def test_preset_orientation_is_a_proper_rotation(built):
     error = np.angle(np.exp(1j * (yaw - heading)))[1:-1]
     assert np.abs(error).max() < 0.05
     assert Rotation.from_matrix(rotations).magnitude().max() <= math.pi
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS_3D))
+def test_the_simulated_capture_sees_what_the_fixture_pins(built, name):
+    """The engine's simulation (scene -> capture) sees exactly the fixture's mask: truth and
+    visibility from two paths (engine.scene / engine.measurement against preset_visibility)."""
+    from engine.measurement import simulate_capture
+    from engine.scene import build_scene
+
+    spec, truth, visible = built[name]
+    scene = build_scene(spec)
+    assert np.array_equal(scene.truth_m, truth, equal_nan=True)
+    capture = simulate_capture(scene, np.random.default_rng(0))
+    assert np.array_equal(capture.visible, visible)
+    assert capture.measured.shape == (*visible.shape, 2)
+    assert np.array_equal(~np.isnan(capture.measured[..., 0]), visible)
