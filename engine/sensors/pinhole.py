@@ -224,14 +224,16 @@ class PinholeCamera:
             np.einsum("cij,...mj->...mci", self.rotation, points) + self.translation_m
         )
 
-    def _normalised(self, points_m: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray,
-                                                           BoolArray]:
-        """(a, b, z_cam, in front), each ``(..., M, C)``; a, b NaN behind the camera."""
+    def _normalised(
+        self, points_m: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
+        """(a, b, 1 / z_cam, in front), each ``(..., M, C)``; NaN but ``in front`` behind the
+        camera."""
         xc = self.camera_coordinates(points_m)
         z = xc[..., 2]
-        front = z > CAMERA_CLEARANCE_M
+        front = np.asarray(z > CAMERA_CLEARANCE_M)
         inverse = np.divide(1.0, z, out=np.full(z.shape, np.nan), where=front)
-        return xc[..., 0] * inverse, xc[..., 1] * inverse, z, front
+        return xc[..., 0] * inverse, xc[..., 1] * inverse, inverse, front
 
     def _distortion_terms(self) -> tuple[FloatArray, ...]:
         k1, k2, p1, p2, k3 = (self.distortion[:, i] for i in range(5))
@@ -255,7 +257,7 @@ class PinholeCamera:
     def jacobian(self, points_m: FloatArray) -> FloatArray:
         """dh_c/dx ``(..., M, C, 2, 3)`` (module docstring's chain, distortion included); NaN
         where the point is not in front of the camera."""
-        a, b, z, _ = self._normalised(points_m)
+        a, b, inverse, _ = self._normalised(points_m)
         k1, k2, p1, p2, k3 = self._distortion_terms()
         r2 = a * a + b * b
         radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
@@ -265,7 +267,6 @@ class PinholeCamera:
         dya = a * b * slope + 2.0 * p1 * a + 2.0 * p2 * b
         dyb = radial + b * b * slope + 6.0 * p1 * b + 2.0 * p2 * a
         fx, fy = self.focal_px[:, 0], self.focal_px[:, 1]
-        inverse = 1.0 / z  # z > 0 wherever a, b are finite; NaN propagates elsewhere
         # d(u, v)/d(x_cam): rows fx (dxa, dxb) P, fy (dya, dyb) P, P = [[1, 0, -a], [0, 1, -b]]/z
         camera = np.empty((*a.shape, 2, 3))
         camera[..., 0, 0] = fx * dxa * inverse
