@@ -133,22 +133,29 @@ def gp_posterior(
 
 
 def _blocked_cv_mse(
-    positions_m: FloatArray, marker: int, donors: IntArray, train: BoolArray, predictor: Predictor
-) -> tuple[float, float]:
-    """In-sample and blocked cross-validated mean squared error of ``predictor`` over the
+    positions_m: FloatArray,
+    marker: int,
+    donors: IntArray,
+    train: BoolArray,
+    predictor: Predictor,
+    gap_frames: int,
+) -> tuple[FloatArray, FloatArray]:
+    """Per axis ``(3,)``, in-sample and blocked cross-validated mean squared error of ``predictor`` over the
     training frames."""
     frames = np.flatnonzero(train)
     fitted = predictor(positions_m, marker, donors, train, frames)
-    in_mse = float(np.mean((fitted - positions_m[frames, marker]) ** 2))
-    if len(frames) < 4 * CV_BLOCKS:
+    in_mse: FloatArray = np.mean((fitted - positions_m[frames, marker]) ** 2, axis=0)
+    blocks = int(np.clip(len(frames) // max(gap_frames, 1), 3, CV_BLOCKS))
+    if len(frames) < 4 * blocks:
         return in_mse, in_mse
     errors = []
-    for block in np.array_split(frames, CV_BLOCKS):
+    for block in np.array_split(frames, blocks):
         held = train.copy()
         held[block] = False
         pred = predictor(positions_m, marker, donors, held, block)
         errors.append((pred - positions_m[block, marker]) ** 2)
-    return in_mse, float(np.mean(np.concatenate(errors)))
+    cv_mse: FloatArray = np.mean(np.concatenate(errors), axis=0)
+    return in_mse, cv_mse
 
 
 def _mean_model(
@@ -158,11 +165,11 @@ def _mean_model(
     segment: Segment,
     clusters: Clusters,
     options: RepairOptions,
-) -> tuple[str, Predictor | None, IntArray, BoolArray, float]:
+) -> tuple[str, Predictor | None, IntArray, BoolArray, FloatArray]:
     """The mean model of a segment: name, predictor (None: the marker's mean position), donors,
     training frames and the CV / in-sample error ratio (module docstring)."""
     if segment.donors.size == 0:
-        return "dynamics", None, segment.donors, seen[:, marker].copy(), 1.0
+        return "dynamics", None, segment.donors, seen[:, marker].copy(), np.ones(3)
     candidates: list[tuple[str, Predictor, IntArray, BoolArray]] = []
     donors, train = training_frames(seen, marker, segment.donors)
     if donors.size and train.sum() >= 10:
@@ -173,14 +180,22 @@ def _mean_model(
         if rigid_set.size >= 3 and rigid_train.sum() >= 10:
             candidates.append(("rigid", rigid_predict, rigid_set, rigid_train))
     if not candidates:
-        return "dynamics", None, np.zeros(0, dtype=int), seen[:, marker].copy(), 1.0
-    best: tuple[float, str, Predictor, IntArray, BoolArray, float] | None = None
+        return "dynamics", None, np.zeros(0, dtype=int), seen[:, marker].copy(), np.ones(3)
+    best: tuple[float, str, Predictor, IntArray, BoolArray] | None = None
     for name, predictor, d, tr in candidates:
-        in_mse, cv_mse = _blocked_cv_mse(positions_m, marker, d, tr, predictor)
-        if best is None or cv_mse < best[0]:
-            best = (cv_mse, name, predictor, d, tr, max(cv_mse / max(in_mse, 1e-30), 1.0))
+        if len(candidates) == 1:
+            best = (0.0, name, predictor, d, tr)
+            break
+        _, cv_mse = _blocked_cv_mse(positions_m, marker, d, tr, predictor, 1)
+        if best is None or cv_mse.sum() < best[0]:
+            best = (float(cv_mse.sum()), name, predictor, d, tr)
     assert best is not None
-    return best[1], best[2], best[3], best[4], best[5]
+    _, name, predictor, d, tr = best
+    in_mse, cv_mse = _blocked_cv_mse(
+        positions_m, marker, d, tr, predictor, segment.stop - segment.start
+    )
+    ratio = np.maximum(cv_mse / np.maximum(in_mse, 1e-30), 1.0)
+    return name, predictor, d, tr, ratio
 
 
 def smoother(
@@ -218,7 +233,7 @@ def smoother(
             var = np.zeros((length_gap, 3))
             for k in range(3):
                 r, s2, length = fit_noise(z[:, k], max(2 * length_gap, 10))
-                r, s2 = r * ratio, s2 * ratio
+                r, s2 = r * ratio[k], s2 * ratio[k]
                 reach = max(length_gap, int(4 * length), 10)
                 near = train_frames[
                     (train_frames >= segment.start - reach) & (train_frames < segment.stop + reach)
