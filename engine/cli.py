@@ -32,6 +32,7 @@ from engine.run import check_runnable, run
 from engine.spec import FilterSpec, RunSpec, method_fields
 from engine.studies import STUDIES, check_study, run_study
 from engine.summary import RunSummary
+from engine.sweeps import apply_overrides
 from engine.ungm import add_ungm_parser, int_at_least
 
 _PI_FRACTION = re.compile(r"^\s*(?:(\d*\.?\d+)\s*\*?\s*)?pi\s*(?:/\s*(\d*\.?\d+))?\s*$")
@@ -190,20 +191,23 @@ def _spec_from_args(args: argparse.Namespace) -> RunSpec:
         # --method replaces the spec file's method: the file's fields that method does not
         # take do not apply (a flag that sets one is still an error).
         data["filter"] = method_fields({**data["filter"], "method": args.method})
-    for dest, path in RUN_FLAGS:
-        value = getattr(args, dest, None)
-        if value is None:
-            continue
-        *parents, key = path.split(".")
-        node = data
-        for parent in parents:
-            child = node.get(parent, {})
-            if not isinstance(child, dict):  # left to the validation, which names it
-                break
-            node[parent] = node = dict(child)
-        else:
-            node[key] = value
-    return RunSpec.model_validate(data)
+    overrides = {
+        path: value
+        for dest, path in RUN_FLAGS
+        if (value := getattr(args, dest, None)) is not None
+        and _objects_on_the_way(data, path)  # else left to the validation, which names it
+    }
+    return RunSpec.model_validate(apply_overrides(data, overrides))
+
+
+def _objects_on_the_way(data: dict[str, Any], path: str) -> bool:
+    """Whether every parent of the dotted ``path`` in ``data`` is an object or absent."""
+    node: Any = data
+    for key in path.split(".")[:-1]:
+        node = node.get(key, {})
+        if not isinstance(node, dict):
+            return False
+    return True
 
 
 def check_writable(flag: str, path: str | None) -> None:
