@@ -10,12 +10,13 @@ from typing import ClassVar
 import numpy as np
 import pytest
 
+from engine.filters import FILTERS, FilterHooks, TrackingProblem
 from engine.filters.extended import iterated_update
-from engine.filters.particle import effective_sample_size, normalise_log_weights
 from engine.filters.proposals import GaussianStep, LinearizedProposal
 from engine.motion_models import ConstantVelocity
-from engine.resampling import RESAMPLERS
 from engine.sensors import BearingCamera
+from engine.sensors.pinhole import PinholeCamera, look_at_rotation
+from engine.spec import FilterSpec
 
 
 @dataclass(frozen=True)
@@ -225,57 +226,133 @@ def _kalman_random_walk(z, m0, p0, q, r):
     return means, variances
 
 
-def _run(proposal_kind, z, m0, p0_std, q_std, sensor, n, seed):
-    """A particle filter resampling every frame, with the bootstrap or the linearised
-    proposal: weighted means, variances ``(T, M, D)`` and ESS ``(T, M)``."""
-    frames, markers, _, d = z.shape
-    rng = np.random.default_rng(seed)
-    proposal = LinearizedProposal.of(sensor, np.eye(d), q_std**2 * np.eye(d))
-    resample = RESAMPLERS["systematic"]
-    log_w = np.full((n, markers), -np.log(n))
-    means, variances = np.empty((frames, markers, d)), np.empty((frames, markers, d))
-    ess = []
-    states = np.empty((n, markers, d))
-    for k in range(frames):
-        if proposal_kind == "linearized":
-            if k == 0:
-                states, inc = proposal.first(m0, p0_std**2 * np.eye(d), n, z[k], rng)
-            else:
-                states, inc = proposal.propose(states, np.exp(log_w), z[k], rng)
-        else:
-            if k == 0:
-                states = m0 + p0_std * rng.standard_normal((n, markers, d))
-            else:
-                states = states + q_std * rng.standard_normal(states.shape)
-            inc = sensor.log_likelihood(states, z[k])
-        log_w, w = normalise_log_weights(log_w + inc)
-        means[k] = np.einsum("nm,nmd->md", w, states)
-        variances[k] = np.einsum("nm,nmd->md", w, (states - means[k]) ** 2)
-        ess.append(effective_sample_size(w))
-        states = np.take_along_axis(states, resample(w, rng)[..., None], axis=0)
-        log_w = np.full((n, markers), -np.log(n))
-    return means, variances, np.array(ess)
+def _filter(problem, method="bootstrap", seed=1, **fields):
+    spec = FilterSpec.model_validate({"method": method, **fields})
+    return FILTERS[method](problem, spec, np.random.default_rng(seed), FilterHooks())
 
 
 def test_particle_filter_with_the_proposal_matches_the_kalman_filter():
-    """3-D random walk observed with small noise (r = q / 20): the linearised-proposal filter's
-    mean and variance match the exact Kalman filter to their Monte Carlo error with ESS near N
-    (the weights are predictive likelihoods N(z; x_i, Q + R) of particles spread like the
-    posterior, about r, far inside Q + R), and the bootstrap's ESS collapses."""
+    """3-D random walk observed with small noise (r = q / 20), through the bootstrap method's
+    own step (``MarkerClouds``): with the linearised proposal its mean and variance match the
+    exact Kalman filter to their Monte Carlo error with ESS near N (the weights are predictive
+    likelihoods N(z; x_i, Q + R) of particles spread like the posterior, about r, far inside
+    Q + R); with the bootstrap proposal the ESS collapses."""
     frames, markers, d, q, r, p0 = 40, 2, 3, 0.01, 0.0005, 0.01
     rng = np.random.default_rng(7)
     truth = np.cumsum(q * rng.standard_normal((frames, markers, d)), axis=0)
     z = (truth + r * rng.standard_normal(truth.shape))[:, :, None, :]
     m0 = truth[0] + 0.005
-    sensor = PositionSensor(r, d)
+    problem = TrackingProblem(PositionSensor(r, d), z, m0, 0.01)
     n = 2000
     kf_mean, kf_var = _kalman_random_walk(z[:, :, 0], m0, p0**2, q**2, r**2)
-    mean, var, ess = _run("linearized", z, m0, p0, q, sensor, n, 1)
-    standard_error = np.sqrt(kf_var / ess[..., None])
-    assert np.max(np.abs(mean - kf_mean) / standard_error) < 6
+    fields = {"particles": n, "process_noise_m": q, "prior_std_m": p0}
+    out = _filter(problem, proposal="linearized", **fields)
+    standard_error = np.sqrt(kf_var / out.ess[..., None])
+    assert np.max(np.abs(out.estimates_m - kf_mean) / standard_error) < 6
+    var = np.diagonal(out.covariances_m2, axis1=-2, axis2=-1)
     relative = np.abs(var / kf_var - 1)
-    assert np.all(relative <= 6 * np.sqrt(2 / ess[..., None])), relative.max()
-    assert np.median(ess) / n > 0.9
-    _, _, boot_ess = _run("bootstrap", z, m0, p0, q, sensor, n, 1)
-    assert np.median(boot_ess) / n < 0.01
-    assert np.median(ess) > 50 * np.median(boot_ess)
+    assert np.all(relative <= 6 * np.sqrt(2 / out.ess[..., None])), relative.max()
+    assert np.median(out.ess) / n > 0.9
+    boot = _filter(problem, proposal="bootstrap", **fields)
+    assert np.median(boot.ess) / n < 0.01
+    assert np.median(out.ess) > 50 * np.median(boot.ess)
+
+
+def _bearing_problem():
+    rng = np.random.default_rng(0)
+    cameras = np.array([[0.0, 10.0], [10.0, 0.0], [-10.0, -10.0]])
+    noise = np.full(3, 0.0003)  # 3 mm at 10 m, beside 10 mm steps: the bootstrap's ESS falls
+    truth = np.cumsum(0.01 * rng.standard_normal((30, 2, 2)), axis=0)
+    sensor = BearingCamera(positions_m=cameras, noise_std_rad=noise)
+    z = sensor.project(truth) + noise * rng.standard_normal((30, 2, 3))
+    z[10:15, 1, 1:] = np.nan  # marker 1 seen by one camera only for a while
+    return TrackingProblem(sensor, z, truth[0], 0.01), truth
+
+
+@pytest.mark.parametrize("method", ["bootstrap", "sis", "regularized"])
+def test_planar_default_is_the_bootstrap_proposal_bit_for_bit(method):
+    """'auto' in a planar scene is the bootstrap proposal: the same numbers exactly."""
+    problem, _ = _bearing_problem()
+    auto = _filter(problem, method, particles=300)
+    boot = _filter(problem, method, particles=300, proposal="bootstrap")
+    for a, b in zip(
+        (auto.estimates_m, auto.covariances_m2, auto.ess, auto.resampled, auto.degenerate),
+        (boot.estimates_m, boot.covariances_m2, boot.ess, boot.resampled, boot.degenerate),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("method", ["bootstrap", "sis", "regularized"])
+def test_linearized_proposal_on_planar_bearings(method):
+    """Chosen explicitly in a planar scene, the proposal tracks as well as the EKF under the
+    same model (RMSE within 1.3x) with a far higher ESS than the bootstrap proposal at the
+    same particle count, also while one camera only sees a marker."""
+    problem, truth = _bearing_problem()
+    motion = {"process_noise_m": 0.01, "prior_std_m": 0.01}
+    lin = _filter(problem, method, proposal="linearized", particles=300, **motion)
+    boot = _filter(problem, method, proposal="bootstrap", particles=300, **motion)
+    ekf = _filter(problem, "ekf", **motion)
+    assert np.isfinite(lin.estimates_m).all() and not lin.degenerate.any()
+    assert _rmse(lin.estimates_m, truth) < 1.3 * _rmse(ekf.estimates_m, truth)
+    assert np.median(lin.ess) > 5 * np.median(boot.ess)
+
+
+def _rmse(estimates, truth):
+    return float(np.sqrt(np.mean(np.sum((estimates - truth) ** 2, axis=-1))))
+
+
+def _lab(cameras=4):
+    angles = 2 * np.pi * np.arange(cameras) / cameras
+    positions = np.stack([4.5 * np.cos(angles), 4.5 * np.sin(angles),
+                          np.full(cameras, 2.6)], axis=-1)
+    rotation = look_at_rotation(positions, np.broadcast_to([0.0, 0.0, 0.9], positions.shape))
+    return PinholeCamera(
+        rotation=rotation, translation_m=-np.einsum("cij,cj->ci", rotation, positions),
+        focal_px=np.full((cameras, 2), 1400.0),
+        principal_point_px=np.tile([1024.0, 544.0], (cameras, 1)),
+        image_size_px=np.tile([2048.0, 1088.0], (cameras, 1)),
+    )
+
+
+def test_pinhole_default_is_the_linearized_proposal():
+    """In 3D 'auto' is the linearised proposal: at 0.3 px and a marker moving 13 mm per frame
+    it stays within a few mm of the truth with ESS/N well above 0.2, where the bootstrap
+    proposal collapses (ESS/N near 1/N) and loses the marker. A marker seen by one camera
+    for 20 frames is only pinned to a ray (its depth drifts as the motion model allows, for
+    the EKF too) and is found again as soon as a second camera sees it."""
+    sensor = _lab()
+    frames, dt = 60, 0.01
+    t = np.arange(frames) * dt
+    truth = np.stack([np.stack([1.3 * t - 0.4, 0.2 * np.sin(3 * t) + 0.1 * m, 0.9 + 0 * t],
+                               axis=-1) for m in range(2)], axis=1)
+    rng = np.random.default_rng(2)
+    z = sensor.project(truth) + 0.3 * rng.standard_normal((frames, 2, 4, 2))
+    z[30:50, 1, 1:] = np.nan
+    problem = TrackingProblem(sensor, z, truth[0], dt)
+    fields = {"particles": 500, "motion_model": "constant_velocity", "accel_noise_m_s2": 30.0,
+              "prior_velocity_std_m_s": 2.0, "prior_std_m": 0.01}
+    auto = _filter(problem, **fields)
+    lin = _filter(problem, proposal="linearized", **fields)
+    np.testing.assert_array_equal(auto.estimates_m, lin.estimates_m)
+    ekf = _filter(problem, "ekf", **{k: v for k, v in fields.items() if k != "particles"})
+    seen = np.r_[5:30, 53:frames]  # two cameras or more (after the prior's first frames)
+    assert _rmse(lin.estimates_m[seen], truth[seen]) < 1.3 * _rmse(ekf.estimates_m[seen],
+                                                                    truth[seen])
+    error_mm = 1000 * np.linalg.norm(lin.estimates_m - truth, axis=-1)
+    assert error_mm[seen].max() < 10
+    assert np.median(lin.ess) / 500 > 0.2
+    boot = _filter(problem, proposal="bootstrap", **fields)
+    assert np.median(boot.ess) / 500 < 0.05
+    assert np.median(1000 * np.linalg.norm(boot.estimates_m - truth, axis=-1)) > 3
+
+
+def test_linearized_proposal_needs_the_sensor():
+    """A filter given its own log-likelihood cannot draw from the sensor's proposal."""
+    from engine.filters.particle import run_particle_filter
+
+    problem, _ = _bearing_problem()
+    spec = FilterSpec.model_validate({"particles": 10, "proposal": "linearized"})
+    with pytest.raises(ValueError, match="linearized proposal"):
+        run_particle_filter(problem, spec, np.random.default_rng(0), FilterHooks(), np.inf,
+                            log_likelihood=lambda k, p: np.zeros(p.shape[:2]))
