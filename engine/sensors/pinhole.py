@@ -312,6 +312,7 @@ class PinholeCamera:
         ``(N, M, 3)``, centroids ``(M, C, 2)`` (NaN: not seen) -> ``(N, M)``, compiled
         (``engine.sensors.pinhole_kernel``)."""
         n, markers, _ = positions_m.shape
+        self._check_measured(measured, (markers, self.cameras, 2))
         out = np.empty((n, markers))
         accumulate_log_likelihood(
             np.asarray(positions_m, dtype=float),
@@ -321,6 +322,12 @@ class PinholeCamera:
             out,
         )
         return out
+
+    @staticmethod
+    def _check_measured(measured: FloatArray, shape: tuple[int, ...]) -> None:
+        """The compiled kernels index cameras unchecked: the shape must be right."""
+        if np.shape(measured) != shape:
+            raise ValueError(f"centroids of shape {shape} expected, got {np.shape(measured)}")
 
     def undistort(self, pixels: FloatArray, iterations: int = UNDISTORT_ITERATIONS) -> FloatArray:
         """Normalised image coordinates (a, b) ``(..., C, 2)`` of pixel centroids
@@ -375,7 +382,9 @@ class PinholeCamera:
         A singular matrix is one with det <= ``SINGULAR_RELATIVE`` trace^3. Compiled, one
         point at a time (``engine.sensors.pinhole_kernel.triangulate_points``)."""
         measured = np.asarray(measured, dtype=float)
-        frames, markers, cameras, _ = measured.shape
+        frames, markers = measured.shape[:2]
+        cameras = self.cameras
+        self._check_measured(measured, (frames, markers, cameras, 2))
         points = np.empty((frames * markers, 3))
         covariance = np.empty((frames * markers, 3, 3))
         triangulate_points(

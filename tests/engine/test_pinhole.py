@@ -290,6 +290,10 @@ def test_defaults_and_shape_checks() -> None:
                       focal_px=np.ones(2), principal_point_px=np.zeros((1, 2)),
                       image_size_px=np.ones((1, 2)))
     assert CAMERA_CLEARANCE_M > 0
+    with pytest.raises(ValueError, match="centroids of shape"):
+        camera.log_likelihood(np.zeros((4, 1, 3)), np.zeros((1, 3, 2)))  # 3 cameras, not 2
+    with pytest.raises(ValueError, match="centroids of shape"):
+        camera.triangulate(np.zeros((5, 1, 3, 2)))
 
 
 def test_from_specs_reads_both_pose_forms_intrinsics_and_defaults() -> None:
