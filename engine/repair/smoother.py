@@ -140,8 +140,8 @@ def _blocked_cv_mse(
     predictor: Predictor,
     gap_frames: int,
 ) -> tuple[FloatArray, FloatArray]:
-    """Per axis ``(3,)``, in-sample and blocked cross-validated mean squared error of ``predictor`` over the
-    training frames."""
+    """Per axis ``(3,)``, the in-sample and the blocked cross-validated mean squared error of
+    ``predictor`` over the training frames, with 3 to 5 blocks of about ``gap_frames``."""
     frames = np.flatnonzero(train)
     fitted = predictor(positions_m, marker, donors, train, frames)
     in_mse: FloatArray = np.mean((fitted - positions_m[frames, marker]) ** 2, axis=0)

@@ -1,0 +1,103 @@
+"""Rigid clusters of markers, found from the constancy of their pairwise distances.
+
+Markers on one rigid body keep their distances, ``d_ij(t) = |x_i(t) - x_j(t)|`` constant; on
+skin and soft tissue they drift by millimetres. The *spread* of a pair is the robust std of
+``d_ij`` over the frames where both are visible, ``1.4826 * median |d_ij - median d_ij|`` (a
+mislabelled frame or a ghost marker does not inflate it); ``detect_clusters`` groups markers
+by complete-linkage hierarchical clustering of the spreads (``scipy.cluster.hierarchy``), so
+that every pair inside a cluster has a spread at most ``max_spread_m``, and keeps the groups of
+at least ``min_size``. ``cluster_rigidity`` reports how rigid given clusters are (max and mean
+pair spread, and the plain std of the distances: what a rigid fill relies on).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.cluster.hierarchy import fcluster, linkage
+from scipy.spatial.distance import squareform
+
+from engine.geometry import FloatArray
+
+MIN_FRAMES_TOGETHER = 10
+MAD_TO_STD = 1.4826
+
+
+@dataclass(frozen=True)
+class Cluster:
+    """Markers (indices) moving together, and how rigidly: the largest and mean robust spread
+    of their pairwise distances, and the largest plain std (metres)."""
+
+    markers: tuple[int, ...]
+    max_spread_m: float
+    mean_spread_m: float
+    max_distance_std_m: float
+
+
+def pairwise_spread(positions_m: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``(M, M)`` robust spread and plain std of every pair's distance (module docstring);
+    inf for a pair seen together in fewer than ``MIN_FRAMES_TOGETHER`` frames, 0 on the
+    diagonal."""
+    d = np.linalg.norm(positions_m[:, :, None, :] - positions_m[:, None, :, :], axis=-1)
+    count = np.isfinite(d).sum(axis=0)
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            median = np.nanmedian(d, axis=0)
+            spread = MAD_TO_STD * np.nanmedian(np.abs(d - median), axis=0)
+            std = np.nanstd(d, axis=0)
+    few = count < MIN_FRAMES_TOGETHER
+    spread[few] = np.inf
+    std[few] = np.inf
+    np.fill_diagonal(spread, 0.0)
+    np.fill_diagonal(std, 0.0)
+    return spread, std
+
+
+def cluster_rigidity(positions_m: FloatArray, clusters: Sequence[Sequence[int]]) -> list[Cluster]:
+    """How rigid each of ``clusters`` is (``Cluster`` records, same order)."""
+    spread, std = pairwise_spread(np.asarray(positions_m, dtype=float))
+    out = []
+    for members in clusters:
+        idx = np.asarray(members, dtype=int)
+        upper = np.triu_indices(len(idx), k=1)
+        pair_spread = spread[np.ix_(idx, idx)][upper]
+        pair_std = std[np.ix_(idx, idx)][upper]
+        out.append(
+            Cluster(
+                markers=tuple(int(i) for i in idx),
+                max_spread_m=float(pair_spread.max()) if pair_spread.size else 0.0,
+                mean_spread_m=float(pair_spread.mean()) if pair_spread.size else 0.0,
+                max_distance_std_m=float(pair_std.max()) if pair_std.size else 0.0,
+            )
+        )
+    return out
+
+
+def detect_clusters(
+    positions_m: FloatArray, max_spread_m: float = 0.005, min_size: int = 3
+) -> list[Cluster]:
+    """Groups of at least ``min_size`` markers whose every pair has a distance spread of at
+    most ``max_spread_m`` (module docstring), largest first."""
+    positions = np.asarray(positions_m, dtype=float)
+    markers = positions.shape[1]
+    if markers < 2:
+        return []
+    spread, _ = pairwise_spread(positions)
+    finite_max = float(np.max(spread[np.isfinite(spread)], initial=0.0))
+    dissimilarity = np.where(np.isfinite(spread), spread, 10 * finite_max + 1.0)
+    dissimilarity = np.maximum(dissimilarity, dissimilarity.T)
+    np.fill_diagonal(dissimilarity, 0.0)
+    labels = fcluster(
+        linkage(squareform(dissimilarity, checks=False), method="complete"),
+        t=max_spread_m,
+        criterion="distance",
+    )
+    groups = [np.flatnonzero(labels == k) for k in np.unique(labels)]
+    groups = [g for g in groups if len(g) >= min_size]
+    groups.sort(key=lambda g: (-len(g), int(g[0])))
+    return cluster_rigidity(positions, [g.tolist() for g in groups])
