@@ -20,6 +20,7 @@ import statistics  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
+from functools import partial  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -85,28 +86,25 @@ def main() -> None:
         print(f"\n-- {lens}")
         for particles in (500, 5000, 50000):
             positions = truth[0] + rng.normal(size=(particles, MARKERS, 3)) * 0.01
-            seconds = median_time(
-                lambda p=positions, c=camera, z=measured[0]: c.log_likelihood(p, z), repeats
-            )
+            seconds = median_time(partial(camera.log_likelihood, positions, measured[0]),
+                                  repeats)
             rate = particles * MARKERS * CAMERAS / seconds
             print(f"log_likelihood N={particles:>6}: {1e3 * seconds:8.3f} ms/frame, "
                   f"{rate / 1e6:7.1f} M projections/s, x{FRAMES} frames = "
                   f"{FRAMES * seconds:6.3f} s")
         positions = truth[0] + rng.normal(size=(5000, MARKERS, 3)) * 0.01
-        seconds = median_time(lambda p=positions, c=camera: c.project(p), max(3, repeats // 4))
+        seconds = median_time(partial(camera.project, positions), max(3, repeats // 4))
         print(f"numpy project  N=  5000: {1e3 * seconds:8.3f} ms/frame, "
               f"{5000 * MARKERS * CAMERAS / seconds / 1e6:7.1f} M projections/s (reference)")
         for missing in (0.0, 0.3):
             truth, measured = capture(camera, rng, missing)
-            seconds = median_time(lambda m=measured, c=camera: c.triangulate(m), repeats)
+            seconds = median_time(partial(camera.triangulate, measured), repeats)
             points = camera.triangulate(measured)
             error_mm = 1e3 * np.linalg.norm(points - truth, axis=-1)
             print(f"triangulate {FRAMES}x{MARKERS}x{CAMERAS}, {100 * missing:.0f}% unseen: "
                   f"{1e3 * seconds:6.2f} ms (RMSE {np.sqrt(np.nanmean(error_mm**2)):.3f} mm, "
                   f"{np.isnan(points).any(axis=-1).mean():.1%} not triangulated)")
-        seconds = median_time(
-            lambda m=measured, c=camera: c.triangulate_with_covariance(m), repeats
-        )
+        seconds = median_time(partial(camera.triangulate_with_covariance, measured), repeats)
         print(f"triangulate_with_covariance, 30% unseen: {1e3 * seconds:6.2f} ms")
     t = np.arange(FRAMES)[:, None, None] * 0.01
     trajectories = np.sin(t * np.arange(1, 4)) + np.zeros((FRAMES, MARKERS, 3))
