@@ -43,10 +43,17 @@ def _ess_csv(a: dict[str, np.ndarray]) -> list[tuple[str, np.ndarray]]:
             ("degenerate", _flat(a["degenerate"]))]
 
 
+AXES = ("x", "y", "z")
+
+
 def _trajectories_csv(a: dict[str, np.ndarray]) -> list[tuple[str, np.ndarray]]:
-    truth, est = a["truth_m"], a["estimates_m"]
-    return [("truth_x_m", _flat(truth[..., 0])), ("truth_y_m", _flat(truth[..., 1])),
-            ("estimate_x_m", _flat(est[..., 0])), ("estimate_y_m", _flat(est[..., 1]))]
+    """``truth_x_m, truth_y_m[, truth_z_m], estimate_x_m, ...``: D columns each (z in 3D)."""
+    columns = []
+    for name, key in (("truth", "truth_m"), ("estimate", "estimates_m")):
+        array = a[key]
+        columns += [(f"{name}_{axis}_m", _flat(array[..., d]))
+                    for d, axis in enumerate(AXES[: array.shape[-1]])]
+    return columns
 
 
 def _occlusions_csv(a: dict[str, np.ndarray]) -> list[tuple[str, np.ndarray]]:
@@ -143,6 +150,51 @@ def series_csv(kind: str, arrays: dict[str, np.ndarray]) -> str:
              *spec.csv_columns(arrays)]
     rows = zip(*(_cells(column) for _, column in named), strict=True)
     return write_csv([name for name, _ in named], rows)
+
+
+MEASUREMENTS = ("bearings_rad", "centroids_px")
+"""The stored measurement arrays (``Sensor.measurement_name``): ``(T, M, C)`` bearings of a
+planar job, ``(T, M, C, 2)`` pixel centroids of a 3D one; NaN = not observed."""
+
+
+def measurement_name(arrays: dict[str, np.ndarray]) -> str:
+    """Which of ``MEASUREMENTS`` a result holds (KeyError when none)."""
+    for name in MEASUREMENTS:
+        if name in arrays:
+            return name
+    raise KeyError("no measurements")
+
+
+def measurements_json(job_id: int, arrays: dict[str, np.ndarray]) -> bytes:
+    """``{job_id, frame_count, marker_count, camera_count, measurement, markers: [{marker,
+    <measurement>: (T, C) bearings or (T, C, 2) centroids, null = not observed}]}``."""
+    name = measurement_name(arrays)
+    measured = arrays[name]
+    frames, markers, cameras = (int(n) for n in measured.shape[:3])
+    body = {"job_id": job_id, "frame_count": frames, "marker_count": markers,
+            "camera_count": cameras, "measurement": name,
+            "markers": [{"marker": m + 1, name: np.ascontiguousarray(measured[:, m])}
+                        for m in range(markers)]}
+    return orjson.dumps(body, option=JSON_OPTIONS)
+
+
+def measurements_csv(arrays: dict[str, np.ndarray]) -> str:
+    """One row per frame, marker and camera: ``frame,marker,camera,bearing_rad`` (planar) or
+    ``frame,marker,camera,u_px,v_px`` (pinhole); empty cells = not observed."""
+    name = measurement_name(arrays)
+    measured = arrays[name]
+    frames, markers, cameras = (int(n) for n in measured.shape[:3])
+    index = np.indices((frames, markers, cameras)).reshape(3, -1)
+    named = [("frame", index[0].astype(np.int32)), ("marker", (index[1] + 1).astype(np.int32)),
+             ("camera", (index[2] + 1).astype(np.int32))]
+    if name == "bearings_rad":
+        named.append(("bearing_rad", measured.reshape(-1)))
+    else:
+        flat = measured.reshape(-1, 2)
+        named += [("u_px", np.ascontiguousarray(flat[:, 0])),
+                  ("v_px", np.ascontiguousarray(flat[:, 1]))]
+    rows = zip(*(_cells(column) for _, column in named), strict=True)
+    return write_csv([label for label, _ in named], rows)
 
 
 def table_csv(rows: list[dict[str, Any]]) -> str:

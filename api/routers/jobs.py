@@ -10,8 +10,16 @@ from fastapi import APIRouter, Header, Path, Query, Request, Response
 from api import services
 from api.bodies import JsonBodyRoute
 from api.deps import DbDep, Read, SettingsDep, Write
-from api.formats import SERIES, series_csv, series_json
+from api.formats import (
+    MEASUREMENTS,
+    SERIES,
+    measurements_csv,
+    measurements_json,
+    series_csv,
+    series_json,
+)
 from api.problems import ProblemError
+from api.routers.recordings import submit_repair
 from api.responses import CSV_200, problems
 from api.schemas import (
     JobAccepted,
@@ -19,12 +27,14 @@ from api.schemas import (
     JobOut,
     JobPage,
     Label,
+    RepairResultOut,
     ResultOut,
     SeriesOut,
 )
 from store import queue
 from store.models import MAX_ID, JobStatus
-from store.results import load_arrays, load_run_summary
+from store.recordings import is_repair_summary
+from store.results import load_arrays, load_run_summary, load_summary
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], route_class=JsonBodyRoute)
 
@@ -50,8 +60,12 @@ def submit(
     idempotency_key: Annotated[Label | None, Header(description=(
         "The same key and body return the same job, never a second one."))] = None,
 ) -> JobAccepted:
-    """Queue a job. 202 means it is committed: it will run."""
-    job_id, created = services.submit_job(db, settings, body, idempotency_key)
+    """Queue a job (a run, or with `repair` a repair of a recording's gaps). 202 means it is
+    committed: it will run."""
+    if body.repair is not None:
+        job_id, created = submit_repair(db, settings, body, idempotency_key)
+    else:
+        job_id, created = services.submit_job(db, settings, body, idempotency_key)
     response.headers["Location"] = f"/jobs/{job_id}"
     if not created:
         response.headers["Idempotent-Replayed"] = "true"
@@ -100,12 +114,17 @@ def cancel(job_id: JobId, db: DbDep, response: Response) -> JobOut:
     return services.get_job(db, job_id)
 
 
-@router.get("/{job_id}/result", response_model=ResultOut, dependencies=[Read],
-            responses=problems(401, 404, 409, 422))
+@router.get("/{job_id}/result", response_model=ResultOut | RepairResultOut,
+            dependencies=[Read], responses=problems(401, 404, 409, 422))
 def result(job_id: JobId, db: DbDep) -> Response:
     """The summary (the engine's ``RunSummary``): per-marker metrics (``smoothed``: the
-    smoother's, nested), the hypothesis check, runtimes. 409 until succeeded."""
+    smoother's, nested), the hypothesis check, runtimes; a repair job's is a
+    ``RepairResultOut`` (``kind: repair``). 409 until succeeded."""
     services.require_succeeded(db, job_id)
+    stored = load_summary(db, job_id)
+    if stored is not None and is_repair_summary(stored):
+        typed = RepairResultOut.model_validate({**stored, "job_id": job_id})
+        return Response(typed.model_dump_json(), media_type="application/json")
     summary = load_run_summary(db, job_id)  # a summary stored before RunSummary: converted
     if summary is None:  # succeeded implies a result (same transaction); be safe anyway
         raise ProblemError(409, f"job {job_id} has no stored result", type_="/problems/no-result")
@@ -148,7 +167,8 @@ def occlusions(job_id: JobId, db: DbDep, request: Request, format: Format = None
 
 @router.get("/{job_id}/trajectories", **SERIES_DOCS)  # type: ignore[arg-type]
 def trajectories(job_id: JobId, db: DbDep, request: Request, format: Format = None) -> Response:
-    """Truth and estimates per marker per frame (`truth_m`, `estimates_m`: [x, y])."""
+    """Truth and estimates per marker per frame (`truth_m`, `estimates_m`: [x, y], or [x, y, z]
+    in a 3D job; CSV: `truth_x_m, truth_y_m[, truth_z_m], estimate_x_m, ...`)."""
     return _series("trajectories", job_id, db, request, format)
 
 
@@ -156,3 +176,21 @@ def trajectories(job_id: JobId, db: DbDep, request: Request, format: Format = No
 def ess(job_id: JobId, db: DbDep, request: Request, format: Format = None) -> Response:
     """Effective sample size per marker per frame, with the resampled and degenerate flags."""
     return _series("ess", job_id, db, request, format)
+
+
+@router.get("/{job_id}/measurements", **SERIES_DOCS)  # type: ignore[arg-type]
+def measurements(job_id: JobId, db: DbDep, request: Request, format: Format = None) -> Response:
+    """The measurements the filter used (simulated or uploaded), per marker: `bearings_rad`
+    (per frame, one bearing per camera) in a planar job, `centroids_px` (per frame and camera,
+    [u, v] pixels) in a 3D one; null = not observed. `measurement` names which. CSV: one row
+    per frame, marker and camera (`bearing_rad`, or `u_px`, `v_px`)."""
+    services.require_succeeded(db, job_id)
+    arrays = load_arrays(db, job_id, MEASUREMENTS)
+    if not arrays:
+        raise ProblemError(409, f"job {job_id}'s result has no measurements",
+                           type_="/problems/no-result", title="No result")
+    if wants_csv(request, format):
+        disposition = f'inline; filename="job-{job_id}-measurements.csv"'
+        return Response(measurements_csv(arrays), media_type="text/csv",
+                        headers={"Content-Disposition": disposition})
+    return Response(measurements_json(job_id, arrays), media_type="application/json")
