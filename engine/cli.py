@@ -483,6 +483,14 @@ def _ungm_command(ungm_handler: Callable[[argparse.Namespace], int]) -> Any:
     return handler
 
 
+def _cmd_presets(args: argparse.Namespace) -> int:
+    """One line per preset: its name and description (``engine.presets.PRESETS``)."""
+    width = max(map(len, PRESETS))
+    for name, description in PRESETS.items():
+        print(f"{name:<{width}}  {description}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argparse tree of ``python -m engine``."""
     parser = OneLineParser(prog="python -m engine", description=__doc__)
@@ -519,6 +527,9 @@ def build_parser() -> argparse.ArgumentParser:
     study_p.add_argument("--json", metavar="PATH")
     study_p.add_argument("--quiet", action="store_true")
     study_p.set_defaults(handler=_cmd_study)
+
+    presets_p = sub.add_parser("presets", help="list the preset scenes with a description")
+    presets_p.set_defaults(handler=_cmd_presets)
 
     ungm_p = add_ungm_parser(sub)
     ungm_p.set_defaults(handler=_ungm_command(ungm_p.get_default("handler")))

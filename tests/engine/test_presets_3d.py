@@ -220,3 +220,12 @@ def test_the_simulated_capture_sees_what_the_fixture_pins(built, name):
     assert np.array_equal(capture.visible, visible)
     assert capture.measured.shape == (*visible.shape, 2)
     assert np.array_equal(~np.isnan(capture.measured[..., 0]), visible)
+
+
+def test_the_cli_lists_every_preset_with_its_description(capsys):
+    from engine.cli import main
+
+    assert main(["presets"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split()[0] for line in lines] == list(PRESETS)
+    assert all(line.endswith(PRESETS[line.split()[0]]) for line in lines)
