@@ -13,7 +13,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api import docs, problems
 from api.problems import PROBLEM_MEDIA_TYPE, Problem
-from api.routers import batches, dashboard, jobs, meta, studies
+from api.routers import batches, dashboard, jobs, meta, recordings, studies
 from store.db import Database
 from store.migrate import upgrade
 from store.settings import Settings, get_settings
@@ -22,17 +22,28 @@ from store.settings import Settings, get_settings
 class BodyLimit:
     """413 problem+json for a request body over ``max_bytes`` (declared or streamed)."""
 
-    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+    def __init__(self, app: ASGIApp, max_bytes: int,
+                 paths: dict[str, tuple[int, str]] | None = None) -> None:
         self.app = app
         self.max_bytes = max_bytes
+        self.paths = paths or {}
+        """Paths with their own limit and its variable (uploads: ``/recordings``)."""
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
+        if scope.get("path") in self.paths:
+            limit, variable = self.paths[scope["path"]]
+            await BodyLimit(self.app, limit, {}).limited(scope, receive, send, variable)
+            return
+        await self.limited(scope, receive, send, "MOCAP_MAX_BODY_BYTES")
+
+    async def limited(self, scope: Scope, receive: Receive, send: Send, variable: str) -> None:
+        """Pass the request on unless its body is over ``max_bytes``."""
         declared = dict(scope["headers"]).get(b"content-length")
         if declared is not None and declared.isdigit() and int(declared) > self.max_bytes:
-            await self._reject(scope, send)
+            await self._reject(scope, send, variable)
             return
         chunks: list[bytes] = []
         size = 0
@@ -44,7 +55,7 @@ class BodyLimit:
             chunk = message.get("body", b"")
             size += len(chunk)
             if size > self.max_bytes:
-                await self._reject(scope, send)
+                await self._reject(scope, send, variable)
                 return
             chunks.append(chunk)
             more = message.get("more_body", False)
@@ -60,10 +71,10 @@ class BodyLimit:
 
         await self.app(scope, replay, send)
 
-    async def _reject(self, scope: Scope, send: Send) -> None:
+    async def _reject(self, scope: Scope, send: Send, variable: str) -> None:
         body = orjson.dumps({
             "type": "/problems/body-too-large", "title": "Content Too Large", "status": 413,
-            "detail": f"the request body is over {self.max_bytes} bytes (MOCAP_MAX_BODY_BYTES)",
+            "detail": f"the request body is over {self.max_bytes} bytes ({variable})",
             "instance": scope.get("path"),
         })
         await send({"type": "http.response.start", "status": 413, "headers": [
@@ -106,9 +117,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(batches.router)
     app.include_router(meta.router)
     app.include_router(studies.router)
+    app.include_router(recordings.router)
+    app.include_router(recordings.repaired_router)
     dashboard.install(app)
     docs.install(app)
-    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes, paths={
+        "/recordings": (settings.max_recording_bytes, "MOCAP_MAX_RECORDING_BYTES")})
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:

@@ -18,9 +18,12 @@ from pydantic.json_schema import JsonSchemaValue
 from pydantic_core import CoreSchema, PydanticCustomError
 
 from engine.limits import WORK_UNITS_FORMULA
+from engine.repair import DEFAULT_METHOD as DEFAULT_REPAIR_METHOD
+from engine.repair import REPAIR_METHODS
 from engine.spec import MAX_SEED, FilterSpec, Integer, RunSpec
 from engine.summary import RunSummary
-from store.models import JobStatus
+from store.models import MAX_ID, JobStatus
+from store.recordings import RepairSummary
 
 MAX_LABEL_CHARS = 200
 
@@ -54,6 +57,33 @@ Label = Annotated[
     str, StringConstraints(max_length=MAX_LABEL_CHARS), AfterValidator(no_control_characters)]
 
 
+def known_repair_method(value: str) -> str:
+    """A name from ``engine.repair.REPAIR_METHODS``."""
+    if value not in REPAIR_METHODS:
+        raise PydanticCustomError("unknown_method", "unknown repair method '{value}'; one of "
+                                  "{names}", {"value": value, "names": ", ".join(REPAIR_METHODS)})
+    return value
+
+
+class RepairBody(BaseModel):
+    """A repair job: fill the gaps of recording ``recording_id`` (``POST /recordings``)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"recording_id": 1, "method": "smoother", "clusters": "auto", "max_fill_std_mm": 10}]})
+
+    recording_id: Integer = Field(ge=1, le=MAX_ID, description="The recording to repair.")
+    method: Annotated[str, AfterValidator(known_repair_method)] = Field(
+        DEFAULT_REPAIR_METHOD, description="One of: " + ", ".join(
+            f"`{name}` ({m.summary})" for name, m in REPAIR_METHODS.items()) + ".")
+    clusters: Literal["auto"] | list[Annotated[list[Label], Field(min_length=1)]] = Field(
+        "auto", description="`auto` (the method chooses each marker's donors from the "
+        "constancy of pairwise distances) or lists of marker labels that move together.")
+    max_fill_std_mm: float = Field(10.0, gt=0, le=10_000, description=(
+        "The smoother leaves a sample missing when its posterior std is above this."))
+    max_gap_frames: Integer | None = Field(None, ge=1, description=(
+        "Gaps longer than this are not filled (default: no limit)."))
+
+
 class JobBody(BaseModel):
     """A job: what ``engine.RunSpec`` validates, plus an optional name."""
 
@@ -67,10 +97,13 @@ class JobBody(BaseModel):
     )
 
     name: Label | None = Field(None, description="A label for people (no control characters).")
-    scene: dict[str, Any] = Field(description=(
+    scene: dict[str, Any] | None = Field(None, description=(
         "A full scene (engine SceneSpec: cameras, obstacles, body, motion, frames, "
         "noise_std_rad, ... or a recording), or {\"preset\": NAME, ...overrides} with a name "
-        "from GET /presets."))
+        "from GET /presets. Required, except in a repair job."))
+    repair: RepairBody | None = Field(None, description=(
+        "A repair job instead of a run: fill an uploaded recording's gaps (then give only "
+        "`name` and `repair`)."))
     filter: Annotated[dict[str, Any], DocumentedAsFilterSpec] = Field(
         default_factory=dict, description=(
             "engine FilterSpec: the fields of the chosen method (one schema per method, "
@@ -87,7 +120,8 @@ class JobBody(BaseModel):
     )
 
     def run_spec_input(self) -> dict[str, Any]:
-        """The part ``engine.RunSpec`` validates."""
+        """The part ``engine.RunSpec`` validates (a ``repair`` is left in: RunSpec refuses
+        it, so a batch of repair jobs is a 422 naming it)."""
         return self.model_dump(exclude={"name"}, exclude_none=True)
 
 
@@ -163,6 +197,12 @@ class ResultOut(RunSummary):
     """A finished job's summary: the engine's ``RunSummary`` (``engine.summary``: per-marker
     ``MarkerStats`` with flat ``p_within_{r}mm`` / ``posterior_mass_within_{r}mm`` and the
     nested ``smoothed`` object, the checks, runtimes) and the job's id."""
+
+    job_id: int
+
+
+class RepairResultOut(RepairSummary):
+    """A finished repair job's summary (``store.recordings.RepairSummary``) and its id."""
 
     job_id: int
 

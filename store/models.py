@@ -1,4 +1,5 @@
-"""The tables: jobs (the queue itself), job runs (one row per attempt), results, batches, workers.
+"""The tables: jobs (the queue itself), job runs (one row per attempt), results, batches, workers,
+recordings (uploaded captures).
 
 Times are UTC epoch seconds (``*_at`` columns, float), so leases compare the same way on
 SQLite and PostgreSQL. Arrays live in ``result_arrays``: one compact binary row per array.
@@ -139,6 +140,36 @@ class ResultArray(SQLModel, table=True):
     data: bytes = Field(sa_column=sa.Column(sa.LargeBinary, nullable=False))
 
 
+class Recording(SQLModel, table=True):
+    """An uploaded marker capture (``engine.formats.MarkerRecording``); its arrays are in
+    ``recording_arrays`` (``store.recordings``)."""
+
+    __tablename__ = "recordings"
+
+    id: int | None = Field(default=None, primary_key=True)
+    name: str | None = Field(default=None, max_length=200)
+    format: str = Field(max_length=16)
+    labels: list[str] = Field(sa_column=sa.Column(JSONType, nullable=False))
+    rate_hz: float
+    frames: int
+    markers: int
+    first_frame: int = 1
+    size_bytes: int = Field(default=0, sa_column=sa.Column(sa.BigInteger, nullable=False))
+    created_at: float = 0.0
+
+
+class RecordingArray(SQLModel, table=True):
+    """One array of a recording (``.npy`` bytes or packed bits, as ``store.arrays``)."""
+
+    __tablename__ = "recording_arrays"
+
+    recording_id: int = Field(foreign_key="recordings.id", primary_key=True)
+    name: str = Field(primary_key=True, max_length=64)
+    encoding: str = Field(max_length=16)
+    shape: list[int] = Field(sa_column=sa.Column(JSONType, nullable=False))
+    data: bytes = Field(sa_column=sa.Column(sa.LargeBinary, nullable=False))
+
+
 class Worker(SQLModel, table=True):
     """A worker process, as last seen."""
 
@@ -173,3 +204,5 @@ ARRAYS: sa.Table = ResultArray.__table__  # type: ignore[attr-defined]
 BATCHES: sa.Table = Batch.__table__  # type: ignore[attr-defined]
 WORKERS: sa.Table = Worker.__table__  # type: ignore[attr-defined]
 WRITE_PROBES: sa.Table = WriteProbe.__table__  # type: ignore[attr-defined]
+RECORDINGS: sa.Table = Recording.__table__  # type: ignore[attr-defined]
+RECORDING_ARRAYS: sa.Table = RecordingArray.__table__  # type: ignore[attr-defined]

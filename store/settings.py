@@ -32,6 +32,9 @@ class Settings(BaseSettings):
         None, description="When set (with api_token), reads need this bearer or api_token."
     )
     max_body_bytes: int = Field(16 * 1024 * 1024, gt=0, description="Largest request body.")
+    max_recording_bytes: int = Field(
+        64 * 1024 * 1024, gt=0,
+        description="Largest upload to POST /recordings (its own limit, not max_body_bytes).")
     max_work_units: int = Field(
         DEFAULT_MAX_WORK_UNITS, gt=0, description=f"Budget per job on {WORK_UNITS_FORMULA}."
     )

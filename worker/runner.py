@@ -30,7 +30,22 @@ def runner_main(connection: Connection, stop: Event, parent_pid: int) -> None:
 
     from engine import Cancelled as EngineCancelled
     from engine import RunSpec, SpecError, run, warm_up
+    from store import recordings
     from store.arrays import encode_all
+    from store.db import Database
+    from store.settings import get_settings
+
+    database: Database | None = None
+
+    def repair_db() -> Database:
+        """The database a repair job reads its recording from: the worker's own
+        (``MOCAP_DATABASE_URL``, inherited by this process), opened on first use."""
+        nonlocal database
+        if database is None:
+            settings = get_settings()
+            database = Database(settings.database_url,
+                                busy_timeout_s=settings.sqlite_busy_timeout_s)
+        return database
 
     warm_up()  # the first job should not pay for loading the compiled kernels
     connection.send(Ready())  # imports done: run times start from here
@@ -59,10 +74,13 @@ def runner_main(connection: Connection, stop: Event, parent_pid: int) -> None:
 
         reply: FromRunner
         try:
-            spec = RunSpec.model_validate(message.spec)
-            result = run(spec, progress=progress, should_stop=should_stop,
-                         max_work_units=message.max_work_units)
-            reply = Done(result.summary, encode_all(result.arrays))
+            if "repair" in message.spec:  # a repair job (store.recordings): no frames
+                reply = Done(*recordings.repair_job(repair_db(), message.spec))
+            else:
+                spec = RunSpec.model_validate(message.spec)
+                result = run(spec, progress=progress, should_stop=should_stop,
+                             max_work_units=message.max_work_units)
+                reply = Done(result.summary, encode_all(result.arrays))
         except EngineCancelled:
             reply = Cancelled()
         except (BrokenPipeError, EOFError):

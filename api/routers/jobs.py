@@ -20,18 +20,21 @@ from api.formats import (
 )
 from api.problems import ProblemError
 from api.responses import CSV_200, problems
+from api.routers.recordings import submit_repair
 from api.schemas import (
     JobAccepted,
     JobBody,
     JobOut,
     JobPage,
     Label,
+    RepairResultOut,
     ResultOut,
     SeriesOut,
 )
 from store import queue
 from store.models import MAX_ID, JobStatus
-from store.results import load_arrays, load_run_summary
+from store.recordings import is_repair_summary
+from store.results import load_arrays, load_run_summary, load_summary
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], route_class=JsonBodyRoute)
 
@@ -57,8 +60,12 @@ def submit(
     idempotency_key: Annotated[Label | None, Header(description=(
         "The same key and body return the same job, never a second one."))] = None,
 ) -> JobAccepted:
-    """Queue a job. 202 means it is committed: it will run."""
-    job_id, created = services.submit_job(db, settings, body, idempotency_key)
+    """Queue a job (a run, or with `repair` a repair of a recording's gaps). 202 means it is
+    committed: it will run."""
+    if body.repair is not None:
+        job_id, created = submit_repair(db, settings, body, idempotency_key)
+    else:
+        job_id, created = services.submit_job(db, settings, body, idempotency_key)
     response.headers["Location"] = f"/jobs/{job_id}"
     if not created:
         response.headers["Idempotent-Replayed"] = "true"
@@ -107,12 +114,17 @@ def cancel(job_id: JobId, db: DbDep, response: Response) -> JobOut:
     return services.get_job(db, job_id)
 
 
-@router.get("/{job_id}/result", response_model=ResultOut, dependencies=[Read],
-            responses=problems(401, 404, 409, 422))
+@router.get("/{job_id}/result", response_model=ResultOut | RepairResultOut,
+            dependencies=[Read], responses=problems(401, 404, 409, 422))
 def result(job_id: JobId, db: DbDep) -> Response:
     """The summary (the engine's ``RunSummary``): per-marker metrics (``smoothed``: the
-    smoother's, nested), the hypothesis check, runtimes. 409 until succeeded."""
+    smoother's, nested), the hypothesis check, runtimes; a repair job's is a
+    ``RepairResultOut`` (``kind: repair``). 409 until succeeded."""
     services.require_succeeded(db, job_id)
+    stored = load_summary(db, job_id)
+    if stored is not None and is_repair_summary(stored):
+        typed = RepairResultOut.model_validate({**stored, "job_id": job_id})
+        return Response(typed.model_dump_json(), media_type="application/json")
     summary = load_run_summary(db, job_id)  # a summary stored before RunSummary: converted
     if summary is None:  # succeeded implies a result (same transaction); be safe anyway
         raise ProblemError(409, f"job {job_id} has no stored result", type_="/problems/no-result")

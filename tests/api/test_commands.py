@@ -25,7 +25,7 @@ def test_migrate_command(clean: Backend, tmp_path: Path) -> None:
     engine = sa.create_engine(fresh)
     with engine.connect() as connection:
         assert connection.exec_driver_sql("SELECT version_num FROM alembic_version").all() == [
-            ("0002",)]
+            ("0003",)]
     engine.dispose()
 
 

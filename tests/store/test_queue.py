@@ -33,7 +33,7 @@ def _expire(backend: Backend, job_id: int) -> None:
 
 def test_migrations_are_idempotent(clean: Backend) -> None:
     upgrade(clean.db)
-    assert clean.rows("SELECT version_num FROM alembic_version") == [("0002",)]
+    assert clean.rows("SELECT version_num FROM alembic_version") == [("0003",)]
 
 
 def test_submit_claim_complete(clean: Backend) -> None:
