@@ -283,6 +283,15 @@ def principal_axes(Z: FloatArray) -> tuple[FloatArray, FloatArray]:
     return np.sqrt(np.clip(eigenvalues[order], 0.0, None)), vectors[:, order]
 
 
+def components_kept(singular_values: FloatArray) -> int:
+    """The fewest leading components whose singular values sum to ``PCA_VARIANCE_KEPT`` of
+    the total (at least 1)."""
+    total = float(singular_values.sum())
+    if total <= 0:
+        return 1
+    return int(np.searchsorted(np.cumsum(singular_values) / total, PCA_VARIANCE_KEPT)) + 1
+
+
 def pca_predict_with(sigma_m: float) -> Predictor:
     """The weighted-PCA reconstruction of the module docstring, donor scale ``sigma_m``."""
 
@@ -308,10 +317,7 @@ def pca_predict_with(sigma_m: float) -> Predictor:
         N0n = (N0 - mean0) / std * w
         s, V = principal_axes(Nn)
         s0, V0 = principal_axes(N0n)
-        k = max(
-            int(np.searchsorted(np.cumsum(s) / s.sum(), PCA_VARIANCE_KEPT)) + 1,
-            int(np.searchsorted(np.cumsum(s0) / s0.sum(), PCA_VARIANCE_KEPT)) + 1,
-        )
+        k = max(components_kept(s), components_kept(s0))
         V, V0 = V[:, :k], V0[:, :k]
         M0 = local[frames].copy()
         M0[:, :3] = 0.0

@@ -18,10 +18,11 @@ For marker m in a gap segment with donors D (``engine.repair.gaps``), per axis k
 - ``v`` white measurement noise, variance ``r``.
 
 The noise is estimated from the data: ``e + v`` is observed at the training frames (marker and
-donors visible), and ``(r, s^2, l)`` are fitted by least squares (relative, in log-parameters,
-``scipy.optimize.least_squares``) to its empirical semivariogram
+donors visible), and ``(r, s^2, l)`` are fitted (weighted by the pair counts) to its empirical semivariogram
 ``gamma(h) = E[(e(t+h) - e(t))^2] / 2 = r + s^2 (1 - (1 + sqrt(3) h/l) exp(-sqrt(3) h/l))`` at
-lags up to twice the gap. The in-sample error of the mean model is smaller than its error on
+lags up to twice the gap, minimising the squared log misfit: on a grid of ``l`` and of
+``r / (r + s^2)`` the best scale ``r + s^2`` is closed-form, and the best cell wins.
+The in-sample error of the mean model is smaller than its error on
 frames it was not fitted to; ``s^2`` and ``r`` are scaled by the ratio of the cross-validated to
 the in-sample mean squared error (>= 1), so that the interval is honest where the model has to
 extrapolate.
@@ -42,7 +43,6 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
-from scipy.optimize import least_squares
 
 from engine.geometry import BoolArray, FloatArray
 from engine.repair.baselines import (
@@ -64,6 +64,7 @@ from engine.repair.result import RepairOptions, RepairResult, missing_causes
 
 CV_BLOCKS = 5
 SQRT3 = float(np.sqrt(3.0))
+NUGGET_GRID = np.geomspace(1e-5, 0.5, 32)  # r / (r + s^2)
 
 
 def matern32(tau: FloatArray, variance: float, length: float) -> FloatArray:
@@ -97,22 +98,19 @@ def fit_noise(z: FloatArray, max_lag: int) -> tuple[float, float, float]:
         var = float(np.nanvar(z)) if np.isfinite(z).sum() > 1 else 1e-6
         return 1e-3 * var + 1e-12, max(var, 1e-12), float(max_lag)
     h, g, n = lags[ok].astype(float), gamma[ok], count[ok]
-
-    def model(p: FloatArray) -> FloatArray:
-        r, s2, length = np.exp(p)
-        a = SQRT3 * h / length
-        out: FloatArray = r + s2 * (1.0 - (1.0 + a) * np.exp(-a))
-        return out
-
-    def residual(p: FloatArray) -> FloatArray:
-        out: FloatArray = np.log(model(p) / g) * np.sqrt(n / n.max())
-        return out
-
-    x0 = np.log([max(g[0] * 0.1, 1e-14), max(g[-1], 1e-14), max(h[-1] / 2, 1.0)])
-    fit = least_squares(
-        residual, x0, bounds=(np.log([1e-14, 1e-14, 0.5]), np.log([1.0, 10.0, 1e5]))
-    )
-    r, s2, length = np.exp(fit.x)
+    # grid over (l, rho = r / (r + s^2)); the scale S = r + s^2 minimising the squared log
+    # misfit sum_h n_h (log gamma_h - log S - log shape_h)^2 is closed-form for each cell
+    w = n / n.sum()
+    lengths = np.geomspace(0.5, 20.0 * max(max_lag, 2), 48)
+    a = SQRT3 * h[None, :] / lengths[:, None]
+    f = 1.0 - (1.0 + a) * np.exp(-a)  # (L, H)
+    shape = NUGGET_GRID[None, :, None] + (1 - NUGGET_GRID)[None, :, None] * f[:, None, :]
+    log_ratio = np.log(g)[None, None, :] - np.log(shape)
+    log_scale = np.sum(w * log_ratio, axis=-1)
+    misfit = np.sum(w * (log_ratio - log_scale[..., None]) ** 2, axis=-1)
+    i, j = np.unravel_index(int(np.argmin(misfit)), misfit.shape)
+    scale = float(np.exp(log_scale[i, j]))
+    r, s2, length = scale * NUGGET_GRID[j], scale * (1 - NUGGET_GRID[j]), lengths[i]
     return float(r), float(s2), float(length)
 
 
@@ -132,6 +130,11 @@ def gp_posterior(
     return mean, np.maximum(var, r)
 
 
+def _cv_blocks(train_frames: int, gap_frames: int) -> int:
+    """Cross-validation blocks of about the gap's length: 3 to ``CV_BLOCKS``."""
+    return int(np.clip(train_frames // max(gap_frames, 1), 3, CV_BLOCKS))
+
+
 def _blocked_cv_mse(
     positions_m: FloatArray,
     marker: int,
@@ -145,7 +148,7 @@ def _blocked_cv_mse(
     frames = np.flatnonzero(train)
     fitted = predictor(positions_m, marker, donors, train, frames)
     in_mse: FloatArray = np.mean((fitted - positions_m[frames, marker]) ** 2, axis=0)
-    blocks = int(np.clip(len(frames) // max(gap_frames, 1), 3, CV_BLOCKS))
+    blocks = _cv_blocks(len(frames), gap_frames)
     if len(frames) < 4 * blocks:
         return in_mse, in_mse
     errors = []
@@ -181,19 +184,14 @@ def _mean_model(
             candidates.append(("rigid", rigid_predict, rigid_set, rigid_train))
     if not candidates:
         return "dynamics", None, np.zeros(0, dtype=int), seen[:, marker].copy(), np.ones(3)
-    best: tuple[float, str, Predictor, IntArray, BoolArray] | None = None
+    length = segment.stop - segment.start
+    scored = []
     for name, predictor, d, tr in candidates:
-        if len(candidates) == 1:
-            best = (0.0, name, predictor, d, tr)
-            break
-        _, cv_mse = _blocked_cv_mse(positions_m, marker, d, tr, predictor, 1)
-        if best is None or cv_mse.sum() < best[0]:
-            best = (float(cv_mse.sum()), name, predictor, d, tr)
-    assert best is not None
-    _, name, predictor, d, tr = best
-    in_mse, cv_mse = _blocked_cv_mse(
-        positions_m, marker, d, tr, predictor, segment.stop - segment.start
-    )
+        in_mse, cv_mse = _blocked_cv_mse(positions_m, marker, d, tr, predictor, 1)
+        scored.append((float(cv_mse.sum()), name, predictor, d, tr, in_mse, cv_mse))
+    _, name, predictor, d, tr, in_mse, cv_mse = min(scored, key=lambda item: item[0])
+    if _cv_blocks(int(tr.sum()), length) != CV_BLOCKS:
+        in_mse, cv_mse = _blocked_cv_mse(positions_m, marker, d, tr, predictor, length)
     ratio = np.maximum(cv_mse / np.maximum(in_mse, 1e-30), 1.0)
     return name, predictor, d, tr, ratio
 
