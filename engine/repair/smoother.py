@@ -17,15 +17,17 @@ For marker m in a gap segment with donors D (``engine.repair.gaps``), per axis k
   Kalman/RTS smoother and the Gaussian conditioning below give the same posterior);
 - ``v`` white measurement noise, variance ``r``.
 
-The noise is estimated from the data: ``e + v`` is observed at the training frames (marker and
-donors visible), and ``(r, s^2, l)`` are fitted (weighted by the pair counts) to its empirical semivariogram
-``gamma(h) = E[(e(t+h) - e(t))^2] / 2 = r + s^2 (1 - (1 + sqrt(3) h/l) exp(-sqrt(3) h/l))`` at
-lags up to twice the gap, minimising the squared log misfit: on a grid of ``l`` and of
-``r / (r + s^2)`` the best scale ``r + s^2`` is closed-form, and the best cell wins.
-The in-sample error of the mean model is smaller than its error on
-frames it was not fitted to; ``s^2`` and ``r`` are scaled by the ratio of the cross-validated to
-the in-sample mean squared error (>= 1), so that the interval is honest where the model has to
-extrapolate.
+The noise is estimated from the data: ``z = e + v`` is observed at the training frames (marker
+and donors visible), and ``(r, s^2, l)`` are fitted to its empirical semivariogram
+
+    gamma(h) = E[(z(t+h) - z(t))^2] / 2 = r + s^2 (1 - (1 + sqrt(3) h/l) exp(-sqrt(3) h/l))
+
+at lags up to twice the gap, minimising the pair-count-weighted squared log misfit: on a grid
+of ``l`` and of ``r / (r + s^2)`` the best scale ``r + s^2`` is closed-form, the best cell wins.
+The in-sample error of the mean model is smaller than its error on frames it was not fitted
+to; per axis, ``s^2`` and ``r`` are scaled by the ratio (>= 1) of the blocked cross-validated
+to the in-sample mean squared error, with blocks of about the gap's length (3 to 5 blocks), so
+that the interval is honest where the model has to extrapolate.
 
 The posterior of ``e`` at the gap frames G given the observed ``e + v`` at the training frames O
 within reach (``scipy.linalg.cho_factor``):
