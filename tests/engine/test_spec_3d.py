@@ -3,6 +3,7 @@ Every bad input is a pydantic error naming the field and the rule."""
 
 import math
 
+import numpy as np
 import pytest
 from pydantic import ValidationError
 
@@ -274,3 +275,22 @@ def test_the_openapi_schema_lists_both_camera_kinds():
     assert {"position_m", "look_at_m", "up", "rotation_rodrigues", "translation_m", "focal_px",
             "fx_px", "fy_px", "principal_point_px", "image_size_px", "k1", "k2", "p1", "p2",
             "k3", "noise_std_px", "max_range_m"} <= set(pinhole)
+
+
+def test_the_3d_limits_apply_at_their_bounds():
+    from engine import limits
+
+    at = {**CAMERA, "focal_px": limits.MAX_FOCAL_PX, "noise_std_px": limits.MAX_PIXEL_NOISE_STD_PX,
+          "k3": -limits.MAX_DISTORTION}
+    SceneSpec.model_validate(_scene(cameras=[at]))
+    _named(_scene(cameras=[{**CAMERA, "focal_px": 2 * limits.MAX_FOCAL_PX}]),
+           "scene.cameras.0.focal_px", "less than or equal")
+    _named(_scene(cameras=[{**CAMERA, "image_size_px": [limits.MAX_IMAGE_SIZE_PX + 1, 10]}]),
+           "scene.cameras.0.image_size_px.0", "less than or equal")
+    box = {"kind": "box", "centre_m": [0, 0, 0], "size_m": [1, 1, 1]}
+    _named(_scene(occluders=[box] * (limits.MAX_OCCLUDERS + 1)), "scene.occluders",
+           "at most")
+    ring = [[float(np.cos(a)), float(np.sin(a)), 0.0]
+            for a in np.linspace(0, 6, limits.MAX_POLYGON_VERTICES + 1)]
+    _named(_scene(occluders=[{"kind": "polygon", "vertices_m": ring}]),
+           "scene.occluders.0.polygon.vertices_m", "at most")
