@@ -294,3 +294,26 @@ def test_the_3d_limits_apply_at_their_bounds():
             for a in np.linspace(0, 6, limits.MAX_POLYGON_VERTICES + 1)]
     _named(_scene(occluders=[{"kind": "polygon", "vertices_m": ring}]),
            "scene.occluders.0.polygon.vertices_m", "at most")
+
+
+def test_uploaded_centroids_run_like_the_simulated_capture():
+    """A 3D capture uploaded as recording.centroids_px (nulls where not seen), with its truth,
+    gives the filter exactly the simulated run's estimates."""
+    from engine import run
+    from engine.presets import preset_scene
+
+    simulated = run(RunSpec.model_validate(
+        {"scene": {"preset": "lab-8-cams-occluded", "frames": 20}, "filter": {"method": "ekf"}}
+    ))
+    centroids = simulated.arrays["centroids_px"]
+    assert np.isnan(centroids).any()
+    rows = centroids.astype(object)
+    rows[np.isnan(centroids)] = None
+    scene = preset_scene("lab-8-cams-occluded")
+    recording = {"centroids_px": rows.tolist(), "truth_m": simulated.arrays["truth_m"].tolist()}
+    uploaded = run(RunSpec.model_validate({
+        "scene": {"cameras": scene["cameras"], "recording": recording, "frame_period_s": 0.01},
+        "filter": {"method": "ekf"},
+    }))
+    np.testing.assert_array_equal(uploaded.arrays["estimates_m"], simulated.arrays["estimates_m"])
+    np.testing.assert_array_equal(uploaded.arrays["visible"], simulated.arrays["visible"])
