@@ -26,6 +26,14 @@ from engine.consistency import inconsistency_message
 from engine.errors import SpecError
 from engine.filters import FILTERS
 from engine.presets import PRESETS
+from engine.repair import DEFAULT_METHOD, REPAIR_METHODS
+from engine.repair.command import (
+    GAPFILL_STUDY,
+    gapfill_command,
+    positive_mm,
+    positive_seconds,
+    repair_command,
+)
 from engine.resampling import RESAMPLERS
 from engine.robustness import ROBUSTNESS_STUDY, robustness_command
 from engine.run import check_runnable, run
@@ -441,6 +449,8 @@ def _print_study(rows: list[dict[str, Any]], parameter: str) -> None:
 def _cmd_study(args: argparse.Namespace) -> int:
     if args.name == ROBUSTNESS_STUDY:
         return robustness_command(args)
+    if args.name == GAPFILL_STUDY:
+        return gapfill_command(args)
     study = STUDIES[args.name]
     repeats = study.default_repeats if args.repeats is None else args.repeats
     check_writable("--json", args.json)
@@ -520,13 +530,27 @@ def build_parser() -> argparse.ArgumentParser:
     run_p.set_defaults(handler=_cmd_run)
 
     study_p = sub.add_parser("study", help="run one of the thesis' studies")
-    study_p.add_argument("name", choices=sorted([*STUDIES, ROBUSTNESS_STUDY]))
+    study_p.add_argument("name", choices=sorted([*STUDIES, ROBUSTNESS_STUDY, GAPFILL_STUDY]))
     study_p.add_argument("--repeats", type=int_at_least(1), help="default: 1 (beyond: 5)")
     study_p.add_argument("--particles", type=int, default=5000)
     study_p.add_argument("--seed", type=int, default=0)
     study_p.add_argument("--json", metavar="PATH")
     study_p.add_argument("--quiet", action="store_true")
+    gapfill = study_p.add_argument_group("gapfill (artificial gaps in a real capture)")
+    gapfill.add_argument("--recording", metavar="PATH", help="C3D, TRC or marker CSV")
+    gapfill.add_argument("--gap-s", type=positive_seconds, nargs="+", help="gap lengths")
+    gapfill.add_argument("--methods", nargs="+", choices=sorted(REPAIR_METHODS))
+    gapfill.add_argument("--clusters", default="auto", help="auto | none | A,B,C;D,E,F")
     study_p.set_defaults(handler=_cmd_study)
+
+    repair_p = sub.add_parser("repair", help="repair a capture's gaps (C3D, TRC or CSV)")
+    repair_p.add_argument("input", metavar="IN", help="C3D, TRC or marker CSV")
+    repair_p.add_argument("--out", required=True, metavar="OUT", help="format from the suffix")
+    repair_p.add_argument("--method", default=DEFAULT_METHOD, choices=sorted(REPAIR_METHODS))
+    repair_p.add_argument("--clusters", default="auto", help="auto | none | A,B,C;D,E,F")
+    repair_p.add_argument("--max-fill-std-mm", type=positive_mm, default=10.0)
+    repair_p.add_argument("--json", metavar="PATH", help="write the per-marker counts as JSON")
+    repair_p.set_defaults(handler=repair_command)
 
     presets_p = sub.add_parser("presets", help="list the preset scenes with a description")
     presets_p.set_defaults(handler=_cmd_presets)
