@@ -14,12 +14,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal, get_args
 
-MethodName = Literal["bootstrap", "sis", "regularized", "rigid", "kf", "ekf", "iekf", "ukf", "grid"]
+MethodName = Literal[
+    "bootstrap", "sis", "regularized", "rigid", "kf", "ekf", "iekf", "ukf", "grid", "triangulate"
+]
 MotionModelName = Literal["random_walk", "constant_velocity"]
 SmootherName = Literal["none", "ffbsi", "fixed_lag", "rts"]
-MethodKind = Literal["particle", "gaussian", "grid"]
+MethodKind = Literal["particle", "gaussian", "grid", "direct"]
 """'particle': weighted clouds (``Cloud``); 'gaussian': a Kalman-family update per frame;
-'grid': the one-dimensional grid filter (no MOCAP scene)."""
+'grid': the one-dimensional grid filter (no MOCAP scene); 'direct': a per-frame reconstruction
+without a motion model (``triangulate``)."""
 
 MOTION_MODEL_NAMES: tuple[str, ...] = get_args(MotionModelName)
 SMOOTHER_NAMES: tuple[str, ...] = get_args(SmootherName)
@@ -53,6 +56,8 @@ CAPABILITIES: dict[str, MethodCapabilities] = {
     "ukf": _GAUSSIAN,
     # Its own scalar model (engine.filters.scalar); 'random_walk' is only the spec's default.
     "grid": MethodCapabilities("grid", ("random_walk",), ()),
+    # No motion model: 'random_walk' names only the model of the reference PCRB curve.
+    "triangulate": MethodCapabilities("direct", ("random_walk",), ()),
 }
 
 METHOD_NAMES: tuple[str, ...] = get_args(MethodName)

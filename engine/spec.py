@@ -1056,6 +1056,12 @@ class FilterSpec(_Spec):
         "linearised optimal proposal, which sees the frame's measurements (engine.filters."
         "proposals); 'auto' (default): bootstrap in planar scenes, linearized in 3D ones."
     )
+    gap_fill: Literal["none", "spline"] = Field(
+        "none", description="Method 'triangulate': how frames where fewer than two cameras see "
+        "a marker are filled: 'spline' with each marker's cubic spline through its "
+        "triangulated frames (interior gaps; engine.gap_fill), 'none' (default) holds the "
+        "nearest triangulated position."
+    )
     ukf_alpha: PositiveFloat = Field(
         1e-3, le=1, description="UKF sigma-point spread alpha (dimensionless; Wan & van der "
         "Merwe's default 1e-3)."
@@ -1186,7 +1192,7 @@ _PARTICLE = ("particles", "resampling", "smoother_trajectories", "smoother_lag_f
 _GAUSSIAN = ("gaussian_samples",)
 _RIGID = ("ess_threshold", "angular_accel_noise_rad_s2", "prior_angular_velocity_std_rad_s",
           "rigid_noise", "rigid_layout", "rigid_markers", "layout_jitter_m")
-_BY_KIND = {"particle": _PARTICLE, "gaussian": _GAUSSIAN, "grid": ()}
+_BY_KIND = {"particle": _PARTICLE, "gaussian": _GAUSSIAN, "grid": (), "direct": ()}
 _OWN_FIELDS: dict[str, tuple[str, ...]] = {
     "bootstrap": ("proposal",),
     "sis": ("ess_threshold", "proposal"),
@@ -1194,11 +1200,12 @@ _OWN_FIELDS: dict[str, tuple[str, ...]] = {
     "rigid": _RIGID,
     "iekf": ("iekf_iterations", "iekf_tolerance_m"),
     "ukf": ("ukf_alpha", "ukf_beta", "ukf_kappa"),
+    "triangulate": ("gap_fill",),
 }
 METHOD_FIELDS: dict[str, frozenset[str]] = {
     method: frozenset(
         _COMMON
-        + (_MOTION if capabilities.kind != "grid" else ())
+        + (_MOTION if capabilities.kind not in ("grid", "direct") else ())
         + _BY_KIND[capabilities.kind]
         + _OWN_FIELDS.get(method, ())
     )

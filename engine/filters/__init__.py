@@ -49,6 +49,7 @@ from engine.filters.rigid import (
     rigid_history_dim,
     rigid_output,
 )
+from engine.filters.triangulation import triangulate_filter
 from engine.filters.unscented import ukf, ukf_update
 from engine.methods import CAPABILITIES, MethodCapabilities
 from engine.motion_models import motion_model_of
@@ -152,6 +153,7 @@ FILTERS: dict[str, FilterMethod] = {
     "iekf": FilterMethod("iekf", iekf, update=iekf_update),
     "ukf": FilterMethod("ukf", ukf, update=ukf_update),
     "grid": FilterMethod("grid", grid_on_mocap, check_scene=_reject_mocap),
+    "triangulate": FilterMethod("triangulate", triangulate_filter),
 }
 
 __all__ = [
