@@ -13,7 +13,9 @@ from pathlib import Path
 from typing import Literal
 
 from engine.formats.c3d import c3d_bytes, is_c3d, read_c3d, write_c3d
+from engine.formats.csv import csv_bytes, read_csv
 from engine.formats.recording import FormatError, Gap, MarkerRecording
+from engine.formats.trc import read_trc, trc_bytes
 
 MarkerFormat = Literal["c3d", "trc", "csv"]
 FORMATS: tuple[MarkerFormat, ...] = ("c3d", "trc", "csv")
@@ -63,7 +65,7 @@ def read_markers(source: str | Path | bytes, format: str | None = None) -> Marke
     kind = detect_format(source, format)
     if kind == "c3d":
         return read_c3d(source)
-    raise FormatError("<bytes>" if isinstance(source, bytes) else source, f"{kind}: not yet")
+    return read_trc(source) if kind == "trc" else read_csv(source)
 
 
 def write_markers(
@@ -82,7 +84,7 @@ def markers_bytes(recording: MarkerRecording, format: str) -> bytes:
     kind = _known(format.lower().lstrip("."), "<bytes>")
     if kind == "c3d":
         return c3d_bytes(recording)
-    raise FormatError("<bytes>", f"{kind}: not yet")
+    return trc_bytes(recording) if kind == "trc" else csv_bytes(recording)
 
 
 def _known(format: str, name: str) -> MarkerFormat:

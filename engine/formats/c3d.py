@@ -2,14 +2,15 @@
 
 Reading: ``POINT:LABELS`` (+ ``LABELS2``...), ``POINT:RATE``, ``POINT:UNITS`` (mm, cm or m; blank
 read as mm) converted to metres; a sample is missing (NaN) when its residual is negative, or its
-three coordinates are all zero, or not finite (the C3D conventions for "invalid"). Analog data,
-force plates and events are not read.
+three coordinates are all zero, or not finite (the C3D conventions for "invalid"); only the
+residual's sign is used (ezc3d reads its value wrong, pyomeca/ezc3d#386). Analog data, force
+plates and events are not read.
 
 Writing (float C3D, ``POINT:UNITS`` "mm", ``POINT:SCALE`` -1, the header's first frame
 ``first_frame``):
 
-- a measured sample: its coordinates in mm and residual 1 (positive: "measured"; the original
-  residual is not kept);
+- a measured sample: its coordinates in mm and residual 1 mm (positive: "measured"; the
+  original residual is not kept);
 - a filled sample: its coordinates and residual 0 (the C3D manual's "computed, not measured";
   Nexus and Mokka show it as a normal point);
 - a missing sample: coordinates 0 and residual -1 (the C3D "invalid point" every reader skips).
@@ -24,14 +25,16 @@ most 255 values per dimension and about 32 KB, so it is stored sparse, in runs:
 - a list longer than one parameter holds continues in ``FILLED2``, ``STD_RUNS2``, ``STD_MM2``...
   (as ``POINT:LABELS2`` does).
 
-The parameter section holds at most 255 blocks of 512 bytes, so ``STD_MM`` can carry about 28,000
-samples; a longer repair is refused with a message pointing to the CSV format.
+The parameter section holds at most 255 blocks of 512 bytes (130 KB), so the group is kept under
+``MAX_REPAIR_VALUES`` floats (3 per run plus one per std: e.g. 20,000 filled samples in 1,500
+gaps); a larger repair is refused with a message pointing to the CSV format.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import struct
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -60,8 +63,8 @@ RUNS_PER_PARAMETER = 255
 STD_ROWS, STD_COLUMNS = 250, 32
 """One ``STD_MM`` parameter: at most 250 x 32 floats (32,000 bytes < the 32 KB a parameter
 may hold)."""
-MAX_STD_SAMPLES = 28_000
-"""Posterior stds one file can carry (the parameter section's 255 blocks)."""
+MAX_REPAIR_VALUES = 25_000
+"""Floats the ``MOCAP_PF`` group may hold (100 KB of the parameter section's 130 KB)."""
 
 C3D_MAGIC = 0x50
 """Byte 2 of every C3D file's header."""
@@ -125,6 +128,19 @@ def check_structure(data: bytes, source: str | Path) -> None:
         raise FormatError(
             source,
             f"truncated: the parameter section needs {start + blocks * 512} bytes, "
+            f"the file has {len(data)}",
+        )
+    order = PROCESSORS[processor]
+    points, analogs, first, last = struct.unpack(order + "4H", data[2:10])
+    data_block = struct.unpack(order + "H", data[16:18])[0]
+    sign_byte = {84: 15, 85: 13, 86: 12}[processor]  # POINT scale's sign (IEEE LE, VAX, IEEE BE)
+    floats = bool(data[sign_byte] & 0x80)  # a negative scale: float data, 4-byte words
+    frames = last - first + 1
+    needed = (data_block - 1) * 512 + frames * (4 * points + analogs) * (4 if floats else 2)
+    if data_block >= 2 and frames > 0 and len(data) < needed:
+        raise FormatError(
+            source,
+            f"truncated: {frames} frames of {points} points need {needed} bytes, "
             f"the file has {len(data)}",
         )
 
@@ -255,21 +271,31 @@ def _write_path(recording: MarkerRecording, path: Path) -> None:
     data = np.zeros((4, recording.markers, recording.frames))
     data[:3] = np.where(missing[..., None], 0.0, recording.positions_m * 1000.0).transpose(2, 1, 0)
     data[3] = 1.0
-    residuals = np.where(missing, -1.0, np.where(filled, 0.0, 1.0)).T[None]
+    # The C3D fourth word: low byte the residual / |SCALE|, high byte the camera mask, negative
+    # = invalid. ezc3d (<= 1.7) swaps the two bytes (pyomeca/ezc3d#386), so the standard
+    # residual byte is set through ezc3d's camera mask: bit 0 gives residual 1 x |SCALE|.
     c3d["data"]["points"] = data
-    c3d["data"]["meta_points"]["residuals"] = residuals
+    c3d["data"]["meta_points"]["residuals"] = np.where(missing, -1.0, 0.0).T[None]
+    cameras = np.zeros((7, recording.markers, recording.frames), dtype=bool)
+    cameras[0] = (~missing & ~filled).T
+    c3d["data"]["meta_points"]["camera_masks"] = cameras
     c3d["header"]["points"]["first_frame"] = recording.first_frame - 1  # ezc3d counts from 0
+    filled_runs = runs_of(recording.filled) if recording.filled is not None else []
+    has_std = np.isfinite(recording.std_m) if recording.std_m is not None else None
+    std_runs = runs_of(has_std) if has_std is not None else []
+    stds = int(has_std.sum()) if has_std is not None else 0
+    needed = 3 * (len(filled_runs) + len(std_runs)) + stds
+    if needed > MAX_REPAIR_VALUES:
+        raise ValueError(
+            f"the repair ({len(filled_runs)} filled runs, {len(std_runs)} runs with a std) needs "
+            f"{needed} values, more than a C3D parameter section holds ({MAX_REPAIR_VALUES}): "
+            "write CSV (filled and std_mm columns) for this recording"
+        )
     if recording.filled is not None:
-        _add_runs(c3d, "FILLED", runs_of(recording.filled), recording.first_frame,
+        _add_runs(c3d, "FILLED", filled_runs, recording.first_frame,
                   "filled runs: marker (1..), first frame, frames")
     if recording.std_m is not None:
-        has_std = np.isfinite(recording.std_m)
-        if int(has_std.sum()) > MAX_STD_SAMPLES:
-            raise ValueError(
-                f"{int(has_std.sum())} posterior stds do not fit a C3D parameter section "
-                f"(at most {MAX_STD_SAMPLES}): write CSV (std_mm column) for this recording"
-            )
-        runs = runs_of(has_std)
+        runs = std_runs
         _add_runs(c3d, "STD_RUNS", runs, recording.first_frame,
                   "runs with a posterior std: marker (1..), first frame, frames")
         values = np.concatenate(
