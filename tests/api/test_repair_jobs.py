@@ -49,7 +49,7 @@ def test_a_repair_job_runs_in_the_worker_and_serves_repaired_files(
 
         response = api.post("/jobs", json={"name": "repair", "repair": {
             "recording_id": rid, "method": "smoother", "clusters": "auto",
-            "max_fill_std_mm": 10}})
+            "max_fill_std_mm": 10, "max_gap_frames": 10}})  # the short gaps: a fast test
         assert response.status_code == 202, response.text
         job_id = response.json()["id"]
         assert response.headers["location"] == f"/jobs/{job_id}"
@@ -62,7 +62,7 @@ def test_a_repair_job_runs_in_the_worker_and_serves_repaired_files(
         assert job["status"] == "succeeded", job
         assert job["spec"] == {"repair": {"recording_id": rid, "method": "smoother",
                                           "clusters": "auto", "max_fill_std_mm": 10.0,
-                                          "max_gap_frames": None}}
+                                          "max_gap_frames": 10}}
         summary = api.get(f"/jobs/{job_id}/result").json()
         assert summary["kind"] == "repair" and summary["job_id"] == job_id
         assert summary["labels"] == labels and summary["rate_hz"] == 50.0
@@ -71,7 +71,7 @@ def test_a_repair_job_runs_in_the_worker_and_serves_repaired_files(
         assert summary["missing"] == missing > 0
         still = summary["still_missing"]
         assert summary["filled"] + sum(still.values()) == missing
-        assert summary["filled"] > 0
+        assert summary["filled"] > 0 and still["not_fillable"] > 0  # the gaps over 10 frames
         per_marker = summary["markers"]
         assert [m["label"] for m in per_marker] == labels
         assert sum(m["filled"] for m in per_marker) == summary["filled"]
