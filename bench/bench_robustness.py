@@ -3,9 +3,9 @@ rigid filter (issue 15's target: <= 1.5x), and their worst-marker ERM.
 
 Prints numbers (never asserts on them). Run: ``python bench/bench_robustness.py [--quick]``.
 Cases on seed-cube (truth known: the layout is given) and on a bearings-only recording of it
-(no truth: 'auto' learns the layout, with its pilot pass): fixed noise (the old filter), the
-adaptive noise, the adaptive noise with the learned layout. Medians over repeats; the machine's
-load shows in the absolute times, the ratios are what to compare.
+(no truth: 'auto' learns the layout, by a batch Procrustes pass before the particles): fixed
+noise (the old filter), the adaptive noise, the adaptive noise with the learned layout. Medians
+over repeats; the machine's load shows in the absolute times, the ratios are what to compare.
 """
 
 from __future__ import annotations

@@ -10,7 +10,11 @@ N(0, sigma_alpha^2), frame period dt):
 
 Marker m sits at c + R(theta) (o_m + delta_m): the layout o_m is the prior's configuration
 (the frame-0 positions about their centroid, which defines theta = 0), delta_m an optional slow
-random walk of std ``layout_jitter_m`` per frame (markers slipping on skin). The likelihood
+random walk of std ``layout_jitter_m`` per frame (markers slipping on skin). With
+``rigid_layout`` 'learned' (no truth, no ``prior_mean_m``) o_m is learnt from every frame's
+triangulated markers before the particle pass (``layout_start``: generalised Procrustes
+analysis, ``engine.filters.layout``), and the pass starts from the pose and velocity fitted to
+the first frames' Procrustes poses. The likelihood
 multiplies over all rigid markers and the cameras that see them, so a marker no camera sees is
 still placed by the pose. Markers outside ``rigid_markers`` are tracked one by one by the
 per-marker filter (``MarkerClouds``) in the same frame loop. The pose's motion (F, Q, the
@@ -29,7 +33,7 @@ from engine.consistency import LOST_AFTER_FRAMES, ConsistencyTrace, nis_threshol
 from engine.errors import SpecError
 from engine.filters.adaptive_noise import AdaptiveNoise, prior_spread_multipliers
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
-from engine.filters.layout import OnlineLayout, fit_pose
+from engine.filters.layout import LayoutEstimate, fit_pose, fit_poses, procrustes_layout
 from engine.filters.particle import (
     LOG_UNDERFLOW,
     Cloud,
@@ -41,7 +45,7 @@ from engine.filters.particle import (
     run_clouds,
     weighted_moments,
 )
-from engine.geometry import BoolArray, FloatArray
+from engine.geometry import FloatArray
 from engine.motion_models import POSE_DIM as POSE_DIM  # re-exported
 from engine.motion_models import motion_model_of, pose_motion_of
 from engine.resampling import RESAMPLERS
@@ -50,8 +54,6 @@ from engine.spec import FilterSpec
 REINIT_MISS_FACTOR = 2.0
 """A lost filter re-initialises when its predicted markers miss the triangulated ones by more
 than this times max(the pose fit's RMS residual, prior_std_m)."""
-PRIOR_LAYOUT_FRAMES = 10.0
-"""A learnt layout weighs the prior layout as this many frames of triangulated markers."""
 
 
 class PoseCloud:
@@ -63,7 +65,7 @@ class PoseCloud:
         spec: FilterSpec,
         rng: np.random.Generator,
         markers: NDArray[np.intp],
-        pilot_layout: OnlineLayout | None = None,
+        start: LayoutStart | None = None,
     ) -> None:
         self.markers, self.spec, self.rng = markers, spec, rng
         self.n = spec.particles
@@ -85,9 +87,8 @@ class PoseCloud:
                 spec.prior_angular_velocity_std_rad_s,
             ]
         )
-        self.poses = np.concatenate([centre, [0.0, 0.0, 0.0, 0.0]]) + std * rng.standard_normal(
-            (self.n, POSE_DIM)
-        )
+        draws = rng.standard_normal((self.n, POSE_DIM))
+        self.poses = np.concatenate([centre, [0.0, 0.0, 0.0, 0.0]]) + std * draws
         self.jitter = np.zeros((self.n, markers.size, 2)) if spec.layout_jitter_m > 0 else None
         self.motion = pose_motion_of(
             spec, self.dt, 0 if self.jitter is None else 2 * markers.size
@@ -95,7 +96,14 @@ class PoseCloud:
         self.noise: AdaptiveNoise | None = None
         if spec.rigid_noise == "adaptive":  # draws after the fixed path's, which stays identical
             self.noise = AdaptiveNoise(self.n, 2, rng)
-            self.poses[:, 5] *= prior_spread_multipliers(self.n, rng)
+            multipliers = prior_spread_multipliers(self.n, rng)
+            if start is None or start.mean is None:  # a cold start: a scale-mixture spin prior
+                self.poses[:, 5] *= multipliers
+        else:
+            multipliers = np.ones(self.n)
+        initial_log_weights = np.full(self.n, -np.log(self.n))
+        if start is not None and start.mean is not None and start.covariance is not None:
+            initial_log_weights = self.start_from_fit(start, std[3:], multipliers, draws)
         frames = problem.shape[0]
         self.noise_scales = np.ones((frames, 2))  # posterior RMS multipliers per frame
         self.radius_m = radius_m
@@ -105,19 +113,36 @@ class PoseCloud:
         self.triangulated_m: FloatArray | None = None
         self.reinitialise_when_lost = self.noise is not None
         self.reinitialised_frames: list[int] = []
-        self.layout: OnlineLayout | None = None
-        if spec.rigid_layout == "learned":
-            # The prior layout counts as PRIOR_LAYOUT_FRAMES samples for the markers measured at
-            # frame 0; the others' prior offsets are replaced when they are first triangulated.
-            seen_at_0 = (~np.isnan(problem.measured[0, markers])).sum(axis=1) >= 2
-            weight = np.where(seen_at_0, PRIOR_LAYOUT_FRAMES, 0.0)
-            if pilot_layout is not None:  # the pilot pass's layout, weighed as its samples
-                self.offsets_m = in_prior_frame(pilot_layout.offsets_m, self.offsets_m, seen_at_0)
-                weight = np.maximum(weight, pilot_layout.count)
-            self.layout = OnlineLayout(self.offsets_m, weight)
-            self.offsets_m = self.layout.offsets_m  # updated in place as the layout is learnt
-        self.log_weights = np.full(self.n, -np.log(self.n))
+        self.layout: LayoutEstimate | None = None
+        if start is not None and start.layout is not None:  # learnt (``layout_start``)
+            self.layout = start.layout
+            self.offsets_m = start.layout.offsets_m
+        self.log_weights = initial_log_weights
         self.history: CloudHistory | None = None  # set by a smoother before the first step
+
+    def start_from_fit(
+        self, start: LayoutStart, prior_std: FloatArray, multipliers: FloatArray, draws: FloatArray
+    ) -> FloatArray:
+        """Frame-0 poses from a fitted start (``layout_start``, ``velocity_start``): the pose
+        N(mean, covariance) of the fit; each velocity component the product of the fit's
+        N(f_j, F_jj) with the particle's prior N(0, s_ij^2) (s = ``prior_std``, the spin's times
+        the particle's scale-mixture multiplier): N(F s^2 / (F + s^2) f / F, F s^2 / (F + s^2)),
+        weighted by the prior's evidence N(f; 0, F + s^2) (the exact posterior of the mixture
+        given the fit). Returns the normalised initial log-weights ``(N,)``."""
+        assert start.mean is not None and start.covariance is not None
+        self.poses[:, :3] = start.mean[:3] + draws[:, :3] @ np.linalg.cholesky(
+            start.covariance[:3, :3]
+        ).T
+        fit_var = np.diag(start.covariance)[3:]
+        prior_var = np.broadcast_to(prior_std**2, (self.n, 3)).copy()
+        prior_var[:, 2] *= multipliers**2
+        var = fit_var * prior_var / (fit_var + prior_var)
+        self.poses[:, 3:] = var * start.mean[3:] / fit_var + np.sqrt(var) * draws[:, 3:]
+        total = fit_var + prior_var
+        evidence = -0.5 * np.sum(start.mean[3:] ** 2 / total + np.log(total), axis=1)
+        log_weights, _ = normalise_log_weights(evidence[:, None])
+        weights: FloatArray = log_weights[:, 0]
+        return weights
 
     @property
     def state_dim(self) -> int:
@@ -234,20 +259,11 @@ class PoseCloud:
             self.triangulated_m = self.problem.sensor.triangulate(measured)
         return self.triangulated_m[frame]
 
-    def learn_layout(self, frame: int, weights: FloatArray) -> None:
-        """Update the learnt layout with this frame's triangulated markers, mapped into the body
-        frame by the posterior mean pose (``OnlineLayout``)."""
-        assert self.layout is not None
-        points = self.triangulated(frame)
-        centre = weights @ self.poses[:, :2]
-        theta = math.atan2(weights @ np.sin(self.poses[:, 2]), weights @ np.cos(self.poses[:, 2]))
-        self.layout.update(points, centre, theta)
-
     def layout_summary(self) -> list[dict[str, object]]:
         """Per rigid marker: its body-frame offset (learnt or fixed), the offset's standard
         error in mm (None when fixed or seen fewer than twice) and the frames it was learnt
         from."""
-        std = None if self.layout is None else self.layout.std_m()
+        std = None if self.layout is None else self.layout.std_m
         rows: list[dict[str, object]] = []
         for i, m in enumerate(self.markers):
             se = None if std is None or np.isnan(std[i, 0]) else float(1000 * np.hypot(*std[i]))
@@ -316,8 +332,6 @@ class PoseCloud:
             positions, marker_weights
         )
         snapshot = positions, np.ascontiguousarray(marker_weights)
-        if self.layout is not None:
-            self.learn_layout(frame, weights[:, 0])
 
         if ess < self.spec.ess_threshold * self.n:
             ancestors = self.resample(weights, self.rng)[:, 0]
@@ -399,47 +413,120 @@ def rigid_clouds(
     check_rigid_scene(spec, markers)
     body = rigid_marker_indices(spec, markers)
     pose_rng, free_rng = rng.spawn(2)
-    pilot = None
+    start = None
     if spec.rigid_layout == "learned":
-        pilot = pilot_layout(problem, spec, pose_rng.spawn(1)[0], body)
-    clouds: list[Cloud] = [PoseCloud(problem, spec, pose_rng, body, pilot)]
+        start = layout_start(problem, spec, body)
+    elif spec.rigid_noise == "adaptive":
+        start = velocity_start(problem, spec, body)
+    clouds: list[Cloud] = [PoseCloud(problem, spec, pose_rng, body, start)]
     free = np.setdiff1d(np.arange(markers), body)
     if free.size:
         clouds.append(MarkerClouds(problem, spec, free_rng, np.inf, markers=free))
     return clouds
 
 
-def in_prior_frame(learnt_m: FloatArray, prior_m: FloatArray, fit: BoolArray) -> FloatArray:
-    """The learnt offsets ``(M, 2)`` moved rigidly onto the prior's body frame (the frame-0
-    configuration ``prior_m``, fitted on the markers ``fit``): the pilot's body frame follows
-    its own pose estimates, so the main pass's prior pose (c, 0) would otherwise start off by
-    the pilot's frame-0 pose error."""
-    if fit.sum() < 2:
-        return learnt_m.copy()
-    centre, theta, _ = fit_pose(learnt_m[fit], prior_m[fit])
-    c, s = np.cos(theta), np.sin(theta)
-    moved: FloatArray = centre + learnt_m @ np.array([[c, s], [-s, c]])
-    return moved
+START_FRAMES = 12
+"""The main pass's frame-0 pose and velocity come from a quadratic fit to the layout's per-frame
+poses over (at most) this many first frames."""
+START_SPREAD = 2.0
+"""The main pass draws its frame-0 poses with this times the fit's standard errors."""
+START_FLOOR = (0.005, 0.005, 0.005, 0.1, 0.1, 0.2)
+"""Floors of those standard errors: m, m, m of marker motion (theta's times the body radius),
+m/s, m/s, rad/s."""
 
 
-PILOT_PARTICLE_FRACTION = 4
-"""The layout's pilot pass runs with particles // PILOT_PARTICLE_FRACTION particles."""
+@dataclass(frozen=True)
+class LayoutStart:
+    """Where the pose cloud starts: the learnt layout (``layout_start``; None when the layout
+    is given, ``velocity_start``) and the pose distribution at frame 0 fitted to the first
+    frames (mean ``(6,)``, covariance ``(6, 6)``; None where too few frames had a pose)."""
+
+    layout: LayoutEstimate | None
+    mean: FloatArray | None
+    covariance: FloatArray | None
 
 
-def pilot_layout(
-    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, body: NDArray[np.intp]
-) -> OnlineLayout:
-    """A first pass over all frames with a quarter of the particles that learns the layout
-    (``OnlineLayout``): the main pass then starts from it, so its first frames no longer
-    carry the frame-0 triangulation's layout error (two iterations of the online EM)."""
-    particles = max(100, spec.particles // PILOT_PARTICLE_FRACTION)
-    pilot = PoseCloud(problem, spec.model_copy(update={"particles": particles}), rng, body)
-    frames, markers, _ = problem.shape
-    scratch = OutputBuffers.allocate(frames, markers, problem.dimension)
-    for k in range(frames):
-        pilot.step(k, scratch)
-    assert pilot.layout is not None
-    return pilot.layout
+def layout_start(
+    problem: TrackingProblem, spec: FilterSpec, body: NDArray[np.intp]
+) -> LayoutStart:
+    """The layout by generalised Procrustes analysis of every frame's position fixes
+    (``sensor.position_fixes``: Fisher-weighted triangulations; ``procrustes_layout``; no
+    particles: O(T M) per iteration), and the frame-0 pose from its per-frame poses
+    (``start_pose``): the main pass runs with that layout, from that pose and velocity. The
+    recording is read twice (a two-pass method, like the smoothers); the cost is negligible
+    against the particles'."""
+    fixes = problem.sensor.position_fixes(problem.measured[:, body])
+    layout = problem.prior_mean_m[body]
+    initial = layout - layout.mean(axis=0)
+    anchors = fixes.valid[0]
+    if anchors.sum() < 2:
+        anchors = np.ones(body.size, dtype=bool)
+    layout_estimate, poses = procrustes_layout(
+        fixes.points_m, fixes.covariances_m2, fixes.valid, initial, anchors
+    )
+    offsets = layout_estimate.offsets_m
+    radius_m = float(np.sqrt(np.mean(np.sum(offsets**2, axis=1)))) or 1.0
+    start = start_pose(poses[:START_FRAMES], problem.frame_period_s, radius_m)
+    mean, covariance = (None, None) if start is None else start
+    return LayoutStart(layout_estimate, mean, covariance)
+
+
+def velocity_start(
+    problem: TrackingProblem, spec: FilterSpec, body: NDArray[np.intp]
+) -> LayoutStart | None:
+    """The layout given (the prior's frame-0 configuration): the frame-0 velocities fitted to
+    the first frames' poses (``fit_poses`` of that layout on the position fixes,
+    ``start_pose``), the position and angle the prior's (mean and ``prior_std_m``); None when
+    the fit cannot be made (the cloud then starts from the prior alone)."""
+    frames = min(START_FRAMES, problem.shape[0])
+    fixes = problem.sensor.position_fixes(problem.measured[:frames, body])
+    layout = problem.prior_mean_m[body]
+    centre = layout.mean(axis=0)
+    offsets = layout - centre
+    weights = np.where(fixes.valid, 1.0 / np.trace(fixes.covariances_m2, axis1=-2, axis2=-1), 0)
+    poses = fit_poses(offsets, fixes.points_m, weights)
+    radius_m = float(np.sqrt(np.mean(np.sum(offsets**2, axis=1)))) or 1.0
+    fitted = start_pose(poses, problem.frame_period_s, radius_m)
+    if fitted is None:
+        return None
+    mean, covariance = fitted
+    mean[:3] = [centre[0], centre[1], 0.0]
+    covariance[:3, :] = 0.0
+    covariance[:, :3] = 0.0
+    std = np.array([spec.prior_std_m, spec.prior_std_m, spec.prior_std_m / radius_m])
+    covariance[:3, :3] = np.diag(std**2)
+    return LayoutStart(None, mean, covariance)
+
+
+def start_pose(
+    poses: FloatArray, frame_period_s: float, radius_m: float
+) -> tuple[FloatArray, FloatArray] | None:
+    """Pose (c, theta, v, omega) at frame 0 and its covariance from per-frame poses ``(K, 3)``
+    (NaN = none): per coordinate, least squares x_k = x_0 + v t_k + a t_k^2 / 2 (theta
+    unwrapped), covariance s^2 (A^T A)^-1 with s^2 the residual variance, times START_SPREAD^2,
+    plus START_FLOOR^2. None unless frame 0 and at least 6 frames have a pose."""
+    valid = ~np.isnan(poses[:, 0])
+    if not valid[0] or valid.sum() < 6:
+        return None
+    t = np.flatnonzero(valid) * frame_period_s
+    values = poses[valid].copy()
+    values[:, 2] = np.unwrap(values[:, 2])
+    design = np.stack([np.ones_like(t), t, t * t / 2], axis=1)
+    coef, _, _, _ = np.linalg.lstsq(design, values, rcond=None)  # (3, 3): (x0, v, a) x coord
+    residual = values - design @ coef
+    dof = max(1, t.size - 3)
+    inverse = np.linalg.inv(design.T @ design)[:2, :2]
+    mean = np.concatenate([coef[0], coef[1]])
+    covariance = np.zeros((POSE_DIM, POSE_DIM))
+    for j in range(3):
+        var = float(residual[:, j] @ residual[:, j]) / dof
+        block = START_SPREAD**2 * var * inverse
+        idx = [j, j + 3]
+        covariance[np.ix_(idx, idx)] = block
+    floor = np.array(START_FLOOR)
+    floor[2] /= radius_m
+    covariance += np.diag(floor**2)
+    return mean, covariance
 
 
 def resolve_layout(spec: FilterSpec, truth_m: FloatArray | None) -> FilterSpec:
