@@ -932,6 +932,9 @@ function route() {
   if ((match = hash.match(/^#\/jobs\/(\d+)/))) showJob(Number(match[1]));
   else if ((match = hash.match(/^#\/batches\/(\d+)/))) showBatch(Number(match[1]));
   else if (hash.startsWith("#/new")) showSubmit();
+  else if ((match = hash.match(/^#\/recordings\/(\d+)(?:\/repairs\/(\d+))?/))) {
+    showRecording(Number(match[1]), match[2] ? Number(match[2]) : null);  // recordings.js
+  } else if (hash.startsWith("#/recordings")) showRecordings();
   else showJobs();
 }
 window.addEventListener("hashchange", route);
