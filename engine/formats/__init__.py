@@ -68,9 +68,7 @@ def read_markers(source: str | Path | bytes, format: str | None = None) -> Marke
     return read_trc(source) if kind == "trc" else read_csv(source)
 
 
-def write_markers(
-    recording: MarkerRecording, path: str | Path, format: str | None = None
-) -> None:
+def write_markers(recording: MarkerRecording, path: str | Path, format: str | None = None) -> None:
     """Write ``recording`` to ``path`` as ``format`` (default: the path's suffix)."""
     kind = _known((format or Path(path).suffix).lower().lstrip("."), str(path))
     if kind == "c3d":

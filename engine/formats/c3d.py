@@ -254,8 +254,12 @@ def _runs(
     table = np.concatenate([p for p in parts if p is not None], axis=1).astype(int)
     runs = [Gap(int(m) - 1, int(s) - first_frame, int(n)) for m, s, n in table.T]
     for run in runs:
-        if not (0 <= run.marker < markers and run.start >= 0 and run.length >= 1
-                and run.start + run.length <= frames):
+        if not (
+            0 <= run.marker < markers
+            and run.start >= 0
+            and run.length >= 1
+            and run.start + run.length <= frames
+        ):
             raise FormatError("MOCAP_PF", f"{name} run {run} is outside the recording")
     return runs
 
@@ -292,24 +296,39 @@ def _write_path(recording: MarkerRecording, path: Path) -> None:
             "write CSV (filled and std_mm columns) for this recording"
         )
     if recording.filled is not None:
-        _add_runs(c3d, "FILLED", filled_runs, recording.first_frame,
-                  "filled runs: marker (1..), first frame, frames")
+        _add_runs(
+            c3d,
+            "FILLED",
+            filled_runs,
+            recording.first_frame,
+            "filled runs: marker (1..), first frame, frames",
+        )
     if recording.std_m is not None:
         runs = std_runs
-        _add_runs(c3d, "STD_RUNS", runs, recording.first_frame,
-                  "runs with a posterior std: marker (1..), first frame, frames")
-        values = np.concatenate(
-            [recording.std_m[r.start : r.start + r.length, r.marker] for r in runs]
-            or [np.zeros(0)]
-        ) * 1000.0
+        _add_runs(
+            c3d,
+            "STD_RUNS",
+            runs,
+            recording.first_frame,
+            "runs with a posterior std: marker (1..), first frame, frames",
+        )
+        values = (
+            np.concatenate(
+                [recording.std_m[r.start : r.start + r.length, r.marker] for r in runs]
+                or [np.zeros(0)]
+            )
+            * 1000.0
+        )
         _add_values(c3d, "STD_MM", values, "posterior std (mm) of STD_RUNS samples; -1 pads")
     c3d.write(str(path))
 
 
 def _add_runs(c3d: Any, name: str, runs: list[Gap], first_frame: int, note: str) -> None:
-    table = np.array(
-        [[r.marker + 1, r.start + first_frame, r.length] for r in runs], dtype=float
-    ).reshape(-1, 3).T
+    table = (
+        np.array([[r.marker + 1, r.start + first_frame, r.length] for r in runs], dtype=float)
+        .reshape(-1, 3)
+        .T
+    )
     for k, start in enumerate(range(0, max(table.shape[1], 1), RUNS_PER_PARAMETER)):
         chunk = table[:, start : start + RUNS_PER_PARAMETER]
         key = name if k == 0 else f"{name}{k + 1}"

@@ -85,9 +85,7 @@ class MarkerRecording:
         if self.filled is not None:
             filled = np.asarray(self.filled)
             if filled.shape != missing.shape or filled.dtype != np.bool_:
-                raise SpecError(
-                    "filled", f"must be a bool (frames, markers) {missing.shape} array"
-                )
+                raise SpecError("filled", f"must be a bool (frames, markers) {missing.shape} array")
             if (filled & missing).any():
                 raise SpecError("filled", "a filled sample must have a position")
             object.__setattr__(self, "filled", filled)

@@ -72,7 +72,9 @@ def read_trc(source: str | Path | bytes) -> MarkerRecording:
     label_row = split(lines[3])
     if len(label_row) < 2 or label_row[0].strip() != "Frame#":
         raise FormatError(name, "line 4 does not start with Frame#, Time")
-    labels = [label.strip() for label in label_row[2::3] if label.strip()]
+    tabbed = "\t" in lines[3]  # tabs: a name then two empty cells; else one name per marker
+    names = label_row[2::3] if tabbed else label_row[2:]
+    labels = [label.strip() for label in names if label.strip()]
     if declared is not None and declared != len(labels):
         raise FormatError(name, f"NumMarkers is {declared} but line 4 names {len(labels)} markers")
     width = 3 * len(labels)
@@ -128,9 +130,9 @@ def trc_bytes(recording: MarkerRecording, file_name: str = "markers.trc") -> byt
         f"{count}\n"
     )
     out.write("Frame#\tTime\t" + "".join(f"{label}\t\t\t" for label in recording.labels))
-    out.write("\n\t\t" + "\t".join(
-        f"X{m}\tY{m}\tZ{m}" for m in range(1, recording.markers + 1)
-    ) + "\n\n")
+    out.write(
+        "\n\t\t" + "\t".join(f"X{m}\tY{m}\tZ{m}" for m in range(1, recording.markers + 1)) + "\n\n"
+    )
     positions_mm = (recording.positions_m * 1000.0).tolist()
     for t in range(count):
         cells = [str(recording.first_frame + t), f"{t / recording.rate_hz:.6f}"]
