@@ -1,0 +1,790 @@
+"""The rigid-body filter in 3D: an iterated error-state Kalman filter on SE(3) with the marker
+layout in the state, a self-tuning motion-noise level, a consistency test with
+re-initialisation, and its Rauch-Tung-Striebel smoother.
+
+Why a Kalman filter and not the planar rigid filter's particles: at 0.3 px a marker's
+likelihood is about 1 mm wide while the body moves about 13 mm per frame; a pose cloud in 12
+dimensions (plus 3 M layout offsets to learn) would need a proposal that sees the measurements,
+and the pose posterior given 8 markers x 2-8 cameras is very nearly Gaussian. Measured on
+``lab-8-cams-occluded`` (``bench/bench_rigid3d.py``) this filter + RTS reaches about 1 mm with
+the layout learned (README "rigid in 3D"), at about the per-marker EKF's cost.
+
+State (Sola 2017, "Quaternion kinematics for the error-state Kalman filter", sec. 7: the
+nominal orientation is kept outside the state, the filter estimates a 3-vector error)::
+
+    nominal  p (3), R (SO(3), a rotation matrix; scipy's scalar-last quaternion in the summary),
+             v (3), w (3, world frame), b_1..b_M (3 each, body-frame marker offsets)
+    error    delta = (dp, dtheta, dv, dw, db_1..db_M), n = 12 + 3 M, R_true = Exp(dtheta) R
+
+Marker m sits at x_m = p + R b_m, so dx_m / d delta = [I, -[R b_m]_x, 0, 0, .., R (at b_m), ..].
+Motion: constant linear and angular velocity with piecewise-constant white accelerations
+a ~ N(0, s_a^2 sigma_a^2 I), alpha ~ N(0, s_w^2 sigma_w^2 I) (sigma_a = ``accel_noise_m_s2``,
+sigma_w = ``angular_accel_noise_rad_s2``) and, where ``layout_jitter_m`` > 0, a random walk of the
+offsets::
+
+    p' = p + dt v,  v' = v,  R' = Exp(dt w) R,  w' = w,  b' = b
+    F:  dp' = dp + dt dv,  dtheta' = Exp(dt w) dtheta + dt J_l(dt w) dw   (J_l the left
+        Jacobian of SO(3)),  Q per axis sigma^2 [[dt^4/4, dt^3/2], [dt^3/2, dt^2]].
+
+Measurement: every camera's centroid of every marker it sees (``PinholeCamera.project``,
+``jacobian``: dh/d delta = J_cam dx_m / d delta); a camera that alone sees a marker still
+constrains it. Update: iterated EKF (Gauss-Newton on the MAP cost, Bell & Cathey 1993) in
+information form, R diagonal::
+
+    A_i = Pbar^-1 + H_i^T W H_i,   delta_{i+1} = A_i^-1 H_i^T W (z - h(x_i) + H_i delta_i),
+    x_{i+1} = xbar [+] delta_{i+1},   P = A^-1 (last linearisation),
+
+up to ``UPDATE_ITERATIONS`` iterations (stops when no position, angle or offset moves more than
+``UPDATE_TOLERANCE``). The covariance reset of the injected angle (Sola's G = I - [dtheta/2]_x)
+is left out: dtheta is below a milliradian after the first frames.
+
+Learned layout (``rigid_layout`` 'learned'): the offsets are state components (linear-Gaussian
+given the pose: the Rao-Blackwellised part of the planar design, here jointly in one Kalman
+filter). The body frame is the world frame at frame 0, centred on the triangulated markers'
+centroid (a gauge: the pose there has a tiny prior ``GAUGE_STD``). A marker triangulated at
+frame 0 gets b_m = y_m - p_0 with the triangulation's covariance (frame 0's data then updates
+nothing else: it is in the triangulation); a marker first triangulated at frame k is added
+there, b_m = Rbar^T (y - pbar), with covariance J P_pose J^T + Rbar^T C_y Rbar and its
+cross-covariances with the pose (the delayed landmark initialisation of EKF-SLAM), its centroids
+used from frame k + 1; a marker never triangulated starts from the prior mean with
+``prior_std_m``. 'fixed' keeps the prior's frame-0 configuration (``FIXED_LAYOUT_STD``).
+
+Self-tuning noise (``rigid_noise`` 'adaptive'): a multiple-model estimate of the two noise
+levels s_a, s_w on the grid ``NOISE_LEVELS`` (the IMM idea of Blom & Bar-Shalom 1988, with the
+models differing only in Q, and one moment-matched Gaussian kept): per channel a sticky Markov
+chain over the levels (``NOISE_SWITCH`` per frame), its probabilities updated by each level's
+predictive likelihood N(z; h(xbar), H Pbar_j H^T + R) at the prediction (by Woodbury: only
+n x n factorisations), the frame then predicted with E[s^2] under the posterior. The adaptive
+mode also widens the angular-velocity prior by ``PRIOR_SPREAD_HIGH`` (a Gaussian filter needs no
+samples to cover a wide prior). 'fixed' uses the spec's levels as given.
+
+Consistency (``engine.consistency``): the NIS nu^T S^-1 nu of the frame's centroids against the
+prediction (the full S, the pose correlating the markers), chi-square with as many degrees of
+freedom as measured coordinates; after ``LOST_AFTER_FRAMES`` inconsistent frames in a row the
+adaptive filter re-initialises the pose from the frame's triangulated markers (3D Kabsch,
+``fit_pose_3d``) when the prediction misses them (``REINIT_MISS_FACTOR``), and says so.
+
+Smoother (``rigid3d_smooth``): RTS on the error state, with the linearisation points stored:
+G_k = P_k F_{k+1}^T Pbar_{k+1}^-1, delta_k = G_k (x^s_{k+1} [-] xbar_{k+1}) (the angle part
+Log(R^s_{k+1} Rbar_{k+1}^T)), x^s_k = x_k [+] delta_k, P^s_k = P_k + G_k (P^s_{k+1} -
+Pbar_{k+1}) G_k^T; a re-initialisation cuts the smoother (the frames before it are smoothed up
+to it). Marker covariances are the linearised J P J^T of the pose and offset.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from engine.consistency import LOST_AFTER_FRAMES, ConsistencyTrace
+from engine.errors import SpecError
+from engine.filters.adaptive_noise import PRIOR_SPREAD_HIGH
+from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
+from engine.filters.extended import iterated_update
+from engine.filters.gaussian import GaussianTrack, gaussian_predict, gaussian_prior
+from engine.filters.rigid import REINIT_MISS_FACTOR, RigidOutput, rigid_marker_indices
+from engine.geometry import BoolArray, FloatArray
+from engine.motion_models import motion_model_of
+from engine.spec import FilterSpec
+
+POSE_ERROR_DIM = 12
+"""dp, dtheta, dv, dw."""
+P_, TH_, V_, W_ = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
+
+UPDATE_ITERATIONS = 6
+"""Most Gauss-Newton iterations of one update."""
+UPDATE_TOLERANCE = 1e-7
+"""An update has converged when no position or offset (m) or angle (rad) moves more."""
+GAUGE_STD = 1e-4
+"""Prior std of the frame-0 pose (m, rad) when the layout is learnt: the body frame's gauge."""
+FIXED_LAYOUT_STD = 1e-6
+"""Std of the offsets of a 'fixed' layout (m): fixed, but kept in the one state."""
+LAYOUT_FLOOR_STD = 1e-4
+"""Floor of a triangulated offset's initial std (m)."""
+UNSEEN_OFFSET_STD = 1.0
+"""Std of an offset not yet initialised (m): its marker's centroids are not used before."""
+NOISE_LEVELS: FloatArray = 2.0 ** np.arange(-6.0, 3.0)
+"""Self-tuning multipliers of each noise std (1/64 to 4 times the spec's level)."""
+NOISE_SWITCH = 0.02
+"""Per-frame probability of leaving a noise level (spread uniformly over the levels)."""
+
+
+def skew(v: FloatArray) -> FloatArray:
+    """[v]_x ``(..., 3, 3)`` of vectors ``(..., 3)``: [v]_x u = v x u."""
+    out = np.zeros((*v.shape[:-1], 3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+def so3_exp(phi: FloatArray) -> FloatArray:
+    """Exp(phi) = I + sin|phi| [u]_x + (1 - cos|phi|) [u]_x^2 (Rodrigues), ``(3, 3)``."""
+    angle = float(np.linalg.norm(phi))
+    k = skew(phi)
+    if angle < 1e-8:
+        return np.eye(3) + k + 0.5 * k @ k
+    return np.eye(3) + (math.sin(angle) / angle) * k + ((1 - math.cos(angle)) / angle**2) * k @ k
+
+
+def so3_log(rotation: FloatArray) -> FloatArray:
+    """Log(R) ``(3,)``, the rotation vector (scipy's as_rotvec)."""
+    return np.asarray(Rotation.from_matrix(rotation).as_rotvec())
+
+
+def left_jacobian(phi: FloatArray) -> FloatArray:
+    """J_l(phi) = I + (1 - cos a)/a^2 [phi]_x + (a - sin a)/a^3 [phi]_x^2, a = |phi|."""
+    angle = float(np.linalg.norm(phi))
+    k = skew(phi)
+    if angle < 1e-6:
+        return np.eye(3) + 0.5 * k + k @ k / 6.0
+    return (
+        np.eye(3)
+        + ((1 - math.cos(angle)) / angle**2) * k
+        + ((angle - math.sin(angle)) / angle**3) * k @ k
+    )
+
+
+def fit_pose_3d(
+    offsets_m: FloatArray, points_m: FloatArray
+) -> tuple[FloatArray, FloatArray, float]:
+    """(centre ``(3,)``, R ``(3, 3)``, rms residual m) placing body-frame offsets ``(K, 3)`` on
+    points ``(K, 3)`` in least squares (Kabsch 1976: R = V diag(1, 1, det(V U^T)) U^T from the
+    SVD U S V^T of the centred cross-covariance sum o' p'^T; c = mean p - R mean o). K >= 3
+    non-collinear points fix R (fewer: R is one of the minimisers)."""
+    o_mean, p_mean = offsets_m.mean(axis=0), points_m.mean(axis=0)
+    cross = (offsets_m - o_mean).T @ (points_m - p_mean)
+    u, _, vt = np.linalg.svd(cross)
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    rotation = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    centre = p_mean - rotation @ o_mean
+    residual = points_m - (centre + offsets_m @ rotation.T)
+    return centre, rotation, float(np.sqrt(np.mean(np.sum(residual**2, axis=1))))
+
+
+@dataclass
+class Linearisation:
+    """One frame's stacked measurement rows at a state: residual z - h ``(R,)``, H ``(R, n)``,
+    weights 1/sigma^2 ``(R,)``, and the markers that had a row ``(M,)``."""
+
+    residual: FloatArray
+    h: FloatArray
+    weights: FloatArray
+    measured: BoolArray
+
+    def information(self) -> tuple[FloatArray, FloatArray]:
+        """(H^T W H ``(n, n)``, H^T W ``(n, R)``)."""
+        htw = self.h.T * self.weights
+        return htw @ self.h, htw
+
+
+@dataclass
+class ErrorStateTrack:
+    """What the smoother needs, per frame: filtered nominal x ``(T, n)`` (angle slots 0), R
+    ``(T, 3, 3)``, P ``(T, n, n)``; predicted xbar, Rbar, Pbar and F (from frame k - 1; frame 0's
+    unused), and the frames where the filter restarted (re-initialisation)."""
+
+    x: FloatArray
+    rotation: FloatArray
+    p: FloatArray
+    x_pred: FloatArray
+    rotation_pred: FloatArray
+    p_pred: FloatArray
+    f: FloatArray
+    restart: BoolArray
+
+    @classmethod
+    def allocate(cls, frames: int, n: int) -> ErrorStateTrack:
+        return cls(
+            np.zeros((frames, n)), np.tile(np.eye(3), (frames, 1, 1)), np.zeros((frames, n, n)),
+            np.zeros((frames, n)), np.tile(np.eye(3), (frames, 1, 1)),
+            np.zeros((frames, n, n)), np.zeros((frames, n, n)), np.zeros(frames, dtype=bool),
+        )
+
+
+@dataclass
+class NoiseModel:
+    """The two self-tuning channels (linear, angular): probabilities over ``NOISE_LEVELS``
+    ``(2, L)`` (a single level 1 when fixed)."""
+
+    adaptive: bool
+    levels: FloatArray = field(default_factory=lambda: np.ones(1))
+    probabilities: FloatArray = field(default_factory=lambda: np.ones((2, 1)))
+
+    @classmethod
+    def of(cls, adaptive: bool) -> NoiseModel:
+        if not adaptive:
+            return cls(False)
+        levels = NOISE_LEVELS.copy()
+        return cls(True, levels, np.full((2, levels.size), 1.0 / levels.size))
+
+    def reset(self) -> None:
+        self.probabilities[:] = 1.0 / self.levels.size
+
+    def variance_multipliers(self) -> FloatArray:
+        """E[s^2] per channel ``(2,)``."""
+        out: FloatArray = self.probabilities @ self.levels**2
+        return out
+
+
+class RigidBody3D:
+    """The error-state filter of one rigid body of ``markers`` (indices into the problem)."""
+
+    def __init__(
+        self, problem: TrackingProblem, spec: FilterSpec, markers: NDArray[np.intp]
+    ) -> None:
+        self.problem, self.spec, self.markers = problem, spec, markers
+        self.sensor = problem.sensor
+        self.dt = problem.frame_period_s
+        self.m = markers.size
+        self.n = POSE_ERROR_DIM + 3 * self.m
+        self.measured = problem.measured[:, markers]
+        self.frames = self.measured.shape[0]
+        self.learned = spec.rigid_layout == "learned"
+        self.noise = NoiseModel.of(spec.rigid_noise == "adaptive")
+        self.reinitialise_when_lost = self.noise.adaptive
+        self.sigma2 = np.repeat(self.sensor.noise_std**2, 2)  # rows (camera, coordinate)
+        dt = self.dt
+        block = np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
+        self.q_linear = np.zeros((self.n, self.n))
+        self.q_angular = np.zeros((self.n, self.n))
+        for q, (pos, vel) in ((self.q_linear, (P_, V_)), (self.q_angular, (TH_, W_))):
+            for i, j in ((0, 0), (0, 1), (1, 0), (1, 1)):
+                q[(pos, vel)[i], (pos, vel)[j]] = block[i, j] * np.eye(3)
+        self.u = np.zeros((2, self.n, 3))  # Q of a channel = sigma^2 U U^T
+        for channel, (pos, vel) in enumerate(((P_, V_), (TH_, W_))):
+            self.u[channel, pos] = dt**2 / 2 * np.eye(3)
+            self.u[channel, vel] = dt * np.eye(3)
+        self.q_layout = np.zeros((self.n, self.n))
+        if spec.layout_jitter_m > 0:
+            idx = np.arange(POSE_ERROR_DIM, self.n)
+            self.q_layout[idx, idx] = spec.layout_jitter_m**2
+        self.active = np.zeros(self.m, dtype=bool)  # offsets initialised
+        self.layout_samples = np.zeros(self.m)  # frames whose centroids updated the offset
+        self.track = ErrorStateTrack.allocate(self.frames, self.n)
+        self.nis, self.dof = np.zeros(self.frames), np.zeros(self.frames)
+        self.noise_scales = np.ones((self.frames, 2))
+        self.degenerate = np.zeros((self.frames, self.m), dtype=bool)
+        self.lost_frames = 0
+        self.reinitialised_frames: list[int] = []
+        self._triangulated: tuple[FloatArray, FloatArray] | None = None
+        self.initialised_at_zero = np.zeros(self.m, dtype=bool)
+
+    # --- geometry ---------------------------------------------------------------------------
+
+    def offsets(self, x: FloatArray) -> FloatArray:
+        """b ``(M, 3)`` of a state ``(n,)``."""
+        return x[POSE_ERROR_DIM:].reshape(self.m, 3)
+
+    def marker_positions(self, x: FloatArray, rotation: FloatArray) -> FloatArray:
+        """x_m = p + R b_m ``(M, 3)``."""
+        return np.asarray(x[P_] + self.offsets(x) @ rotation.T)
+
+    def marker_covariances(self, x: FloatArray, rotation: FloatArray, p: FloatArray) -> FloatArray:
+        """J_m P J_m^T ``(M, 3, 3)``, J_m = [I, -[R b_m]_x, R] on (dp, dtheta, db_m)."""
+        rb = self.offsets(x) @ rotation.T
+        j = np.zeros((self.m, 3, 9))
+        j[:, :, 0:3] = np.eye(3)
+        j[:, :, 3:6] = -skew(rb)
+        j[:, :, 6:9] = rotation
+        idx = np.empty((self.m, 9), dtype=np.intp)
+        idx[:, :6] = np.arange(6)
+        idx[:, 6:] = POSE_ERROR_DIM + 3 * np.arange(self.m)[:, None] + np.arange(3)
+        sub = p[idx[:, :, None], idx[:, None, :]]  # (M, 9, 9)
+        cov: FloatArray = j @ sub @ np.swapaxes(j, -1, -2)
+        return 0.5 * (cov + np.swapaxes(cov, -1, -2))
+
+    @staticmethod
+    def inject(
+        x: FloatArray, rotation: FloatArray, delta: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """x [+] delta: additive but the angle, R = Exp(dtheta) R."""
+        out = x + delta
+        out[TH_] = 0.0
+        return out, so3_exp(delta[TH_]) @ rotation
+
+    def linearise(self, frame: int, x: FloatArray, rotation: FloatArray) -> Linearisation:
+        """The frame's rows of the active markers' centroids at (x, R)."""
+        world = self.marker_positions(x, rotation)
+        z = self.measured[frame]
+        seen = ~np.isnan(z).any(axis=-1) & self.active[:, None]
+        seen &= ~self.sensor.singular(world)
+        mi, ci = np.nonzero(seen)
+        k = mi.size
+        h = np.zeros((k, 2, self.n))
+        if k == 0:
+            empty = np.zeros(0)
+            return Linearisation(empty, h.reshape(0, self.n), empty, np.zeros(self.m, bool))
+        residual = (z[mi, ci] - self.sensor.project(world)[mi, ci]).ravel()
+        jc = self.sensor.jacobian(world)[mi, ci]  # (K, 2, 3)
+        rb = self.offsets(x)[mi] @ rotation.T
+        h[:, :, P_] = jc
+        h[:, :, TH_] = -jc @ skew(rb)
+        cols = POSE_ERROR_DIM + 3 * mi[:, None] + np.arange(3)
+        rows = np.arange(k)[:, None, None], np.arange(2)[None, :, None], cols[:, None, :]
+        h[rows] = jc @ rotation
+        weights = 1.0 / self.sigma2.reshape(-1, 2)[ci].ravel()
+        measured = np.zeros(self.m, dtype=bool)
+        measured[mi] = True
+        return Linearisation(residual, h.reshape(2 * k, self.n), weights, measured)
+
+    def _triangulated_all(self) -> tuple[FloatArray, FloatArray]:
+        """Every frame's triangulated markers ``(T, M, 3)`` and covariances (first use)."""
+        if self._triangulated is None:
+            fixes = self.sensor.position_fixes(self.measured)
+            points = np.where(fixes.valid[..., None], fixes.points_m, np.nan)
+            self._triangulated = points, fixes.covariances_m2
+        assert self._triangulated is not None
+        return self._triangulated
+
+    def triangulated(self, frame: int) -> tuple[FloatArray, FloatArray]:
+        """The body's markers triangulated at ``frame`` ``(M, 3)`` (NaN: fewer than 2 cameras)
+        and their covariances ``(M, 3, 3)``."""
+        points, cov = self._triangulated_all()
+        return points[frame], cov[frame]
+
+    # --- the filter -------------------------------------------------------------------------
+
+    def prior(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Frame 0's (x, R, P) (module docstring); marks the initialised offsets active."""
+        spec = self.spec
+        x, p = np.zeros(self.n), np.zeros((self.n, self.n))
+        angular_std = spec.prior_angular_velocity_std_rad_s * (
+            PRIOR_SPREAD_HIGH if self.noise.adaptive else 1.0
+        )
+        p[V_, V_] = spec.prior_velocity_std_m_s**2 * np.eye(3)
+        p[W_, W_] = angular_std**2 * np.eye(3)
+        prior_m = self.problem.prior_mean_m[self.markers]
+        b = slice(POSE_ERROR_DIM, self.n)
+        if not self.learned:
+            centre = prior_m.mean(axis=0)
+            radius = float(np.sqrt(np.mean(np.sum((prior_m - centre) ** 2, axis=1)))) or 1.0
+            x[P_], x[b] = centre, (prior_m - centre).ravel()
+            p[P_, P_] = spec.prior_std_m**2 * np.eye(3)
+            p[TH_, TH_] = (spec.prior_std_m / radius) ** 2 * np.eye(3)
+            p[b, b] = FIXED_LAYOUT_STD**2 * np.eye(3 * self.m)
+            self.active[:] = True
+            return x, np.eye(3), p
+        points, cov = self.triangulated(0)
+        ok: BoolArray = np.asarray(
+            np.isfinite(points).all(axis=1) & np.isfinite(cov).all(axis=(1, 2)), dtype=bool
+        )
+        everywhere, _ = self._triangulated_all()
+        never: BoolArray = np.asarray(~np.isfinite(everywhere).all(axis=-1).any(axis=0))
+        centre = points[ok].mean(axis=0) if ok.any() else prior_m.mean(axis=0)
+        x[P_] = centre
+        p[P_, P_] = GAUGE_STD**2 * np.eye(3)
+        p[TH_, TH_] = GAUGE_STD**2 * np.eye(3)
+        for i in range(self.m):
+            rows = slice(POSE_ERROR_DIM + 3 * i, POSE_ERROR_DIM + 3 * i + 3)
+            if ok[i]:
+                x[rows] = points[i] - centre
+                p[rows, rows] = cov[i] + LAYOUT_FLOOR_STD**2 * np.eye(3)
+                self.active[i] = True
+            elif never[i]:  # no triangulation ever: the prior's
+                x[rows] = prior_m[i] - centre
+                p[rows, rows] = spec.prior_std_m**2 * np.eye(3)
+                self.active[i] = True
+            else:  # initialised when first triangulated
+                p[rows, rows] = UNSEEN_OFFSET_STD**2 * np.eye(3)
+        self.initialised_at_zero = ok.copy()
+        return x, np.eye(3), p
+
+    def transition(
+        self, x: FloatArray, rotation: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(xbar, Rbar, F) of the nominal motion (module docstring)."""
+        dt = self.dt
+        f = np.eye(self.n)
+        f[P_, V_] = dt * np.eye(3)
+        phi = dt * x[W_]
+        step = so3_exp(phi)
+        f[TH_, TH_] = step
+        f[TH_, W_] = dt * left_jacobian(phi)
+        xbar = x.copy()
+        xbar[P_] += dt * x[V_]
+        return xbar, step @ rotation, f
+
+    def process(self, multipliers: FloatArray) -> FloatArray:
+        """Q at variance multipliers (linear, angular) of the spec's levels."""
+        spec = self.spec
+        q: FloatArray = (
+            multipliers[0] * spec.accel_noise_m_s2**2 * self.q_linear
+            + multipliers[1] * spec.angular_accel_noise_rad_s2**2 * self.q_angular
+            + self.q_layout
+        )
+        return q
+
+    def tune_noise(self, propagated: FloatArray, lin: Linearisation) -> FloatArray:
+        """Update each channel's level probabilities with the frame's predictive likelihood
+        at the prediction; returns the posterior E[s^2] per channel ``(2,)``.
+
+        A channel's Q is rank 3, c U U^T (U: dt^2/2 on the positions or angles, dt on the
+        velocities), so with S_0 = H Pbar_0 H^T + R the prediction without that channel,
+        log N(nu; 0, S_0 + c (HU)(HU)^T) - log N(nu; 0, S_0) = c y^T (I + c M)^-1 y / 2 -
+        log det(I + c M) / 2, y = (HU)^T S_0^-1 nu, M = (HU)^T S_0^-1 HU (Woodbury and the
+        determinant lemma): one n x n solve per channel, 3 x 3 ones per level."""
+        noise = self.noise
+        noise.probabilities = (1 - NOISE_SWITCH) * noise.probabilities + NOISE_SWITCH / (
+            noise.levels.size
+        )
+        if not noise.adaptive or lin.residual.size == 0:
+            return noise.variance_multipliers()
+        hwh, htw = lin.information()
+        bases = (self.spec.accel_noise_m_s2**2, self.spec.angular_accel_noise_rad_s2**2)
+        for channel in range(2):
+            multipliers = noise.variance_multipliers()
+            multipliers[channel] = 0.0
+            base = propagated + self.process(multipliers)
+            hu = lin.h @ self.u[channel]  # (R, 3)
+            cols = np.concatenate([lin.residual[:, None], hu], axis=1)
+            solved = self.s_inverse(base, hwh, htw, lin, cols)
+            y, m = hu.T @ solved[:, 0], hu.T @ solved[:, 1:]
+            c = bases[channel] * noise.levels**2
+            mats = np.eye(3) + c[:, None, None] * m
+            _, logdet = np.linalg.slogdet(mats)
+            quad = c * np.einsum("i,lij,j->l", y, _inv(mats), y)
+            log_post = np.log(noise.probabilities[channel]) + 0.5 * (quad - logdet)
+            post = np.exp(log_post - log_post.max())
+            noise.probabilities[channel] = post / post.sum()
+        return noise.variance_multipliers()
+
+    @staticmethod
+    def s_inverse(
+        p_pred: FloatArray, hwh: FloatArray, htw: FloatArray, lin: Linearisation,
+        cols: FloatArray,
+    ) -> FloatArray:
+        """S^-1 cols for S = H Pbar H^T + W^-1 (Woodbury): W cols - W H A^-1 H^T W cols,
+        A = Pbar^-1 + H^T W H; cols ``(R, K)``."""
+        a = _inv(p_pred) + hwh
+        out: FloatArray = lin.weights[:, None] * cols - htw.T @ np.linalg.solve(a, htw @ cols)
+        return out
+
+    def nis_of(
+        self, info: FloatArray, lin: Linearisation
+    ) -> tuple[float, int]:
+        """nu^T S^-1 nu = nu^T W nu - g^T A^-1 g (Woodbury; info = Pbar^-1, g = H^T W nu), and
+        the measured coordinates."""
+        if lin.residual.size == 0:
+            return 0.0, 0
+        hwh, htw = lin.information()
+        g = htw @ lin.residual
+        nis = float(lin.residual**2 @ lin.weights - g @ np.linalg.solve(info + hwh, g))
+        return nis, int(lin.residual.size)
+
+    def update(
+        self, frame: int, x_pred: FloatArray, r_pred: FloatArray, p_pred: FloatArray,
+        info: FloatArray, first: Linearisation,
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The iterated update (module docstring) from the prediction's linearisation;
+        info = Pbar^-1."""
+        if first.residual.size == 0:
+            return x_pred, r_pred, p_pred
+        delta = np.zeros(self.n)
+        lin = first
+        a = info
+        for _ in range(UPDATE_ITERATIONS):
+            hwh, htw = lin.information()
+            a = info + hwh
+            new = np.asarray(np.linalg.solve(a, htw @ (lin.residual + lin.h @ delta)), float)
+            moved = np.abs(new - delta)
+            delta = new
+            if max(moved[:6].max(), moved[POSE_ERROR_DIM:].max(initial=0.0)) < UPDATE_TOLERANCE:
+                break
+            x_i, r_i = self.inject(x_pred, r_pred, delta)
+            lin = self.linearise(frame, x_i, r_i)
+        x, rotation = self.inject(x_pred, r_pred, delta)
+        p = _inv(a)
+        self.layout_samples += lin.measured
+        return x, rotation, 0.5 * (p + p.T)
+
+    def initialise_markers(
+        self, frame: int, x: FloatArray, rotation: FloatArray, p: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Offsets of markers first triangulated at ``frame`` (module docstring)."""
+        waiting = np.flatnonzero(~self.active)
+        if waiting.size == 0:
+            return x, p
+        points, cov = self.triangulated(frame)
+        for i in waiting:
+            if not (np.isfinite(points[i]).all() and np.isfinite(cov[i]).all()):
+                continue
+            d = points[i] - x[P_]
+            rows = slice(POSE_ERROR_DIM + 3 * i, POSE_ERROR_DIM + 3 * i + 3)
+            x = x.copy()
+            x[rows] = rotation.T @ d
+            j = np.zeros((3, self.n))  # d b / d delta through the pose
+            j[:, P_] = -rotation.T
+            j[:, TH_] = rotation.T @ skew(d)
+            p = p.copy()
+            p[rows, :] = 0.0
+            p[:, rows] = 0.0
+            cross = j @ p
+            p[rows, :] = cross
+            p[:, rows] = cross.T
+            p[rows, rows] = j @ p @ j.T + rotation.T @ cov[i] @ rotation
+            self.active[i] = True
+        return x, 0.5 * (p + p.T)
+
+    def reinitialise(
+        self, frame: int, x: FloatArray, rotation: FloatArray, p: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray] | None:
+        """The pose refitted to the frame's triangulated markers (``fit_pose_3d`` of the
+        current offsets), velocities kept with the prior spreads, the noise levels afresh;
+        None unless >= 3 active markers are triangulated and the prediction misses them."""
+        points, _ = self.triangulated(frame)
+        ok = self.active & np.isfinite(points).all(axis=1)
+        if ok.sum() < 3:
+            return None
+        offsets = self.offsets(x)
+        centre, fitted, residual_m = fit_pose_3d(offsets[ok], points[ok])
+        predicted = self.marker_positions(x, rotation)[ok]
+        miss_m = float(np.sqrt(np.mean(np.sum((predicted - points[ok]) ** 2, axis=1))))
+        spec = self.spec
+        if miss_m <= REINIT_MISS_FACTOR * max(residual_m, spec.prior_std_m):
+            return None
+        x = x.copy()
+        x[P_] = centre
+        radius = float(np.sqrt(np.mean(np.sum(offsets[ok] ** 2, axis=1)))) or 1.0
+        std = max(residual_m, spec.prior_std_m)
+        b = slice(POSE_ERROR_DIM, self.n)
+        fresh = np.zeros_like(p)
+        fresh[b, b] = p[b, b]
+        fresh[P_, P_] = std**2 * np.eye(3)
+        fresh[TH_, TH_] = (std / radius) ** 2 * np.eye(3)
+        fresh[V_, V_] = spec.prior_velocity_std_m_s**2 * np.eye(3)
+        fresh[W_, W_] = (spec.prior_angular_velocity_std_rad_s * PRIOR_SPREAD_HIGH) ** 2 * np.eye(3)
+        self.noise.reset()
+        self.lost_frames = 0
+        self.reinitialised_frames.append(frame)
+        return x, fitted, fresh
+
+    def run(self) -> ErrorStateTrack:
+        """The forward pass over every frame; fills ``track``, NIS, noise scales."""
+        track = self.track
+        x, rotation, p = self.prior()
+        for k in range(self.frames):
+            if k > 0:
+                x_pred, r_pred, f = self.transition(x, rotation)
+                propagated = f @ p @ f.T
+                lin = self.linearise(k, x_pred, r_pred)
+                multipliers = self.tune_noise(propagated, lin)
+                p_pred = propagated + self.process(multipliers)
+                p_pred = 0.5 * (p_pred + p_pred.T)
+                self.noise_scales[k] = np.sqrt(multipliers)
+                track.x_pred[k], track.rotation_pred[k], track.p_pred[k], track.f[k] = (
+                    x_pred, r_pred, p_pred, f,
+                )
+                info = _inv(p_pred)
+                self.nis[k], self.dof[k] = self.nis_of(info, lin)
+                inconsistent = self.dof[k] > 0 and self.nis[k] > _nis_threshold(int(self.dof[k]))
+                self.lost_frames = self.lost_frames + 1 if inconsistent else 0
+                if self.reinitialise_when_lost and self.lost_frames >= LOST_AFTER_FRAMES:
+                    restarted = self.reinitialise(k, x_pred, r_pred, p_pred)
+                    if restarted is not None:
+                        x_pred, r_pred, p_pred = restarted
+                        track.restart[k] = True
+                        lin = self.linearise(k, x_pred, r_pred)
+                        info = _inv(p_pred)
+                x, rotation, p = self.update(k, x_pred, r_pred, p_pred, info, lin)
+                x, p = self.initialise_markers(k, x, rotation, p)
+            else:
+                if not self.learned:  # the prior's layout: frame 0's centroids update it
+                    lin = self.linearise(0, x, rotation)
+                    info = _inv(p)
+                    self.nis[0], self.dof[0] = self.nis_of(info, lin)
+                    x, rotation, p = self.update(0, x, rotation, p, info, lin)
+                else:  # frame 0's centroids are in the triangulated offsets
+                    self.layout_samples += self.initialised_at_zero
+            track.x[k], track.rotation[k], track.p[k] = x, rotation, p
+        return track
+
+    # --- outputs ----------------------------------------------------------------------------
+
+    def markers_of(
+        self, x: FloatArray, rotation: FloatArray, p: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Marker means ``(M, 3)`` and covariances ``(M, 3, 3)`` of one state."""
+        return self.marker_positions(x, rotation), self.marker_covariances(x, rotation, p)
+
+    def smooth(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """RTS on the error state (module docstring): smoothed x ``(T, n)``, R ``(T, 3, 3)``,
+        P ``(T, n, n)``."""
+        t = self.track
+        xs, rs, ps = t.x.copy(), t.rotation.copy(), t.p.copy()
+        for k in range(self.frames - 2, -1, -1):
+            if t.restart[k + 1]:
+                continue  # the filter restarted at k + 1: frames up to k keep their own pass
+            p_pred = t.p_pred[k + 1]
+            gain = np.linalg.solve(p_pred, t.f[k + 1] @ t.p[k]).T  # P F^T Pbar^-1
+            diff = xs[k + 1] - t.x_pred[k + 1]
+            diff[TH_] = so3_log(rs[k + 1] @ t.rotation_pred[k + 1].T)
+            xs[k], rs[k] = self.inject(t.x[k], t.rotation[k], gain @ diff)
+            pk = t.p[k] + gain @ (ps[k + 1] - p_pred) @ gain.T
+            ps[k] = 0.5 * (pk + pk.T)
+        return xs, rs, ps
+
+    def positions(
+        self, x: FloatArray, rotation: FloatArray, p: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Marker means ``(T, M, 3)`` and covariances ``(T, M, 3, 3)`` of a pass."""
+        means = np.empty((self.frames, self.m, 3))
+        covs = np.empty((self.frames, self.m, 3, 3))
+        for k in range(self.frames):
+            means[k], covs[k] = self.markers_of(x[k], rotation[k], p[k])
+        return means, covs
+
+    def consistency(self) -> ConsistencyTrace:
+        return ConsistencyTrace.from_nis(self.nis, self.dof, self.reinitialised_frames)
+
+    def summary(self, x: FloatArray, p: FloatArray) -> dict[str, object]:
+        """``summary.rigid`` in the planar filter's shape, from the last (filtered or smoothed)
+        frame's offsets: per marker offset_m (3), std_mm sqrt(trace of its covariance), the
+        frames that updated it."""
+        spec = self.spec
+        levels: dict[str, object] = {"rigid_noise": spec.rigid_noise}
+        for j, (name, base) in enumerate(
+            [("accel_noise_m_s2", spec.accel_noise_m_s2),
+             ("angular_accel_noise_rad_s2", spec.angular_accel_noise_rad_s2)]
+        ):
+            used = base * self.noise_scales[1:, j] if self.frames > 1 else np.array([base])
+            levels[name] = {"median": float(np.median(used)), "max": float(used.max())}
+        rows: list[dict[str, object]] = []
+        offsets = self.offsets(x)
+        for i, marker in enumerate(self.markers):
+            rows_i = slice(POSE_ERROR_DIM + 3 * i, POSE_ERROR_DIM + 3 * i + 3)
+            std = float(1000 * np.sqrt(np.trace(p[rows_i, rows_i])))
+            rows.append({
+                "marker": int(marker) + 1,
+                "offset_m": [float(v) for v in offsets[i]],
+                "std_mm": std if self.learned else None,
+                "samples": int(self.layout_samples[i]),
+            })
+        return {
+            **levels,
+            "rigid_layout": "learned" if self.learned else "fixed",
+            "layout": rows,
+            "reinitialised_frames": list(self.reinitialised_frames),
+        }
+
+
+def _inv(a: FloatArray) -> FloatArray:
+    """a^-1 (numpy's LAPACK: on small matrices far cheaper than scipy's cho_solve here)."""
+    return np.asarray(np.linalg.inv(a), dtype=float)
+
+
+def _nis_threshold(dof: int) -> float:
+    from engine.consistency import nis_threshold
+
+    return nis_threshold(dof)
+
+
+def check_rigid3d(problem: TrackingProblem, spec: FilterSpec) -> NDArray[np.intp]:
+    """The body's marker indices; SpecError for a body of fewer than 2 markers."""
+    if problem.shape[1] < 2:
+        raise SpecError("filter.method", "the rigid filter needs a body of at least 2 markers")
+    return rigid_marker_indices(spec, problem.shape[1])
+
+
+@dataclass(frozen=True)
+class Rigid3DRun:
+    """A finished 3D rigid pass: the filter's output (``RigidOutput``), the body filter (for
+    the smoother) and the free markers' filtered states (None without free markers)."""
+
+    output: RigidOutput
+    body: RigidBody3D
+    free: NDArray[np.intp]
+
+
+def resolve_layout_3d(spec: FilterSpec) -> FilterSpec:
+    """'auto' -> 'fixed' here (``engine.filters.rigid.resolve_layout`` decided before: a
+    spec still at 'auto' came from a caller that knows the prior's layout)."""
+    if spec.rigid_layout == "auto":
+        return spec.model_copy(update={"rigid_layout": "fixed"})
+    return spec
+
+
+def rigid3d_pass(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
+) -> Rigid3DRun:
+    """Run the body filter and (markers outside ``rigid_markers``) the per-marker iterated EKF
+    under the spec's motion model; report every frame's Gaussian posterior to the hooks."""
+    spec = resolve_layout_3d(spec)
+    body_idx = check_rigid3d(problem, spec)
+    markers = problem.shape[1]
+    free = np.setdiff1d(np.arange(markers), body_idx)
+    body = RigidBody3D(problem, spec, body_idx)
+    track = body.run()
+    means, covs = body.positions(track.x, track.rotation, track.p)
+    frames = problem.shape[0]
+    estimates = np.empty((frames, markers, 3))
+    covariances = np.empty((frames, markers, 3, 3))
+    degenerate = np.zeros((frames, markers), dtype=bool)
+    estimates[:, body_idx], covariances[:, body_idx] = means, covs
+    if free.size:
+        free_est, free_cov, free_bad = free_marker_pass(problem, spec, free)
+        estimates[:, free], covariances[:, free], degenerate[:, free] = free_est, free_cov, free_bad
+    recorder = GaussianTrack(problem, spec, rng, hooks)
+    for k in range(frames):
+        recorder.record(k, estimates[k], covariances[k], degenerate[k])
+    out = recorder.output()
+    output = RigidOutput(
+        **vars(out), consistency=body.consistency(), rigid=body.summary(track.x[-1], track.p[-1])
+    )
+    return Rigid3DRun(output, body, free)
+
+
+def free_marker_pass(
+    problem: TrackingProblem, spec: FilterSpec, free: NDArray[np.intp]
+) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """The markers outside the body: per-marker iterated EKF (``engine.filters.extended``)
+    under the spec's motion model, filtered means, covariances and degenerate flags."""
+    model = motion_model_of(spec, problem.frame_period_s, 3)
+    f, q = np.asarray(model.transition(), float), np.asarray(model.process_covariance(), float)
+    x, p = gaussian_prior(np.asarray(model.prior_covariance(spec.prior_std_m), float),
+                          problem.prior_mean_m[free])
+    frames = problem.shape[0]
+    est, cov = np.empty((frames, free.size, 3)), np.empty((frames, free.size, 3, 3))
+    bad = np.zeros((frames, free.size), dtype=bool)
+    for k in range(frames):
+        if k > 0:
+            x, p = gaussian_predict(x, p, f, q)
+        x, p, bad[k] = iterated_update(
+            x, p, problem.measured[k, free], problem.sensor, spec.iekf_iterations,
+            spec.iekf_tolerance_m,
+        )
+        est[k], cov[k] = x[:, :3], p[:, :3, :3]
+    return est, cov, bad
+
+
+def rigid3d(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
+) -> FilterOutput:
+    """The 3D rigid filter (module docstring): a ``RigidOutput`` with the consistency trace
+    and ``summary.rigid``."""
+    return rigid3d_pass(problem, spec, rng, hooks).output
+
+
+def rigid3d_smooth(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
+) -> tuple[FilterOutput, FloatArray, FloatArray, dict[str, object]]:
+    """Filter, then RTS (module docstring): (filtered output, smoothed means ``(T, M, 3)``,
+    covariances ``(T, M, 3, 3)``, smoother info). Markers outside the body keep their filtered
+    estimates in the smoothed arrays (their RTS is the per-marker one's)."""
+    result = rigid3d_pass(problem, spec, rng, hooks)
+    body = result.body
+    xs, rs, ps = body.smooth()
+    means, covs = body.positions(xs, rs, ps)
+    estimates = np.array(result.output.estimates_m)
+    covariances = np.array(result.output.covariances_m2)
+    estimates[:, body.markers], covariances[:, body.markers] = means, covs
+    info: dict[str, object] = {
+        "smoother": "rts",
+        "memory_bytes": int(body.track.p.nbytes * 3),
+        "layout": body.summary(xs[0], ps[0])["layout"],
+    }
+    return result.output, estimates, covariances, info
