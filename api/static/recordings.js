@@ -120,11 +120,20 @@ function repairPlot(target, repaired, m, axis) {
   });
   const upper = band(1), lower = band(-1);
   const axisName = "xyz"[axis];
+  // Zoomed on the marker's longest filled run, with the measured samples around it.
+  let best = [0, 0], start = null;
+  for (let t = 0; t <= frames; t++) {
+    const f = t < frames && repaired.filled[m][t];
+    if (f && start === null) start = t;
+    if (!f && start !== null) { if (t - start > best[1] - best[0]) best = [start, t]; start = null; }
+  }
+  const margin = Math.max(15, 2 * (best[1] - best[0]));
+  const x0 = Math.max(0, best[0] - margin), x1 = Math.min(frames - 1, best[1] + margin);
   target.replaceChildren();
   const width = Math.max(400, target.clientWidth || 900);
   new uPlot({
     width, height: 300,
-    scales: { x: { time: false } },
+    scales: { x: { time: false, min: x0, max: x1 } },
     axes: [{ label: "frame" }, { label: `${axisName} (mm)` }],
     series: [
       { label: "frame" },
@@ -139,6 +148,7 @@ function repairPlot(target, repaired, m, axis) {
   target.dataset.filled = String(filledCount);
   target.dataset.band = String(upper.filter((v) => v !== null).length);
   target.dataset.measured = String(measured.filter((v) => v !== null).length);
+  target.dataset.window = `${x0}-${x1}`;
 }
 
 function showRecording(id, jobId) {
