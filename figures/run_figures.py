@@ -11,10 +11,18 @@ from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Rectangle
 
-from engine.scene import build_scene
+from engine.scene import Scene, build_scene
 from engine.spec import RunSpec
 from engine.summary import RunSummary
+from figures.views3d import (
+    box_edges_m,
+    camera_view,
+    frustum_corners_m,
+    is_pinhole,
+    polygons_m,
+)
 
 Arrays = dict[str, np.ndarray]
 MAX_POINTS = 2000
@@ -36,8 +44,11 @@ def _colours(markers: int) -> list[Any]:
 
 
 def scene_figure(spec: RunSpec, arrays: Arrays, summary: RunSummary) -> Figure:
-    """Cameras, obstacles, true and estimated marker paths (the thesis' fig. 4.5 / 4.10)."""
+    """Cameras, obstacles, true and estimated marker paths (the thesis' fig. 4.5 / 4.10); a 3D
+    scene as its three orthographic views and a 3D axes view (``scene_figure_3d``)."""
     scene = build_scene(spec.scene)
+    if scene.dimension == 3:
+        return scene_figure_3d(scene, arrays, summary)
     truth, estimates = arrays["truth_m"], arrays["estimates_m"]
     keep = _thin(truth.shape[0])
     figure = Figure(figsize=(7.5, 6.5))
@@ -84,14 +95,131 @@ def scene_figure(spec: RunSpec, arrays: Arrays, summary: RunSummary) -> Figure:
     return figure
 
 
-def trajectories_figure(spec: RunSpec, arrays: Arrays, summary: RunSummary) -> Figure:
-    """x and y of every marker over frames, truth (solid) against estimate (dashed)."""
+ORTHOGRAPHIC_VIEWS = (("top", 0, 1), ("front", 0, 2), ("side", 1, 2))
+"""The three orthographic views of a 3D scene: name and the two world axes drawn."""
+_AXIS_NAMES = ("x", "y", "z")
+
+
+def scene_figure_3d(scene: Scene, arrays: Arrays, summary: RunSummary) -> Figure:
+    """A 3D scene: top (x, y), front (x, z) and side (y, z) orthographic views and a 3D axes
+    view, each with the cameras, their image rectangles (frusta at ``FRUSTUM_DEPTH_M``), the
+    occluders (box edges, polygon outlines), true (solid) and estimated (dashed) paths."""
     truth, estimates = arrays["truth_m"], arrays["estimates_m"]
     keep = _thin(truth.shape[0])
-    figure = Figure(figsize=(REPORT_SIZE_IN[0], 6.0))
-    axes = figure.subplots(2, 1, sharex=True)
+    cameras, frusta = scene.cameras_m, frustum_corners_m(scene)
+    edges, polygons = box_edges_m(scene), polygons_m(scene)
     colours = _colours(truth.shape[1])
-    for i, (ax, name) in enumerate(zip(axes, ("x", "y"), strict=True)):
+    figure = Figure(figsize=(11.0, 9.5))
+    grid = figure.add_gridspec(2, 2)
+    views: list[tuple[Any, tuple[int, ...]]] = [
+        (figure.add_subplot(grid[i // 2, i % 2]), (a, b))
+        for i, (_, a, b) in enumerate(ORTHOGRAPHIC_VIEWS)
+    ]
+    views.append((figure.add_subplot(grid[1, 1], projection="3d"), (0, 1, 2)))
+    for ax, dims in views:
+        for edge in edges:
+            ax.plot(*(edge[:, d] for d in dims), color="black", linewidth=1.0)
+        for polygon in polygons:
+            closed = np.vstack([polygon, polygon[:1]])
+            ax.plot(*(closed[:, d] for d in dims), color="black", linewidth=2.0)
+        for c, corners in enumerate(frusta):
+            rectangle = np.vstack([corners, corners[:1]])
+            ax.plot(*(rectangle[:, d] for d in dims), color="tab:red", linewidth=0.6)
+            for corner in corners:
+                ray = np.stack([cameras[c], corner])
+                ax.plot(*(ray[:, d] for d in dims), color="tab:red", linewidth=0.4, alpha=0.6)
+        ax.scatter(*(cameras[:, d] for d in dims), marker="s", s=40, color="tab:red",
+                   label="cameras", zorder=3)
+        for m in range(truth.shape[1]):
+            ax.plot(*(truth[keep, m, d] for d in dims), color=colours[m], linewidth=1.2,
+                    label="truth" if m == 0 else None)
+            ax.plot(*(estimates[keep, m, d] for d in dims), color=colours[m], linewidth=0.8,
+                    linestyle="--", label="estimate" if m == 0 else None)
+        ax.set_xlabel(f"{_AXIS_NAMES[dims[0]]} (m)")
+        ax.set_ylabel(f"{_AXIS_NAMES[dims[1]]} (m)")
+        ax.grid(alpha=0.3)
+        if len(dims) == 2:
+            ax.set_aspect("equal", adjustable="datalim")
+        else:
+            ax.set_zlabel("z (m)")
+            top = max(float(np.nanmax(cameras[:, 2])), 1.0)
+            ax.set_zlim(0.0, top)
+            ax.set_box_aspect((*np.ptp(cameras[:, :2], axis=0) + 1e-9, top))
+    for (ax, _), (name, a, b) in zip(views, ORTHOGRAPHIC_VIEWS, strict=False):
+        for c, position in enumerate(cameras, start=1):
+            ax.annotate(f"C{c}", (position[a], position[b]), textcoords="offset points",
+                        xytext=(4, 4), fontsize="small")
+        ax.set_title(f"{name} view ({_AXIS_NAMES[a]}, {_AXIS_NAMES[b]})")
+    views[0][0].set_title(
+        f"Scene: {scene.cameras} cameras, {len(edges) // 12} boxes, {len(polygons)} "
+        f"polygons, {summary.method or ''} -- top view (x, y)")
+    views[3][0].set_title("3D view")
+    views[0][0].legend(loc="upper right", fontsize="small")
+    return figure
+
+
+def camera_figure(
+    spec: RunSpec, arrays: Arrays, summary: RunSummary, camera: int, frame: int
+) -> Figure:
+    """What camera ``camera`` (0-based) saw at ``frame``: its image rectangle (pixels, v down as
+    in the image), the measured centroids with their noise circle (3 sigma), the projections
+    of the truth (circles) and of the estimate (crosses), markers the camera did not see
+    greyed (occluded: grey, out of view: light grey). Raises ValueError on a planar scene or
+    an index out of range."""
+    scene = build_scene(spec.scene)
+    if not is_pinhole(scene):
+        raise ValueError("camera views need pinhole cameras (a 3D scene)")
+    if not 0 <= camera < scene.cameras:
+        raise ValueError(f"camera must be in 0..{scene.cameras - 1}, got {camera}")
+    if not 0 <= frame < arrays["truth_m"].shape[0]:
+        raise ValueError(f"frame must be in 0..{arrays['truth_m'].shape[0] - 1}, got {frame}")
+    view = camera_view(scene, arrays, camera, frame)
+    width, height = (float(v) for v in view["image_size_px"])
+    markers = view["truth_px"].shape[0]
+    colours = _colours(markers)
+    figure = Figure(figsize=(8.0, 8.0 * height / width + 0.8))
+    ax = figure.subplots()
+    ax.add_patch(Rectangle((0, 0), width, height, fill=False, edgecolor="black", linewidth=1.5))
+    for m in range(markers):
+        seen, occluded = bool(view["seen"][m]), bool(view["occluded"][m])
+        colour = colours[m] if seen else ("0.45" if occluded else "0.75")
+        truth_px, estimate_px = view["truth_px"][m], view["estimate_px"][m]
+        measured_px = view["measured_px"][m]
+        if np.all(np.isfinite(truth_px)):
+            ax.scatter(truth_px[0], truth_px[1], s=40, facecolors="none", edgecolors=colour,
+                       label="truth projection" if m == 0 else None)
+            ax.annotate(f"M{m + 1}", tuple(truth_px), textcoords="offset points", xytext=(6, 6),
+                        color=colour, fontsize="small")
+        if np.all(np.isfinite(estimate_px)):
+            ax.scatter(estimate_px[0], estimate_px[1], s=40, marker="x", color=colour,
+                       label="estimate projection" if m == 0 else None)
+        if np.all(np.isfinite(measured_px)):
+            ax.scatter(measured_px[0], measured_px[1], s=12, color=colour, marker="o",
+                       label="measured centroid" if m == 0 else None)
+            ax.add_patch(Circle(tuple(measured_px), 3 * view["noise_std_px"], fill=False,
+                                edgecolor=colour, linewidth=0.5))
+    ax.set_xlim(-0.05 * width, 1.05 * width)
+    ax.set_ylim(1.05 * height, -0.05 * height)  # image rows grow downwards
+    ax.set_aspect("equal")
+    ax.set_xlabel("u (px)")
+    ax.set_ylabel("v (px)")
+    ax.set_title(f"Camera C{camera + 1} at frame {frame}: {int(view['seen'].sum())} of "
+                 f"{markers} markers seen, {int(view['occluded'].sum())} occluded (grey)")
+    ax.legend(loc="lower right", fontsize="small")
+    ax.grid(alpha=0.2)
+    return figure
+
+
+def trajectories_figure(spec: RunSpec, arrays: Arrays, summary: RunSummary) -> Figure:
+    """x and y (and z in 3D) of every marker over frames, truth (solid) against estimate
+    (dashed)."""
+    truth, estimates = arrays["truth_m"], arrays["estimates_m"]
+    keep = _thin(truth.shape[0])
+    dimension = truth.shape[2]
+    figure = Figure(figsize=(REPORT_SIZE_IN[0], 6.0 if dimension == 2 else 8.0))
+    axes: Any = figure.subplots(dimension, 1, sharex=True)
+    colours = _colours(truth.shape[1])
+    for i, (ax, name) in enumerate(zip(axes, ("x", "y", "z")[:dimension], strict=True)):
         for m in range(truth.shape[1]):
             ax.plot(
                 keep,
@@ -103,7 +231,7 @@ def trajectories_figure(spec: RunSpec, arrays: Arrays, summary: RunSummary) -> F
             ax.plot(keep, estimates[keep, m, i], color=colours[m], linewidth=0.8, linestyle="--")
         ax.set_ylabel(f"{name} (m)")
         ax.grid(alpha=0.3)
-    axes[1].set_xlabel("frame")
+    axes[-1].set_xlabel("frame")
     axes[0].set_title("Trajectories: truth (solid) and estimate (dashed)")
     if truth.shape[1] <= 12:
         axes[0].legend(ncol=min(8, truth.shape[1]), fontsize="small", loc="upper left")
