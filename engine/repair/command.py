@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from engine.formats import FormatError, MarkerRecording, read_markers, write_markers
+from engine.formats import FORMATS, FormatError, MarkerRecording, read_markers, write_markers
 from engine.repair import REPAIR_METHODS, RepairOptions, RepairResult
 from engine.repair.clusters import Cluster, cluster_rigidity, detect_clusters
 
@@ -155,6 +155,8 @@ def repair_command(args: argparse.Namespace) -> int:
 
     check_writable("--out", args.out)
     check_writable("--json", args.json)
+    if Path(args.out).suffix.lower().lstrip(".") not in FORMATS:
+        raise _cli_error(f"--out {args.out}: the suffix must be one of .{', .'.join(FORMATS)}")
     recording = load_recording("IN", args.input)
     clusters, report = parse_clusters(args.clusters, recording)
     options = RepairOptions(max_fill_std_m=args.max_fill_std_mm / 1000.0)
