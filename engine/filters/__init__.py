@@ -49,6 +49,7 @@ from engine.filters.rigid import (
     rigid_history_dim,
     rigid_output,
 )
+from engine.filters.rigid3d import rigid3d
 from engine.filters.triangulation import triangulate_filter
 from engine.filters.unscented import ukf, ukf_update
 from engine.methods import CAPABILITIES, MethodCapabilities
@@ -136,14 +137,30 @@ class FilterMethod:
         self.check_scene(spec, markers)
 
 
+def _rigid(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
+) -> FilterOutput:
+    """The planar rigid particle filter, or in 3D the SE(3) error-state filter (rigid3d)."""
+    return (rigid3d if problem.dimension == 3 else rigid)(problem, spec, rng, hooks)
+
+
+def _rigid_clouds(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator
+) -> list[Cloud]:
+    if problem.dimension == 3:  # a Kalman filter in 3D: no particle clouds to smooth
+        raise SpecError("filter.smoother", "in 3D the rigid filter is a Kalman filter: use "
+                        "smoother 'none' (its RTS is engine.filters.rigid3d.rigid3d_smooth)")
+    return rigid_clouds(problem, spec, rng)
+
+
 FILTERS: dict[str, FilterMethod] = {
     "bootstrap": FilterMethod("bootstrap", bootstrap, clouds=bootstrap_clouds),
     "sis": FilterMethod("sis", sis, clouds=sis_clouds),
     "regularized": FilterMethod("regularized", regularized, clouds=regularized_clouds),
     "rigid": FilterMethod(
         "rigid",
-        rigid,
-        clouds=rigid_clouds,
+        _rigid,
+        clouds=_rigid_clouds,
         finish=rigid_output,
         check_scene=check_rigid_scene,
         history_dim=rigid_history_dim,
