@@ -13,6 +13,10 @@ $(VENV)/.installed: pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[service,dev]'
+	# aniposelib writes the calibration tests' TOML (test-only): its light deps, then itself
+	# without the rest (opencv-contrib-python would clash with the headless cv2; jax is 600 MB)
+	$(PY) -m pip install -q toml pandas
+	$(PY) -m pip install -q --no-deps aniposelib
 	touch $@
 
 # The dashboard's end-to-end tests drive Debian's Chromium (no browser download).
