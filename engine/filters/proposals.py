@@ -59,6 +59,20 @@ from engine.sensors import Sensor
 
 Linearization = Literal["particle", "mean"]
 
+MarkerTerms = tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
+                    FloatArray]
+"""``_marker_terms``' (m̄, G, U, g, A, q̄, κ) of every marker."""
+
+LINEARIZATION_ITERATIONS = 5
+"""Most linearisations per frame of the ``"mean"`` linearisation point (Gauss-Newton)."""
+
+ITERATION_TOLERANCE_M = 1e-6
+"""The Gauss-Newton iteration of the linearisation point stops once no marker's point moves
+more than this (a micrometre). A well-seen marker's update moves its prediction by about a
+millimetre and the next step by far less than this: two linearisations. Measured on the
+occluded lab (``bench/bench_3d.py``, 3 seeds at 500 particles): worst-marker RMSE 236 mm
+mean at 1e-6 m, 260 at 1e-3, 383 at 5e-3, 340 without iterating; the clean lab unchanged."""
+
 POINT_TOLERANCE = 1e-12
 """A conditional covariance whose largest eigenvalue is below this fraction of the position
 block's is a point: its components follow the position deterministically."""
@@ -108,6 +122,8 @@ class LinearizedProposal:
     transition: FloatArray
     process: GaussianStep
     linearization: Linearization = "mean"
+    iterations: int = LINEARIZATION_ITERATIONS
+    tolerance_m: float = ITERATION_TOLERANCE_M
 
     @classmethod
     def of(
@@ -116,10 +132,14 @@ class LinearizedProposal:
         transition: FloatArray,
         process_covariance: FloatArray,
         linearization: Linearization = "mean",
+        iterations: int = LINEARIZATION_ITERATIONS,
+        tolerance_m: float = ITERATION_TOLERANCE_M,
     ) -> LinearizedProposal:
-        """The proposal for x_k = F x_{k-1} + q, q ~ N(0, Q), measured by ``sensor``."""
+        """The proposal for x_k = F x_{k-1} + q, q ~ N(0, Q), measured by ``sensor``
+        (``iterations``, ``tolerance_m``: of the "mean" linearisation point)."""
         step = GaussianStep.of(process_covariance, sensor.dimension)
-        return cls(sensor, np.asarray(transition, dtype=float), step, linearization)
+        return cls(sensor, np.asarray(transition, dtype=float), step, linearization,
+                   iterations, tolerance_m)
 
     def propose(
         self,
@@ -184,14 +204,44 @@ class LinearizedProposal:
             _follow_position(predicted, positions, step.gain, factor, extra, out)
             return out, increments
         states = np.ascontiguousarray(states)
-        centre = (_weighted_state_mean(states, weights) @ transition.T)[None, :, :d]
-        jacobian, residual = linearize(self.sensor, np.ascontiguousarray(centre), measured)
-        terms = _marker_terms(
-            jacobian[0], residual[0], row_weights, step.position_information, step.log_det_position
-        )
-        _shared_draw(states, *nonzeros(transition), centre[0], *terms, *nonzeros(step.gain),
+        predicted_mean = (_weighted_state_mean(states, weights) @ transition.T)[:, :d]
+        point, terms = self.linearization_point(predicted_mean, step, row_weights, measured)
+        _shared_draw(states, *nonzeros(transition), point, *terms, *nonzeros(step.gain),
                      factor, noise, extra, out, increments)
         return out, increments
+
+    def linearization_point(
+        self,
+        predicted_mean: FloatArray,
+        step: GaussianStep,
+        row_weights: FloatArray,
+        measured: FloatArray,
+    ) -> tuple[FloatArray, MarkerTerms]:
+        """The ``"mean"`` linearisation point x̂ ``(M, D)`` and its terms (``_marker_terms``):
+        Gauss-Newton from the marker's mean prediction μ̄ (the iterated EKF's update of
+        N(μ̄, Q_pp), Bell & Cathey 1993): x̂_{j+1} = μ̄ + m̄_j - G_j (μ̄ - x̂_j), the posterior mean
+        of μ̄ under the linearisation at x̂_j, until no marker moves more than ``tolerance_m``
+        or after ``iterations`` linearisations. Where the prediction is close (every frame a
+        marker is well seen) this changes next to nothing; where it is far (a marker found
+        again after being seen along one camera's ray only) the iteration brings the point
+        onto the measurement instead of linearising h out there."""
+        point = np.ascontiguousarray(predicted_mean)
+        for iteration in range(self.iterations):
+            jacobian, residual = linearize(self.sensor, point[None], measured)
+            terms = _marker_terms(
+                jacobian[0], residual[0], row_weights, step.position_information,
+                step.log_det_position,
+            )
+            mean_shift, g_gain = terms[0], terms[1]
+            moved = predicted_mean + mean_shift - np.einsum(
+                "mpq,mq->mp", g_gain, predicted_mean - point
+            )
+            step_m = np.max(np.abs(moved - point), initial=0.0)
+            last = iteration == self.iterations - 1
+            if not step_m > self.tolerance_m or last:  # converged, or not finite
+                return point, terms
+            point = np.ascontiguousarray(moved)
+        raise AssertionError("unreachable")
 
 
 def nonzeros(matrix: FloatArray) -> tuple[NDArray[np.intp], NDArray[np.intp], FloatArray]:
@@ -393,7 +443,7 @@ def _marker_terms(
     row_weights: FloatArray,
     information: FloatArray,
     log_det_q: float,
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+) -> MarkerTerms:
     """Per marker, from the Jacobian ``(M, K, D)`` and residual ``(M, K)`` at its
     linearisation point x̂: with J_z = H^T R^{-1} H, b̄ = H^T R^{-1} r̄, Σ = (Q_pp^{-1} + J_z)^{-1}
     = U U^T (U = L^{-T}),

@@ -144,10 +144,13 @@ def test_increments_rank_particles_by_their_predictive_likelihood():
         )
 
 
-def test_bearing_step_is_the_ekf_update():
-    """A nonlinear sensor (3 bearing cameras): linearised at the prediction, the proposal's
-    mean and covariance are the EKF's update of N(x̄, Q) (``iterated_update``, 1 iteration),
-    and its increment log N(ν; 0, H Q H^T + R) up to -1/2 log det 2 pi R."""
+@pytest.mark.parametrize("linearization", ["particle", "mean"])
+def test_bearing_step_is_the_ekf_update(linearization):
+    """A nonlinear sensor (3 bearing cameras): linearised at each particle's prediction, the
+    proposal's mean and covariance are the EKF's update of N(x̄, Q) (``iterated_update``, 1
+    iteration); linearised by Gauss-Newton from the mean prediction ("mean"), the iterated
+    EKF's; the increment is log N(ν; 0, H Q H^T + R) at that point, up to -1/2 log det 2 pi R
+    (ν = z - h(x̂) - H (x̄ - x̂))."""
     cameras = np.array([[0.0, 10.0], [10.0, 0.0], [-8.0, -6.0]])
     noise = np.array([0.002, 0.003, 0.004])
     sensor = BearingCamera(positions_m=cameras, noise_std_rad=noise)
@@ -157,24 +160,30 @@ def test_bearing_step_is_the_ekf_update():
     z = sensor.project(truth) + noise * rng.standard_normal((2, 3))
     z[1, 2] = np.nan  # camera 2 does not see marker 1
     q_cov = 0.02**2 * np.eye(2)
+    iterations, tolerance = (1, 1e-9) if linearization == "particle" else (10, 1e-9)
     ekf_x, ekf_p, degenerate = iterated_update(
-        x_pred, np.broadcast_to(q_cov, (2, 2, 2)).copy(), z, sensor, 1, 1e-9
+        x_pred, np.broadcast_to(q_cov, (2, 2, 2)).copy(), z, sensor, iterations, tolerance
     )
     assert not degenerate.any()
-    for linearization in ("particle", "mean"):
-        proposal = LinearizedProposal.of(sensor, np.eye(2), q_cov, linearization)
-        previous = np.broadcast_to(x_pred, (3, 2, 2)).copy()
-        states, increments = proposal.propose(previous, np.full((3, 2), 1 / 3), z, BasisDraws())
-        mean, cov = _mean_and_cov(states)
-        np.testing.assert_allclose(mean, ekf_x, atol=1e-12)
-        np.testing.assert_allclose(cov, ekf_p, rtol=1e-8)
-        H = sensor.jacobian(x_pred)  # (M, C, 2)
-        for m, seen in enumerate([slice(0, 3), slice(0, 2)]):
-            h = H[m, seen]
-            nu = sensor.residual(z[m, seen], sensor.project(x_pred)[m, seen])
-            s = h @ q_cov @ h.T + np.diag(noise[seen] ** 2)
-            constant = -0.5 * np.sum(np.log(2 * np.pi * noise[seen] ** 2))
-            assert increments[0, m] == pytest.approx(_log_normal(nu, s) - constant, rel=1e-10)
+    proposal = LinearizedProposal.of(sensor, np.eye(2), q_cov, linearization, 10, 1e-9)
+    previous = np.broadcast_to(x_pred, (3, 2, 2)).copy()
+    states, increments = proposal.propose(previous, np.full((3, 2), 1 / 3), z, BasisDraws())
+    mean, cov = _mean_and_cov(states)
+    # The iterated EKF freezes a converged marker; the proposal iterates all until all have
+    # converged: the same point to well within the tolerance.
+    np.testing.assert_allclose(mean, ekf_x, atol=1e-12 if iterations == 1 else 1e-10)
+    np.testing.assert_allclose(cov, ekf_p, rtol=1e-8)
+    # "mean" converged: the point of its last linearisation is the mean, to the tolerance
+    point = x_pred if linearization == "particle" else mean
+    H = sensor.jacobian(point)  # (M, C, 2)
+    for m, seen in enumerate([slice(0, 3), slice(0, 2)]):
+        h = H[m, seen]
+        nu = sensor.residual(z[m, seen], sensor.project(point)[m, seen]) - h @ (
+            x_pred[m] - point[m]
+        )
+        s = h @ q_cov @ h.T + np.diag(noise[seen] ** 2)
+        constant = -0.5 * np.sum(np.log(2 * np.pi * noise[seen] ** 2))
+        assert increments[0, m] == pytest.approx(_log_normal(nu, s) - constant, rel=1e-8)
 
 
 def test_constant_velocity_draws_follow_the_position():
