@@ -47,13 +47,15 @@ def sensor_nis(
     h = sensor.jacobian(mean_m).reshape(markers, observed.shape[1], -1)  # (M, R, D)
     innovation = sensor.residual(measured, sensor.project(mean_m)).reshape(markers, -1)
     noise_std = np.repeat(sensor.noise_std, size) if size > 1 else sensor.noise_std
-    # Unmeasured rows: a zero row of H and a zero innovation, so S stays block-diagonal and
-    # they add nothing; all markers' R x R systems are then solved at once.
-    h = np.where(observed[..., None], h, 0.0)  # also drops a NaN row (mean on the camera)
-    nu = np.where(observed, innovation, 0.0)
+    # Unmeasured rows, and rows h cannot predict at the mean (on a bearing camera, behind a
+    # pinhole one: NaN Jacobian or prediction): a zero row of H and a zero innovation, so S
+    # stays block-diagonal and they add nothing; all markers' R x R systems are solved at once.
+    used = observed & np.isfinite(h).all(axis=-1) & np.isfinite(innovation)
+    h = np.where(used[..., None], h, 0.0)
+    nu = np.where(used, innovation, 0.0)
     s = np.einsum("mci,mij,mdj->mcd", h, covariance_m2, h) + np.diag(noise_std**2)
     total = float(np.sum(nu * np.linalg.solve(s, nu[..., None])[..., 0]))
-    return total, int(observed.sum())
+    return total, int(used.sum())
 
 
 def bearing_nis(

@@ -235,3 +235,25 @@ def test_ekf_on_a_near_linear_pinhole_scene_attains_the_pcrb():
     assert abs(overall - 1) < 0.05, overall
     lonely = squared_mm2[10:14, :50].mean() / (bound_mm[10:14, :50] ** 2).mean()
     assert abs(lonely - 1) < 0.25, lonely  # one camera: a ray, the prediction fills the rest
+
+
+def test_consistency_nis_leaves_out_a_camera_the_mean_is_behind():
+    """A diverged estimate behind a pinhole camera that measured the marker: that camera's
+    rows cannot be predicted (NaN Jacobian) and add nothing; the others' NIS is unchanged."""
+    from engine.consistency import sensor_nis
+
+    sensor = _ring_of_pinholes(4, 20.0, 5.0, 0.5)
+    truth = np.zeros((1, D))
+    z = sensor.project(truth)
+    behind = np.array([[30.0, 0.0, 5.0]])  # beyond camera 1 (at (20, 0, 5), looking inwards)
+    assert np.isnan(sensor.jacobian(behind)[0, 0]).any()
+    cov = np.eye(D)[None] * 0.01
+    nis, dof = sensor_nis(behind, cov, z, sensor)
+    others = PinholeCamera(**{
+        name: getattr(sensor, name)[1:] for name in (
+            "rotation", "translation_m", "focal_px", "principal_point_px", "image_size_px",
+            "distortion", "noise_std_px", "max_range_m")
+    })
+    expected, expected_dof = sensor_nis(behind, cov, z[:, 1:], others)
+    assert dof == expected_dof == 6 and np.isfinite(nis)
+    assert nis == pytest.approx(expected, rel=1e-12)
