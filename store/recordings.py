@@ -23,7 +23,7 @@ from typing import Any, Literal
 
 import numpy as np
 import sqlalchemy as sa
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 
 from engine.formats.recording import MarkerRecording
 from store.arrays import BITS, NPY, decode
@@ -136,6 +136,8 @@ class StillMissing(BaseModel):
     the frame), ``too_uncertain`` (posterior std over ``max_fill_std_mm``), ``not_fillable``
     (the method cannot fill it: outside the first/last sample, too few donors, too long)."""
 
+    model_config = ConfigDict(extra="forbid")
+
     never_seen: int
     out_of_volume: int
     too_uncertain: int
@@ -144,6 +146,8 @@ class StillMissing(BaseModel):
 
 class RepairMarker(BaseModel):
     """One marker's repair."""
+
+    model_config = ConfigDict(extra="forbid")
 
     label: str
     missing: int = Field(description="Samples missing in the recording.")
@@ -158,6 +162,8 @@ class RepairMarker(BaseModel):
 
 class RepairSummary(BaseModel):
     """A repair job's result summary (``GET /jobs/{id}/result``)."""
+
+    model_config = ConfigDict(extra="forbid")
 
     kind: Literal["repair"] = "repair"
     recording_id: int

@@ -65,6 +65,8 @@ def test_a_repair_job_runs_in_the_worker_and_serves_repaired_files(
                                           "max_gap_frames": 10}}
         summary = api.get(f"/jobs/{job_id}/result").json()
         assert summary["kind"] == "repair" and summary["job_id"] == job_id
+        model = api.get("/openapi.json").json()["components"]["schemas"]["RepairResultOut"]
+        assert set(model["properties"]) == set(summary) and not model["additionalProperties"]
         assert summary["labels"] == labels and summary["rate_hz"] == 50.0
         missing = sum(round(m["missing_fraction"] * recording["frame_count"])
                       for m in recording["markers"])

@@ -35,7 +35,10 @@ def _resolve(schema: dict[str, Any], node: dict[str, Any]) -> dict[str, Any]:
 def test_the_result_schema_is_the_engine_model(api: httpx.Client) -> None:
     schema = api.get("/openapi.json").json()
     ok = schema["paths"]["/jobs/{job_id}/result"]["get"]["responses"]["200"]
-    result = _resolve(schema, ok["content"]["application/json"]["schema"])
+    content = ok["content"]["application/json"]["schema"]  # a run's, or a repair job's
+    branches = [_resolve(schema, s) for s in content.get("anyOf", [content])]
+    assert {b["title"] for b in branches} == {"ResultOut", "RepairResultOut"}
+    result = next(b for b in branches if b["title"] == "ResultOut")
     engine = RunSummary.model_json_schema(mode="serialization")
     assert set(result["properties"]) == set(engine["properties"]) | {"job_id"}
     assert result["additionalProperties"] is False  # not extra="allow": every field named
