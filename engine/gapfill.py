@@ -18,8 +18,9 @@ gaps. With ``e_t`` the fill's error at a cut sample,
   target).
 
 The smoother's threshold ``max_fill_std_m`` is lifted here (every method fills every cut
-sample, so that the errors compare on the same samples). With clusters, rows are also broken
-down by the size of the marker's cluster ("cluster of 4", ..., "no cluster").
+sample, so that the errors compare on the same samples). The clusters (None: found once by
+``detect_clusters``) are given to every method; rows are also broken down by the size of the
+marker's cluster ("cluster of 4", ..., "no cluster").
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import numpy as np
 
 from engine.geometry import FloatArray
 from engine.repair import REPAIR_METHODS, RepairOptions
+from engine.repair.clusters import resolve_clusters
 from engine.repair.gaps import visible
 
 DEFAULT_GAP_S = (0.1, 0.25, 0.5, 1.0, 2.0)
@@ -92,6 +94,7 @@ def gapfill_study(
     ``coverage_95``, ``median_std_mm``, ``rms_error_mm``, ``sharpness`` (else None). A gap
     length without a complete segment long enough gives rows with ``gaps`` 0."""
     positions = np.asarray(positions_m, dtype=float)
+    clusters = resolve_clusters(positions, clusters)  # once, not for every cut gap
     names = list(methods or REPAIR_METHODS)
     rng = np.random.default_rng(seed)
     margin = max(2, round(0.1 * rate_hz))

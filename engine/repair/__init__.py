@@ -2,8 +2,10 @@
 
 ``REPAIR_METHODS`` maps a method's name to its ``RepairMethod`` record; every ``repair``
 function has the contract ``(positions_m (T, M, 3), rate_hz, clusters, options) ->
-RepairResult`` (``engine.repair.result``): clusters are lists of marker indices (or None),
-``options`` a ``RepairOptions``. The baselines are in ``baselines``, the default ``smoother``
+RepairResult`` (``engine.repair.result``): clusters are lists of marker indices, [] for none,
+None for "auto" (the methods that use clusters, ``rigid`` and ``smoother``, then find them
+with ``engine.repair.clusters.detect_clusters``); ``options`` a ``RepairOptions``. The
+baselines are in ``baselines``, the default ``smoother``
 (the only one with a posterior std) in ``smoother``, rigid-cluster detection in ``clusters``.
 """
 

@@ -9,7 +9,8 @@
   least, with the offset ``o`` blended linearly from its value at the frame before the gap to
   its value at the frame after (the *end ramp*, below).
 - ``rigid`` (Nexus' rigid-body fill): the marker's position in the frame of a cluster of at
-  least 3 visible donors (its declared cluster, else the ``rigid_donors`` markers whose distance
+  least 3 visible donors (its cluster, given or, for ``clusters=None``, found by
+  ``engine.repair.clusters.detect_clusters``; else the ``rigid_donors`` markers whose distance
   to it varies least) is averaged over the training frames; in the gap, each frame's Kabsch fit
   (least-squares rotation and translation, by SVD) of the cluster's reference shape to its
   visible members carries the marker: ``x(t) = R(t) a + p(t)``.
@@ -36,6 +37,7 @@ from scipy.linalg import eigh
 
 from engine.gap_fill import spline_fill
 from engine.geometry import BoolArray, FloatArray
+from engine.repair.clusters import resolve_clusters
 from engine.repair.gaps import (
     Gap,
     IntArray,
@@ -258,7 +260,8 @@ def rigid(
     positions_m: FloatArray, rate_hz: float, clusters: Clusters, options: RepairOptions
 ) -> RepairResult:
     """Nexus' rigid-body fill (module docstring)."""
-    choose = rigid_donors(clusters, options.rigid_donors)
+    resolved = resolve_clusters(np.asarray(positions_m, dtype=float), clusters)
+    choose = rigid_donors(resolved, options.rigid_donors)
     return _fill_from_donors("rigid", positions_m, options, choose, rigid_predict, 3)
 
 

@@ -12,6 +12,7 @@ pair spread, and the plain std of the distances: what a rigid fill relies on).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -42,14 +43,11 @@ def pairwise_spread(positions_m: FloatArray) -> tuple[FloatArray, FloatArray]:
     diagonal."""
     d = np.linalg.norm(positions_m[:, :, None, :] - positions_m[:, None, :, :], axis=-1)
     count = np.isfinite(d).sum(axis=0)
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            median = np.nanmedian(d, axis=0)
-            spread = MAD_TO_STD * np.nanmedian(np.abs(d - median), axis=0)
-            std = np.nanstd(d, axis=0)
+    with warnings.catch_warnings():  # all-NaN pairs: their spread is set below
+        warnings.simplefilter("ignore", RuntimeWarning)
+        median = np.nanmedian(d, axis=0)
+        spread = MAD_TO_STD * np.nanmedian(np.abs(d - median), axis=0)
+        std = np.nanstd(d, axis=0)
     few = count < MIN_FRAMES_TOGETHER
     spread[few] = np.inf
     std[few] = np.inf
@@ -101,3 +99,13 @@ def detect_clusters(
     groups = [g for g in groups if len(g) >= min_size]
     groups.sort(key=lambda g: (-len(g), int(g[0])))
     return cluster_rigidity(positions, [g.tolist() for g in groups])
+
+
+def resolve_clusters(
+    positions_m: FloatArray, clusters: Sequence[Sequence[int]] | None
+) -> Sequence[Sequence[int]]:
+    """The clusters a repair uses: ``clusters`` as given ([] for none), or, for None ("auto"),
+    those ``detect_clusters`` finds."""
+    if clusters is None:
+        return [list(c.markers) for c in detect_clusters(positions_m)]
+    return clusters

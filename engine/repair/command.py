@@ -44,14 +44,12 @@ def load_recording(flag: str, path: str) -> MarkerRecording:
         raise _cli_error(f"{flag} {path}: {error}") from None
 
 
-def parse_clusters(
-    text: str, recording: MarkerRecording
-) -> tuple[list[list[int]] | None, list[Cluster]]:
+def parse_clusters(text: str, recording: MarkerRecording) -> tuple[list[list[int]], list[Cluster]]:
     """``--clusters``: 'auto' (``detect_clusters``), 'none', or labels 'A,B,C;D,E,F'. Returns
-    the clusters as marker indices (None for 'none') and their rigidity."""
+    the clusters as marker indices ([] for 'none') and their rigidity."""
     value = text.strip()
     if value.lower() == "none":
-        return None, []
+        return [], []
     if value.lower() == "auto":
         found = detect_clusters(recording.positions_m)
         return [list(c.markers) for c in found], found

@@ -6,9 +6,11 @@ For marker m in a gap segment with donors D (``engine.repair.gaps``), per axis k
     y_k(t) = f_k(t) + e_k(t) + v_k(t),
 
 - ``f`` the *mean model*: the marker predicted from its donors in the same frame, either the
-  rigid-body motion of its cluster (``baselines.rigid_predict``: Kabsch) or the weighted PCA of
-  the marker intercorrelations (``baselines.pca_predict_with``), whichever predicts held-out
-  blocks of the training frames better (blocked cross-validation, 5 blocks); without a donor
+  rigid-body motion of its cluster (``baselines.rigid_predict``: Kabsch; the clusters given,
+  or found by ``engine.repair.clusters.detect_clusters`` for ``clusters=None``) or the
+  weighted PCA of the marker intercorrelations (``baselines.pca_predict_with``), whichever
+  predicts held-out blocks of the training frames better (blocked cross-validation, 5
+  blocks); without a donor
   (no other marker visible) ``f`` is the marker's mean position and only its own motion speaks;
 - ``e`` the model's error, a zero-mean Gauss-Markov process with the Matern-3/2 covariance
   ``k(tau) = s^2 (1 + sqrt(3) |tau| / l) exp(-sqrt(3) |tau| / l)`` (tau in frames): the
@@ -54,6 +56,7 @@ from engine.repair.baselines import (
     rigid_donors,
     rigid_predict,
 )
+from engine.repair.clusters import resolve_clusters
 from engine.repair.gaps import (
     IntArray,
     Segment,
@@ -205,6 +208,7 @@ def smoother(
     positions = np.asarray(positions_m, dtype=float)
     frames_n, markers = positions.shape[:2]
     seen = visible(positions)
+    clusters = resolve_clusters(positions, clusters) if find_gaps(seen, options.targets) else []
     out = positions.copy()
     std_axes = np.where(seen[..., None], 0.0, np.full(positions.shape, np.nan))
     filled = np.zeros(seen.shape, dtype=bool)

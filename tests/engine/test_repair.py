@@ -51,7 +51,7 @@ def test_rigid_fill_is_exact_on_a_noiseless_rigid_body():
 def test_rigid_fill_without_clusters_uses_the_steadiest_markers():
     truth = rigid_capture()
     options = RepairOptions(rigid_donors=3)
-    result = REPAIR_METHODS["rigid"].repair(cut(truth, 5, 0, 50), 50.0, None, options)
+    result = REPAIR_METHODS["rigid"].repair(cut(truth, 5, 0, 50), 50.0, [], options)
     # an edge gap (no sample before): the body's three other markers carry it exactly
     np.testing.assert_allclose(result.positions_m[:50, 5], truth[:50, 5], atol=1e-9)
 
@@ -179,3 +179,11 @@ def test_detect_clusters_finds_the_rigid_bodies_and_their_rigidity():
     assert all(c.max_spread_m < 0.002 for c in found)
     (loose_report,) = cluster_rigidity(positions, [[0, 8, 9]])
     assert loose_report.max_spread_m > 0.01
+
+
+def test_clusters_none_means_found_automatically():
+    truth = rigid_capture(seed=9, noise_m=0.0002)
+    holed = cut(truth, 1, 30, 70)
+    auto = REPAIR_METHODS["rigid"].repair(holed, 50.0, None, RepairOptions())
+    given = REPAIR_METHODS["rigid"].repair(holed, 50.0, CLUSTERS, RepairOptions())
+    np.testing.assert_array_equal(auto.positions_m, given.positions_m)
