@@ -338,14 +338,16 @@ def test_pinhole_default_is_the_linearized_proposal():
     rng = np.random.default_rng(2)
     z = sensor.project(truth) + 0.3 * rng.standard_normal((frames, 2, 4, 2))
     z[30:50, 1, 1:] = np.nan
+    z[40:45, 0] = np.nan  # marker 0 seen by no camera: drawn from the motion model
     problem = TrackingProblem(sensor, z, truth[0], dt)
     fields = {"particles": 500, "motion_model": "constant_velocity", "accel_noise_m_s2": 30.0,
               "prior_velocity_std_m_s": 2.0, "prior_std_m": 0.01}
     auto = _filter(problem, **fields)
     lin = _filter(problem, proposal="linearized", **fields)
     np.testing.assert_array_equal(auto.estimates_m, lin.estimates_m)
+    assert np.isfinite(lin.estimates_m).all() and not lin.degenerate.any()
     ekf = _filter(problem, "ekf", **{k: v for k, v in fields.items() if k != "particles"})
-    seen = np.r_[5:30, 53:frames]  # two cameras or more (after the prior's first frames)
+    seen = np.r_[5:30, 55:frames]  # two cameras or more (after the prior's first frames)
     assert _rmse(lin.estimates_m[seen], truth[seen]) < 1.3 * _rmse(ekf.estimates_m[seen],
                                                                     truth[seen])
     error_mm = 1000 * np.linalg.norm(lin.estimates_m - truth, axis=-1)
