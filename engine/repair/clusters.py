@@ -41,24 +41,39 @@ def pairwise_spread(positions_m: FloatArray) -> tuple[FloatArray, FloatArray]:
     """``(M, M)`` robust spread and plain std of every pair's distance (module docstring);
     inf for a pair seen together in fewer than ``MIN_FRAMES_TOGETHER`` frames, 0 on the
     diagonal."""
-    d = np.linalg.norm(positions_m[:, :, None, :] - positions_m[:, None, :, :], axis=-1)
+    markers = positions_m.shape[1]
+    i, j = np.triu_indices(markers, k=1)
+    d = np.linalg.norm(positions_m[:, i] - positions_m[:, j], axis=-1)  # (T, pairs)
     count = np.isfinite(d).sum(axis=0)
-    with warnings.catch_warnings():  # all-NaN pairs: their spread is set below
-        warnings.simplefilter("ignore", RuntimeWarning)
-        median = np.nanmedian(d, axis=0)
-        spread = MAD_TO_STD * np.nanmedian(np.abs(d - median), axis=0)
-        std = np.nanstd(d, axis=0)
+    pair_spread, pair_std = np.empty(d.shape[1]), np.empty(d.shape[1])
+    full = count == len(d)  # np.median is much faster than np.nanmedian: only where needed
+    for cols, median_of, std_of in ((full, np.median, np.std), (~full, np.nanmedian, np.nanstd)):
+        if not cols.any():
+            continue
+        with warnings.catch_warnings():  # all-NaN pairs: their spread is set below
+            warnings.simplefilter("ignore", RuntimeWarning)
+            part = d[:, cols]
+            median = median_of(part, axis=0)
+            pair_spread[cols] = MAD_TO_STD * median_of(np.abs(part - median), axis=0)
+            pair_std[cols] = std_of(part, axis=0)
     few = count < MIN_FRAMES_TOGETHER
-    spread[few] = np.inf
-    std[few] = np.inf
-    np.fill_diagonal(spread, 0.0)
-    np.fill_diagonal(std, 0.0)
+    pair_spread[few] = np.inf
+    pair_std[few] = np.inf
+    spread = np.zeros((markers, markers))
+    std = np.zeros((markers, markers))
+    spread[i, j] = spread[j, i] = pair_spread
+    std[i, j] = std[j, i] = pair_std
     return spread, std
 
 
-def cluster_rigidity(positions_m: FloatArray, clusters: Sequence[Sequence[int]]) -> list[Cluster]:
-    """How rigid each of ``clusters`` is (``Cluster`` records, same order)."""
-    spread, std = pairwise_spread(np.asarray(positions_m, dtype=float))
+def cluster_rigidity(
+    positions_m: FloatArray,
+    clusters: Sequence[Sequence[int]],
+    spreads: tuple[FloatArray, FloatArray] | None = None,
+) -> list[Cluster]:
+    """How rigid each of ``clusters`` is (``Cluster`` records, same order); ``spreads``: the
+    ``pairwise_spread`` of ``positions_m`` when already computed."""
+    spread, std = spreads or pairwise_spread(np.asarray(positions_m, dtype=float))
     out = []
     for members in clusters:
         idx = np.asarray(members, dtype=int)
@@ -85,7 +100,8 @@ def detect_clusters(
     markers = positions.shape[1]
     if markers < 2:
         return []
-    spread, _ = pairwise_spread(positions)
+    spreads = pairwise_spread(positions)
+    spread = spreads[0]
     finite_max = float(np.max(spread[np.isfinite(spread)], initial=0.0))
     dissimilarity = np.where(np.isfinite(spread), spread, 10 * finite_max + 1.0)
     dissimilarity = np.maximum(dissimilarity, dissimilarity.T)
@@ -98,7 +114,7 @@ def detect_clusters(
     groups = [np.flatnonzero(labels == k) for k in np.unique(labels)]
     groups = [g for g in groups if len(g) >= min_size]
     groups.sort(key=lambda g: (-len(g), int(g[0])))
-    return cluster_rigidity(positions, [g.tolist() for g in groups])
+    return cluster_rigidity(positions, [g.tolist() for g in groups], spreads)
 
 
 def resolve_clusters(
