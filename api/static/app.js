@@ -364,12 +364,14 @@ async function runTable(root, spec) {
   if (smoother === "ffbsi" && f.smoother_trajectories) smoother += ` (${f.smoother_trajectories} trajectories)`;
   if (smoother === "fixed_lag") smoother += ` (lag ${f.smoother_lag_frames} frames)`;
   rows.push(["smoother", smoother], ["seed", spec.seed]);
-  const own = scene.cameras.filter((c) => c.noise_std_rad !== null && c.noise_std_rad !== undefined);
-  rows.push(["noise", angleText(scene.noise_std_rad) +
+  const planar = scene.noise_std_px === undefined;  // a 3D (pinhole) scene has pixel noise
+  const own = scene.cameras.filter((c) => (c.noise_std_rad ?? c.noise_std_px ?? null) !== null);
+  rows.push(["noise", (planar ? angleText(scene.noise_std_rad) : `${scene.noise_std_px} px`) +
     (own.length ? ` (${own.length} camera(s) have their own)` : "")]);
-  const markers = scene.recording ? scene.recording.bearings_rad[0].length
+  const markers = scene.recording ? (scene.recording.bearings_rad || scene.recording.centroids_px)[0].length
     : scene.body && scene.body.kind === "markers" ? scene.body.offsets_m.length : 8;
-  rows.push(["scene", `${scene.cameras.length} cameras, ${scene.obstacles.length} obstacles, ` +
+  const blocking = planar ? `${scene.obstacles.length} obstacles` : `${(scene.occluders || []).length} occluders`;
+  rows.push(["scene", `${scene.cameras.length} cameras, ${blocking}, ` +
     `${scene.recording ? "a recording" : `${markers} markers`}, ${scene.frames} frames`]);
   if (spec.min_crossing_angle_deg !== undefined) {
     rows.push(["min crossing angle", `${spec.min_crossing_angle_deg}°`]);
