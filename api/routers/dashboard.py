@@ -23,11 +23,13 @@ from api.deps import DbDep, Read
 from api.problems import ProblemError
 from api.responses import problems
 from api.routers.jobs import JobId
-from engine.scene import build_scene
+from engine.scene import Scene, build_scene
 from engine.spec import RunSpec
 from engine.thesis_reference import reference_values
 from figures import FORMATS, RUN_FIGURES, render, study_figure
+from figures.run_figures import Arrays, camera_figure
 from figures.study_figure import Reference
+from figures.views3d import camera_view, cameras_json, is_pinhole, occluders_json
 from store.models import MAX_ID
 from store.results import load_arrays, load_run_summary, load_served_summary
 
@@ -63,11 +65,23 @@ def _json(body: Any) -> Response:
     )
 
 
+def _room(built: Scene) -> dict[str, Any] | None:
+    """A 3D scene's room (``figures.views3d``): the pinhole cameras (centres, frusta at
+    ``frustum_depth_m``, image sizes, intrinsics, extrinsics) and the occluders (boxes with
+    their edges, polygons); None for a planar scene."""
+    if not is_pinhole(built):
+        return None
+    return {"cameras": cameras_json(built), "occluders": occluders_json(built)}
+
+
 @router.get("/jobs/{job_id}/scene", dependencies=[Read], responses=problems(401, 404, 422))
 def scene(job_id: JobId, db: DbDep) -> Response:
-    """The job's cameras (`cameras_m`, C x [x, y]) and obstacles (`obstacles_m`, K x 2 x [x, y])."""
+    """The job's cameras (`cameras_m`, C x [x, y] or [x, y, z]) and planar obstacles
+    (`obstacles_m`, K x 2 x [x, y]; none in 3D), the dimension D and, for a 3D scene, `room`:
+    the cameras' frusta and intrinsics and the occluders (boxes, polygons); null in 2D."""
     built = build_scene(_run_spec(db, job_id).scene)
-    return _json({"job_id": job_id, "cameras_m": built.cameras_m, "obstacles_m": built.obstacles_m})
+    return _json({"job_id": job_id, "cameras_m": built.cameras_m, "obstacles_m": built.obstacles_m,
+                  "dimension": built.dimension, "room": _room(built)})
 
 
 OVERVIEW_ARRAYS = ["truth_m", "estimates_m", "errors_mm", "ess", "cameras_not_seeing", "visible"]
@@ -105,7 +119,8 @@ def overview(
     summary, the scene, and per frame bin (``frames``: each bin's first frame) truth and
     estimates (at the bin's first frame), ESS and visibility (likewise), and the error and
     cameras-not-seeing maxima over the bin (so short spikes and occlusions stay visible).
-    The series endpoints and their CSV keep every frame."""
+    The series endpoints and their CSV keep every frame. Positions are (x, y) or (x, y, z)
+    (``dimension``); a 3D job also has ``room`` (as ``GET /jobs/{id}/scene``)."""
     services.require_succeeded(db, job_id)
     summary = load_served_summary(db, job_id) or {}
     arrays = load_arrays(db, job_id, OVERVIEW_ARRAYS + OPTIONAL_OVERVIEW_ARRAYS)
@@ -120,6 +135,8 @@ def overview(
             "summary": summary,
             "cameras_m": built.cameras_m,
             "obstacles_m": built.obstacles_m,
+            "dimension": built.dimension,
+            "room": _room(built),
             "truth_m": arrays["truth_m"][starts],
             "estimates_m": arrays["estimates_m"][starts],
             "ess": arrays["ess"][starts],
@@ -150,7 +167,7 @@ def cloud(
         int, Query(ge=0, description="Wanted frame; the nearest sample is served.")
     ] = 0,
 ) -> Response:
-    """The stored particle-cloud sample nearest to ``frame``: `particles_m` (S x M x [x, y])."""
+    """The stored particle-cloud sample nearest to ``frame``: `particles_m` (S x M x D)."""
     services.require_succeeded(db, job_id)
     arrays = load_arrays(db, job_id, ["cloud_frames", "cloud_m"])
     if "cloud_frames" not in arrays:
@@ -173,6 +190,68 @@ def _figure_response(png_or_svg: bytes, fmt: str, name: str) -> Response:
         media_type=FORMATS[fmt],
         headers={"Content-Disposition": f'inline; filename="{name}.{fmt}"'},
     )
+
+
+CAMERA_VIEW_ARRAYS = ["truth_m", "estimates_m", "visible", "occluded", "centroids_px"]
+
+
+def _camera_arrays(db: DbDep, job_id: int, camera: int, frame: int) -> tuple[RunSpec, Arrays]:
+    """The run spec and the arrays a camera view needs, the indices checked (422 naming the
+    parameter) and the job checked to be a 3D (pinhole) job (422 otherwise)."""
+    services.require_succeeded(db, job_id)
+    spec = _run_spec(db, job_id)
+    built = build_scene(spec.scene)
+    if not is_pinhole(built):
+        raise ProblemError(422, f"job {job_id} is planar: camera views need pinhole cameras",
+                           type_="/problems/not-3d", title="Not a 3D job")
+    arrays = load_arrays(db, job_id, CAMERA_VIEW_ARRAYS)
+    frames = int(arrays["truth_m"].shape[0])
+    for name, value, count in (("camera", camera, built.cameras), ("frame", frame, frames)):
+        if value >= count:
+            raise ProblemError(422, f"{name} must be in 0..{count - 1}, got {value}",
+                               type_="/problems/out-of-range", title="Out of range")
+    return spec, arrays
+
+
+CameraIndex = Annotated[int, Query(ge=0, description="The camera (0-based, C1 is 0).")]
+FrameIndex = Annotated[int, Query(ge=0, description="The frame (0-based).")]
+
+
+@router.get("/jobs/{job_id}/camera_view", dependencies=[Read],
+            responses=problems(401, 404, 409, 422))
+def camera_view_json(
+    job_id: JobId, db: DbDep, camera: CameraIndex = 0, frame: FrameIndex = 0
+) -> Response:
+    """What one camera of a 3D job saw at one frame, computed server-side with the job's
+    pinhole sensor (``figures.views3d.camera_view``): `image_size_px`, `measured_px` (M x [u, v],
+    null = not seen), `truth_px` and `estimate_px` (the projections, null behind the camera),
+    `seen` and `occluded` (M booleans), `noise_std_px`."""
+    spec, arrays = _camera_arrays(db, job_id, camera, frame)
+    view = camera_view(build_scene(spec.scene), arrays, camera, frame)
+    return _json({"job_id": job_id, **view})
+
+
+@router.get(
+    "/jobs/{job_id}/figures/camera.{fmt}",
+    dependencies=[Read],
+    responses=FIGURE_RESPONSES,
+    response_class=Response,
+)
+async def camera_figure_route(
+    job_id: JobId, fmt: FigureFormat, db: DbDep, camera: CameraIndex = 0, frame: FrameIndex = 0
+) -> Response:
+    """A 3D job's camera view as a report figure (``figures.run_figures.camera_figure``)."""
+
+    def draw() -> bytes:
+        spec, arrays = _camera_arrays(db, job_id, camera, frame)
+        summary = load_run_summary(db, job_id)
+        if summary is None:
+            raise ProblemError(409, f"job {job_id} has no stored result",
+                               type_="/problems/no-result")
+        return render(camera_figure(spec, arrays, summary, camera, frame), fmt)
+
+    return _figure_response(await run_in_threadpool(draw), fmt,
+                            f"job-{job_id}-camera-{camera}-frame-{frame}")
 
 
 @router.get(
