@@ -254,13 +254,21 @@ def get_recording(recording_id: RecordingId, db: DbDep) -> RecordingOut:
 
 
 def file_response(recording: MarkerRecording, format_: str, stem: str) -> Response:
-    """The recording written as ``format_`` (``engine.formats.markers_bytes``), as a download."""
-    return Response(markers_bytes(recording, format_), media_type=MEDIA_TYPES[format_], headers={
+    """The recording written as ``format_`` (``engine.formats.markers_bytes``), as a download;
+    409 when the format cannot hold it (a C3D parameter section holds about 28,000 posterior
+    stds: the CSV holds any number)."""
+    try:
+        data = markers_bytes(recording, format_)
+    except (FormatError, ValueError) as error:
+        raise ProblemError(409, f"cannot be written as {format_.upper()}: {error}",
+                           type_="/problems/not-writable", title="Not writable in this format"
+                           ) from None
+    return Response(data, media_type=MEDIA_TYPES[format_], headers={
         "Content-Disposition": f'attachment; filename="{stem}.{format_}"'})
 
 
 @router.get("/{recording_id}/markers", dependencies=[Read],
-            responses={**FILE_RESPONSES, **problems(401, 404, 422)})
+            responses={**FILE_RESPONSES, **problems(401, 404, 409, 422)})
 def markers(
     recording_id: RecordingId,
     db: DbDep,

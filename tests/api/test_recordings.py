@@ -13,7 +13,7 @@ import httpx
 import numpy as np
 import pytest
 
-from engine.formats import read_markers
+from engine.formats import MarkerRecording, markers_bytes, read_markers
 from engine.formats.recording import runs_of
 from tests.service.fixtures import Backend, Processes
 
@@ -91,7 +91,7 @@ def test_upload_get_list_download_delete(api: httpx.Client, fresh: Backend,
     expected = [{"marker": labels[g.marker], "start": g.start, "length": g.length}
                 for g in runs_of(missing)]
     assert got["gaps"] == expected
-    longest = [max([g["length"] for g in expected if g["marker"] == label], default=0)
+    longest = [max([g.length for g in runs_of(missing) if labels[g.marker] == label], default=0)
                for label in labels]
     assert [marker["longest_gap_frames"] for marker in got["markers"]] == longest
 
@@ -149,6 +149,25 @@ def test_unreadable_uploads_are_422_saying_why(api: httpx.Client, fresh: Backend
     assert _problem(missing_part, 422)["errors"][0]["rule"] == "missing"
     _problem(api.post("/recordings", json={"file": "x"}), 415)
     assert api.get("/recordings").json()["items"] == []
+
+
+def test_a_recording_a_c3d_cannot_hold_is_a_409_not_a_500(api: httpx.Client,
+                                                          fresh: Backend) -> None:
+    frames = 30_000  # more posterior stds than a C3D parameter section holds (~28,000)
+    positions = np.zeros((frames, 1, 3))
+    positions[:, 0, 0] = np.arange(frames) * 1e-3
+    filled = np.ones((frames, 1), dtype=bool)
+    big = MarkerRecording(labels=("M1",), rate_hz=100.0, positions_m=positions, filled=filled,
+                          std_m=np.full((frames, 1), 0.002))
+    response = api.post("/recordings", content=markers_bytes(big, "csv"),
+                        headers={"content-type": "text/csv"})
+    assert response.status_code == 201, response.text
+    url = response.json()["url"]
+    body = _problem(api.get(f"{url}/markers", params={"format": "c3d"}), 409)
+    assert "C3D" in body["detail"] and "CSV" in body["detail"]
+    back = read_markers(api.get(f"{url}/markers", params={"format": "csv"}).content, "csv")
+    assert back.std_m is not None
+    np.testing.assert_allclose(back.std_m, big.std_m)
 
 
 def test_an_upload_over_the_limit_is_413(sqlite_backend: Backend, procs: Processes,
