@@ -8,10 +8,11 @@
   ``x(t) = d(t) + o(t)``, the donor being the visible marker whose distance to this one varies
   least, with the offset ``o`` blended linearly from its value at the frame before the gap to
   its value at the frame after (the *end ramp*, below).
-- ``rigid`` (Nexus' rigid-body fill): the marker's position in the frame of a cluster of at
-  least 3 visible donors (its cluster, given or, for ``clusters=None``, found by
-  ``engine.repair.clusters.detect_clusters``; else the ``rigid_donors`` markers whose distance
-  to it varies least) is averaged over the training frames; in the gap, each frame's Kabsch fit
+- ``rigid`` (Nexus' rigid-body fill): the marker's position in the frame of at least 3 visible
+  donors: the other members of its cluster (given or, for ``clusters=None``, found by
+  ``engine.repair.clusters.detect_clusters``) when 3 or more are visible, else those visible
+  completed up to ``rigid_donors`` with the markers whose distance to it varies least (all of
+  them steadiest markers for a marker in no cluster) is averaged over the training frames; in the gap, each frame's Kabsch fit
   (least-squares rotation and translation, by SVD) of the cluster's reference shape to its
   visible members carries the marker: ``x(t) = R(t) a + p(t)``.
 - ``pca`` (Gloersen & Federolf 2016): a principal component analysis of the marker's and its
@@ -241,8 +242,9 @@ def rigid_predict(
 
 
 def rigid_donors(clusters: Clusters, count: int) -> Callable[[FloatArray, int, IntArray], IntArray]:
-    """The donors of a rigid fill: the marker's declared cluster when at least 3 of its other
-    members are visible, else the ``count`` steadiest visible markers."""
+    """The donors of a rigid fill: the marker's cluster when at least 3 of its other members
+    are visible, else its visible members completed up to ``count`` with the steadiest other
+    visible markers (module docstring)."""
     steadiest = _steadiest(count)
 
     def choose(positions_m: FloatArray, marker: int, donors: IntArray) -> IntArray:
@@ -251,6 +253,9 @@ def rigid_donors(clusters: Clusters, count: int) -> Callable[[FloatArray, int, I
                 members = np.asarray([d for d in donors if d in cluster and d != marker], int)
                 if members.size >= 3:
                     return members
+                others = np.asarray([d for d in donors if d not in members], int)
+                extra = steadiest(positions_m, marker, others)[: count - members.size]
+                return np.concatenate((members, extra))
         return steadiest(positions_m, marker, donors)
 
     return choose
