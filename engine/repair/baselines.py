@@ -11,10 +11,10 @@
 - ``rigid`` (Nexus' rigid-body fill): the marker's position in the frame of at least 3 visible
   donors: the other members of its cluster (given or, for ``clusters=None``, found by
   ``engine.repair.clusters.detect_clusters``) when 3 or more are visible, else those visible
-  completed up to ``rigid_donors`` with the markers whose distance to it varies least (all of
-  them steadiest markers for a marker in no cluster) is averaged over the training frames; in the gap, each frame's Kabsch fit
-  (least-squares rotation and translation, by SVD) of the cluster's reference shape to its
-  visible members carries the marker: ``x(t) = R(t) a + p(t)``.
+  completed up to ``rigid_donors`` with the markers whose distance to it varies least (only
+  those for a marker in no cluster), averaged over the training frames; in the gap, each
+  frame's Kabsch fit (least-squares rotation and translation, by SVD) of the donors' reference
+  shape to their positions carries the marker: ``x(t) = R(t) a + p(t)``.
 - ``pca`` (Gloersen & Federolf 2016): a principal component analysis of the marker's and its
   donors' coordinates over the training frames, each donor weighted by its mean distance to the
   marker ``w_j = exp(-d_j^2 / (2 sigma^2))`` (sigma 200 mm), centred; the components holding
