@@ -15,11 +15,15 @@
   those for a marker in no cluster), averaged over the training frames; in the gap, each
   frame's Kabsch fit (least-squares rotation and translation, by SVD) of the donors' reference
   shape to their positions carries the marker: ``x(t) = R(t) a + p(t)``.
-- ``pca`` (Gloersen & Federolf 2016): a principal component analysis of the marker's and its
-  donors' coordinates over the training frames, each donor weighted by its mean distance to the
-  marker ``w_j = exp(-d_j^2 / (2 sigma^2))`` (sigma 200 mm), centred; the components holding
-  99.9 % of the weighted variance span the motion; in the gap, the scores that best explain the
-  donors' coordinates (least squares on the donor rows of the components) give the marker's.
+- ``pca`` (Gloersen & Federolf 2016, their ``PredictMissingMarkers``): over the training
+  frames, the coordinates of the marker and its donors in a frame moving with the subject (the
+  donors' mean subtracted frame by frame), each column centred and scaled to unit variance,
+  then weighted: a donor by ``w_j = exp(-d_j^2 / (2 sigma^2))`` (``d_j`` its mean distance to
+  the marker, sigma 200 mm), the marker itself by 0.02. PCA of that matrix ``N`` (components
+  ``V``) and of the same with the marker's columns zeroed (``N0``, components ``V0``), each
+  keeping the components whose singular values sum to 99 %; a gap frame ``m0`` (the marker
+  zeroed) is reconstructed as ``m0 V0 (V^T V0) V^T`` (Federolf 2013's equation 1), and the
+  marker's columns, unscaled, are the fill.
 
 Every fill from donors ends with the **end ramp**: the fill's error at the measured frames
 around the gap, ``e_b`` before and ``e_a`` after, is removed with the linear blend
