@@ -9,7 +9,8 @@ Prints numbers (never asserts on them). Run: ``python bench/bench_repair.py [--s
 - Eb015pi.c3d (26 markers in 3- and 4-marker clusters, 50 Hz): 1.0 s gaps, by cluster size;
 - BTS.c3d (22 markers, 100 Hz, 51.6 % missing): the real repair end to end, samples filled and
   still missing by cause;
-- wall time of the ``smoother`` repair of each file (median of 3).
+- wall and CPU time of the ``smoother`` repair of each file, clusters auto (median of 3; on a
+  shared machine the CPU time is the one to compare).
 """
 
 from __future__ import annotations
@@ -77,15 +78,15 @@ def study(name: str, gap_s: tuple[float, ...], repeats: int, seed: int) -> list[
 
 def repair_timing(name: str, runs: int = 3) -> dict[str, Any]:
     recording = read_markers(REALDATA / f"{name}.c3d")
-    times = []
+    times, cpu = [], []
     result = None
     for _ in range(runs):
-        start = time.perf_counter()
-        clusters = [list(c.markers) for c in detect_clusters(recording.positions_m)]
+        start, start_cpu = time.perf_counter(), time.process_time()
         result = REPAIR_METHODS["smoother"].repair(
-            recording.positions_m, recording.rate_hz, clusters, RepairOptions()
+            recording.positions_m, recording.rate_hz, None, RepairOptions()
         )
         times.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
     assert result is not None
     counts = {k: int(v.sum()) for k, v in result.still_missing_by_cause.items()}
     out = {
@@ -94,10 +95,12 @@ def repair_timing(name: str, runs: int = 3) -> dict[str, Any]:
         "filled": int(result.filled.sum()),
         "still_missing": counts,
         "smoother_s": statistics.median(times),
+        "smoother_cpu_s": statistics.median(cpu),
     }
     print(
         f"{name}.c3d smoother repair (clusters auto): {out['missing']} missing, "
-        f"{out['filled']} filled, still missing {counts}, {out['smoother_s']:.2f} s"
+        f"{out['filled']} filled, still missing {counts}, {out['smoother_s']:.2f} s wall, "
+        f"{out['smoother_cpu_s']:.2f} s CPU"
     )
     return out
 
