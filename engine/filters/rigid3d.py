@@ -87,8 +87,12 @@ from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.extended import iterated_update
 from engine.filters.gaussian import GaussianTrack, gaussian_predict, gaussian_prior
 from engine.filters.rigid import REINIT_MISS_FACTOR, RigidOutput, rigid_marker_indices
+from engine.filters.rigid3d_kernel import point_information
 from engine.geometry import BoolArray, FloatArray
 from engine.motion_models import motion_model_of
+from engine.sensors.base import CAMERA_CLEARANCE_M
+from engine.sensors.pinhole import PinholeCamera
+from engine.sensors.pinhole_kernel import pack_cameras
 from engine.spec import FilterSpec
 
 POSE_ERROR_DIM = 12
@@ -97,7 +101,7 @@ P_, TH_, V_, W_ = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 
 UPDATE_ITERATIONS = 6
 """Most Gauss-Newton iterations of one update."""
-UPDATE_TOLERANCE = 1e-7
+UPDATE_TOLERANCE = 1e-6
 """An update has converged when no position or offset (m) or angle (rad) moves more."""
 GAUGE_STD = 1e-4
 """Prior std of the frame-0 pose (m, rad) when the layout is learnt: the body frame's gauge."""
@@ -168,18 +172,18 @@ def fit_pose_3d(
 
 @dataclass
 class Linearisation:
-    """One frame's stacked measurement rows at a state: residual z - h ``(R,)``, H ``(R, n)``,
-    weights 1/sigma^2 ``(R,)``, and the markers that had a row ``(M,)``."""
+    """One frame's centroids linearised at a state, in information form (R diagonal): the
+    information H^T W H ``(n, n)``, the gradient H^T W nu ``(n,)`` and nu^T W nu of the
+    residuals nu = z - h, the number of measured coordinates, the markers measured ``(M,)``.
+    Every row of marker m has dh/d delta = J_c D_m with D_m = dx_m / d delta, so H^T W H =
+    sum_m D_m^T I_m D_m with the marker's point information I_m = sum_c J_c^T J_c / sigma_c^2
+    (3 x 3): no stacked H is formed."""
 
-    residual: FloatArray
-    h: FloatArray
-    weights: FloatArray
+    information: FloatArray
+    gradient: FloatArray
+    weighted_square: float
+    rows: int
     measured: BoolArray
-
-    def information(self) -> tuple[FloatArray, FloatArray]:
-        """(H^T W H ``(n, n)``, H^T W ``(n, R)``)."""
-        htw = self.h.T * self.weights
-        return htw @ self.h, htw
 
 
 @dataclass
@@ -247,7 +251,15 @@ class RigidBody3D:
         self.learned = spec.rigid_layout == "learned"
         self.noise = NoiseModel.of(spec.rigid_noise == "adaptive")
         self.reinitialise_when_lost = self.noise.adaptive
-        self.sigma2 = np.repeat(self.sensor.noise_std**2, 2)  # rows (camera, coordinate)
+        self.inverse_variance = 1.0 / self.sensor.noise_std**2  # (C,)
+        self.measured = np.ascontiguousarray(self.measured, dtype=float)
+        self.camera_table: FloatArray | None = None
+        if isinstance(self.sensor, PinholeCamera):
+            camera = self.sensor
+            self.camera_table = pack_cameras(
+                camera.rotation, camera.translation_m, camera.focal_px,
+                camera.principal_point_px, camera.distortion,
+            )
         dt = self.dt
         block = np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
         self.q_linear = np.zeros((self.n, self.n))
@@ -259,6 +271,7 @@ class RigidBody3D:
         for channel, (pos, vel) in enumerate(((P_, V_), (TH_, W_))):
             self.u[channel, pos] = dt**2 / 2 * np.eye(3)
             self.u[channel, vel] = dt * np.eye(3)
+        self.u_both = np.concatenate([self.u[0], self.u[1]], axis=1)  # (n, 6)
         self.q_layout = np.zeros((self.n, self.n))
         if spec.layout_jitter_m > 0:
             idx = np.arange(POSE_ERROR_DIM, self.n)
@@ -308,29 +321,57 @@ class RigidBody3D:
         return out, so3_exp(delta[TH_]) @ rotation
 
     def linearise(self, frame: int, x: FloatArray, rotation: FloatArray) -> Linearisation:
-        """The frame's rows of the active markers' centroids at (x, R)."""
+        """The frame's centroids of the active markers linearised at (x, R)
+        (``Linearisation``); a camera the marker is behind of is left out."""
         world = self.marker_positions(x, rotation)
+        point_info, point_grad, square, seen = self.point_terms(frame, world)
+        # D_m = [A_m, R] on ((dp, dtheta), db_m), A_m = [I, -[R b_m]_x]
+        a = np.empty((self.m, 3, 6))
+        a[:, :, :3] = np.eye(3)
+        a[:, :, 3:] = -skew(self.offsets(x) @ rotation.T)
+        ia = point_info @ a  # (M, 3, 6)
+        n, b = self.n, POSE_ERROR_DIM
+        info = np.zeros((n, n))
+        info[:6, :6] = np.einsum("mki,mkj->ij", a, ia)
+        cross = np.einsum("mki,kj->imj", ia, rotation).reshape(6, 3 * self.m)
+        info[:6, b:] = cross
+        info[b:, :6] = cross.T
+        blocks = np.einsum("ki,mkl,lj->mij", rotation, point_info, rotation)
+        diagonal = np.zeros((self.m, 3, self.m, 3))
+        diagonal[np.arange(self.m), :, np.arange(self.m), :] = blocks
+        info[b:, b:] = diagonal.reshape(3 * self.m, 3 * self.m)
+        grad = np.zeros(n)
+        grad[:6] = np.einsum("mki,mk->i", a, point_grad)
+        grad[b:] = (point_grad @ rotation).ravel()
+        measured: BoolArray = np.asarray(seen.any(axis=1))
+        return Linearisation(info, grad, square, 2 * int(seen.sum()), measured)
+
+    def point_terms(
+        self, frame: int, world: FloatArray
+    ) -> tuple[FloatArray, FloatArray, float, BoolArray]:
+        """Per active marker at points ``world`` ``(M, 3)``: the point information I_m
+        ``(M, 3, 3)``, gradient g_m ``(M, 3)`` (``Linearisation``), nu^T W nu and the cameras
+        used ``(M, C)``: compiled for a pinhole camera (``rigid3d_kernel``), else through the
+        sensor's ``project`` and ``jacobian``."""
         z = self.measured[frame]
-        seen = ~np.isnan(z).any(axis=-1) & self.active[:, None]
-        seen &= ~self.sensor.singular(world)
-        mi, ci = np.nonzero(seen)
-        k = mi.size
-        h = np.zeros((k, 2, self.n))
-        if k == 0:
-            empty = np.zeros(0)
-            return Linearisation(empty, h.reshape(0, self.n), empty, np.zeros(self.m, bool))
-        residual = (z[mi, ci] - self.sensor.project(world)[mi, ci]).ravel()
-        jc = self.sensor.jacobian(world)[mi, ci]  # (K, 2, 3)
-        rb = self.offsets(x)[mi] @ rotation.T
-        h[:, :, P_] = jc
-        h[:, :, TH_] = -jc @ skew(rb)
-        cols = POSE_ERROR_DIM + 3 * mi[:, None] + np.arange(3)
-        rows = np.arange(k)[:, None, None], np.arange(2)[None, :, None], cols[:, None, :]
-        h[rows] = jc @ rotation
-        weights = 1.0 / self.sigma2.reshape(-1, 2)[ci].ravel()
-        measured = np.zeros(self.m, dtype=bool)
-        measured[mi] = True
-        return Linearisation(residual, h.reshape(2 * k, self.n), weights, measured)
+        if self.camera_table is not None:
+            info = np.empty((self.m, 3, 3))
+            grad = np.empty((self.m, 3))
+            seen = np.empty(z.shape[:2], dtype=bool)
+            square = point_information(
+                np.ascontiguousarray(world), z, self.active, self.camera_table,
+                self.inverse_variance, CAMERA_CLEARANCE_M, info, grad, seen,
+            )
+            return info, grad, float(square), seen
+        projected = self.sensor.project(world)  # (M, C, 2), NaN behind a camera
+        seen = ~np.isnan(z[..., 0]) & ~np.isnan(projected[..., 0]) & self.active[:, None]
+        weights = np.where(seen, self.inverse_variance, 0.0)  # (M, C)
+        residual = np.where(seen[..., None], z - projected, 0.0)
+        jac = np.where(seen[..., None, None], self.sensor.jacobian(world), 0.0)  # (M, C, 2, 3)
+        info = np.einsum("mc,mczi,mczj->mij", weights, jac, jac)
+        grad = np.einsum("mc,mczi,mcz->mi", weights, jac, residual)
+        square = float(np.einsum("mc,mcz->", weights, residual * residual))
+        return info, grad, square, seen
 
     def _triangulated_all(self) -> tuple[FloatArray, FloatArray]:
         """Every frame's triangulated markers ``(T, M, 3)`` and covariances (first use)."""
@@ -423,58 +464,52 @@ class RigidBody3D:
         """Update each channel's level probabilities with the frame's predictive likelihood
         at the prediction; returns the posterior E[s^2] per channel ``(2,)``.
 
-        A channel's Q is rank 3, c U U^T (U: dt^2/2 on the positions or angles, dt on the
-        velocities), so with S_0 = H Pbar_0 H^T + R the prediction without that channel,
-        log N(nu; 0, S_0 + c (HU)(HU)^T) - log N(nu; 0, S_0) = c y^T (I + c M)^-1 y / 2 -
-        log det(I + c M) / 2, y = (HU)^T S_0^-1 nu, M = (HU)^T S_0^-1 HU (Woodbury and the
-        determinant lemma): one n x n solve per channel, 3 x 3 ones per level."""
+        Each channel's Q is rank 3, c U U^T (U: dt^2/2 on the positions or angles, dt on the
+        velocities); with S_0 = H Pbar_0 H^T + R the prediction without either channel,
+        V = H [U_a U_w] and C = diag(c_a I, c_w I), log N(nu; 0, S_0 + V C V^T) -
+        log N(nu; 0, S_0) = (y' K^-1 y') / 2 - log det K / 2, K = I + C^1/2 M C^1/2,
+        y' = C^1/2 y, y = V^T S_0^-1 nu, M = V^T S_0^-1 V (Woodbury and the determinant
+        lemma). In information form (Lambda = H^T W H, g = H^T W nu, A = Pbar_0^-1 + Lambda):
+        y = U^T (g - Lambda A^-1 g), M = U^T (Lambda - Lambda A^-1 Lambda) U: one n x n
+        inverse and solve per frame, 6 x 6 ones per level. The linear channel is updated
+        at the angular one's predicted E[s^2], then the angular one at the linear posterior."""
         noise = self.noise
         noise.probabilities = (1 - NOISE_SWITCH) * noise.probabilities + NOISE_SWITCH / (
             noise.levels.size
         )
-        if not noise.adaptive or lin.residual.size == 0:
+        if not noise.adaptive or lin.rows == 0:
             return noise.variance_multipliers()
-        hwh, htw = lin.information()
-        bases = (self.spec.accel_noise_m_s2**2, self.spec.angular_accel_noise_rad_s2**2)
+        hwh, g = lin.information, lin.gradient
+        base = propagated + self.q_layout
+        hwhu = hwh @ self.u_both
+        solved = np.linalg.solve(_inv(base) + hwh, np.concatenate([g[:, None], hwhu], 1))
+        y = self.u_both.T @ (g - hwh @ solved[:, 0])
+        m = self.u_both.T @ (hwhu - hwh @ solved[:, 1:])
+        bases = np.array([self.spec.accel_noise_m_s2**2, self.spec.angular_accel_noise_rad_s2**2])
+        levels = noise.levels.size
         for channel in range(2):
-            multipliers = noise.variance_multipliers()
-            multipliers[channel] = 0.0
-            base = propagated + self.process(multipliers)
-            hu = lin.h @ self.u[channel]  # (R, 3)
-            cols = np.concatenate([lin.residual[:, None], hu], axis=1)
-            solved = self.s_inverse(base, hwh, htw, lin, cols)
-            y, m = hu.T @ solved[:, 0], hu.T @ solved[:, 1:]
-            c = bases[channel] * noise.levels**2
-            mats = np.eye(3) + c[:, None, None] * m
-            _, logdet = np.linalg.slogdet(mats)
-            quad = c * np.einsum("i,lij,j->l", y, _inv(mats), y)
+            c = np.repeat((bases * noise.variance_multipliers())[None], levels, axis=0)
+            c[:, channel] = bases[channel] * noise.levels**2  # (L, 2)
+            root = np.sqrt(np.repeat(c, 3, axis=1))  # (L, 6)
+            k = np.eye(6) + root[:, :, None] * m * root[:, None, :]
+            _, logdet = np.linalg.slogdet(k)
+            ry = root * y
+            quad = np.einsum("li,li->l", ry, np.linalg.solve(k, ry[..., None])[..., 0])
             log_post = np.log(noise.probabilities[channel]) + 0.5 * (quad - logdet)
             post = np.exp(log_post - log_post.max())
             noise.probabilities[channel] = post / post.sum()
         return noise.variance_multipliers()
-
-    @staticmethod
-    def s_inverse(
-        p_pred: FloatArray, hwh: FloatArray, htw: FloatArray, lin: Linearisation,
-        cols: FloatArray,
-    ) -> FloatArray:
-        """S^-1 cols for S = H Pbar H^T + W^-1 (Woodbury): W cols - W H A^-1 H^T W cols,
-        A = Pbar^-1 + H^T W H; cols ``(R, K)``."""
-        a = _inv(p_pred) + hwh
-        out: FloatArray = lin.weights[:, None] * cols - htw.T @ np.linalg.solve(a, htw @ cols)
-        return out
 
     def nis_of(
         self, info: FloatArray, lin: Linearisation
     ) -> tuple[float, int]:
         """nu^T S^-1 nu = nu^T W nu - g^T A^-1 g (Woodbury; info = Pbar^-1, g = H^T W nu), and
         the measured coordinates."""
-        if lin.residual.size == 0:
+        if lin.rows == 0:
             return 0.0, 0
-        hwh, htw = lin.information()
-        g = htw @ lin.residual
-        nis = float(lin.residual**2 @ lin.weights - g @ np.linalg.solve(info + hwh, g))
-        return nis, int(lin.residual.size)
+        g = lin.gradient
+        nis = float(lin.weighted_square - g @ np.linalg.solve(info + lin.information, g))
+        return nis, lin.rows
 
     def update(
         self, frame: int, x_pred: FloatArray, r_pred: FloatArray, p_pred: FloatArray,
@@ -482,15 +517,15 @@ class RigidBody3D:
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """The iterated update (module docstring) from the prediction's linearisation;
         info = Pbar^-1."""
-        if first.residual.size == 0:
+        if first.rows == 0:
             return x_pred, r_pred, p_pred
         delta = np.zeros(self.n)
         lin = first
         a = info
         for _ in range(UPDATE_ITERATIONS):
-            hwh, htw = lin.information()
-            a = info + hwh
-            new = np.asarray(np.linalg.solve(a, htw @ (lin.residual + lin.h @ delta)), float)
+            a = info + lin.information
+            rhs = lin.gradient + lin.information @ delta
+            new = np.asarray(np.linalg.solve(a, rhs), dtype=float)
             moved = np.abs(new - delta)
             delta = new
             if max(moved[:6].max(), moved[POSE_ERROR_DIM:].max(initial=0.0)) < UPDATE_TOLERANCE:

@@ -237,3 +237,31 @@ def test_free_markers_outside_the_body_are_tracked() -> None:
                    accel_noise_m_s2=4.0)
     out = FILTERS["rigid"](problem, spec, rng, FilterHooks())
     assert 1000 * np.abs(out.estimates_m[5:] - truth[5:]).max() < 5.0
+
+
+def test_compiled_linearisation_matches_the_sensor() -> None:
+    """The kernel's point information and gradient equal the numpy path through
+    PinholeCamera.project / jacobian (distortion, a camera the point is behind, unseen)."""
+    base = lab()
+    sensor = PinholeCamera(
+        rotation=base.rotation, translation_m=base.translation_m, focal_px=base.focal_px,
+        principal_point_px=base.principal_point_px, image_size_px=base.image_size_px,
+        noise_std_px=np.linspace(0.2, 0.5, 8),
+        distortion=np.tile([-0.2, 0.05, 1e-3, -2e-3, 0.01], (8, 1)),
+    )
+    rng = np.random.default_rng(9)
+    truth = model_motion(3, rng, 4.0, 8.0)
+    measured = capture(sensor, truth, rng)
+    measured[1, 2, 3] = np.nan
+    problem = problem_of(sensor, measured, truth)
+    body = RigidBody3D(problem, spec_of(), np.arange(8))
+    body.active[:] = True
+    world = truth[1] + 0.002 * rng.normal(size=truth[1].shape)
+    world[0] = sensor.positions_m[0] - 0.1 * (world[0] - sensor.positions_m[0])  # behind cam 1
+    compiled = body.point_terms(1, world)
+    assert not compiled[3][0, 0] and not np.isnan(measured[1, 0, 0, 0])
+    assert not compiled[3][2, 3]
+    body.camera_table = None
+    reference = body.point_terms(1, world)
+    for got, want in zip(compiled, reference, strict=True):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-9, atol=1e-9)
