@@ -219,6 +219,11 @@ def main() -> None:
                                    resampling=args.resampling)
                 evaluate(problem, truth, visible, "bootstrap/bootstrap", spec, repeats,
                          args.seed)
+    print("issue 13's targets (lab-8-cams, one core, warm process): the default particle "
+          "method (the linearised proposal in 3D) within 1.5x the PCRB with median ESS/N >= 0.2 "
+          "at 500 and 5000 particles, <= 0.3 s at 500 and <= 2 s at 5000, 50 000 <= 10x the "
+          "5000 time; the plain bootstrap at 5000 <= 1.0 s (expected to fail on accuracy); "
+          "EKF within 1.2x")
 
 
 if __name__ == "__main__":
