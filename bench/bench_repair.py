@@ -1,7 +1,8 @@
 """Gap-repair benchmark on the real captures of ../shared/realdata (issue #14's targets).
 
 Prints numbers (never asserts on them). Run: ``python bench/bench_repair.py [--seed S]
-[--repeats R] [--json PATH]``.
+[--repeats R] [--json PATH]``; ``--figure PATH.png`` only draws one BTS marker's repair (the
+README's figure).
 
 - Qualisys.c3d (55 markers, 200 Hz, no gap): artificial 0.5 s and 1.0 s gaps, every method,
   mean / p90 error (mm) beside the reference prototype's, the smoother's 95 % coverage and
@@ -105,12 +106,77 @@ def repair_timing(name: str, runs: int = 3) -> dict[str, Any]:
     return out
 
 
+def repair_figure(path: str, name: str = "BTS") -> None:
+    """One marker's smoother repair of a real capture: per axis, the measured samples, the
+    filled segments with their 95 % band, and the samples left missing (shaded)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    recording = read_markers(REALDATA / f"{name}.c3d")
+    result = REPAIR_METHODS["smoother"].repair(
+        recording.positions_m, recording.rate_hz, None, RepairOptions()
+    )
+    assert result.std_axes_m is not None
+    # the marker with the longest filled run that follows a measured sample
+    best, marker, span = 0, 0, (0, 1)
+    for m in range(recording.markers):
+        filled = np.concatenate(([False], result.filled[:, m], [False]))
+        edges = np.flatnonzero(np.diff(filled.astype(int)))
+        for a, b in zip(edges[::2], edges[1::2], strict=True):
+            if b - a > best and a > 0 and not recording.missing[a - 1, m]:
+                best, marker, span = b - a, m, (int(a), int(b))
+    a, b = span
+    lo, hi = max(0, a - best), min(recording.frames, b + best // 2)
+    t = np.arange(lo, hi) / recording.rate_hz
+    measured = ~recording.missing[lo:hi, marker]
+    filled = result.filled[lo:hi, marker]
+    left = result.still_missing[lo:hi, marker]
+    fig, axes = plt.subplots(3, 1, figsize=(8, 6.5), sharex=True)
+    for k, ax in enumerate(axes):
+        x = result.positions_m[lo:hi, marker, k] * 1000
+        s = result.std_axes_m[lo:hi, marker, k] * 1000
+        ax.plot(t[measured], x[measured], ".", ms=3, color="k", label="measured")
+        xf = np.where(filled, x, np.nan)
+        ax.plot(t, xf, "-", color="tab:blue", lw=1.5, label="filled (posterior mean)")
+        ax.fill_between(
+            t,
+            xf - 1.96 * s,
+            xf + 1.96 * s,
+            where=filled,
+            color="tab:blue",
+            alpha=0.25,
+            lw=0,
+            label="95 % interval",
+        )
+        for start in np.flatnonzero(np.diff(np.concatenate(([0], left.astype(int)))) == 1):
+            stop = start + int(np.argmin(left[start:])) if not left[start:].all() else len(t)
+            ax.axvspan(t[start], t[min(stop, len(t) - 1)], color="0.85", lw=0)
+        ax.set_ylabel(f"{'xyz'[k]} (mm)")
+    axes[0].set_title(
+        f"{name}.c3d, marker '{recording.labels[marker]}': smoother repair "
+        f"(grey: left missing, std > 10 mm or out of volume)",
+        fontsize=9,
+    )
+    axes[0].legend(fontsize=8, loc="best")
+    axes[-1].set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    print(f"wrote {path} (marker {recording.labels[marker]}, filled frames {a}-{b - 1})")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(prog="bench_repair")
     parser.add_argument("--seed", type=int, default=2026)
     parser.add_argument("--repeats", type=int, default=50)
     parser.add_argument("--json", metavar="PATH")
+    parser.add_argument("--figure", metavar="PATH.png", help="only draw BTS's repair figure")
     args = parser.parse_args()
+    if args.figure:
+        repair_figure(args.figure)
+        return 0
     if not REALDATA.is_dir():
         print(f"no real data at {REALDATA}", file=sys.stderr)
         return 2
