@@ -8,8 +8,9 @@ information of the cameras that saw it). Where fewer than two cameras see the ma
 no fix; then, with ``gap_fill`` "spline", the interior gaps are filled by each marker's cubic
 spline through its fixes (``engine.gap_fill.spline_fill``: the commercial systems' default).
 A frame still without a position (a gap at either end, or no gap fill) holds the nearest fix
-in time (the previous one, else the next), so that every frame has an estimate, and is flagged
-``degenerate`` (the method lost the marker there: its error counts). Filled and held frames
+in time (the previous one, else the next; a marker never triangulated holds the prior mean),
+so that every frame has an estimate, and is flagged ``degenerate`` (the method lost the marker
+there: its error counts). Filled and held frames
 have no covariance (NaN).
 
 A per-frame reconstruction predicts nothing, so it has no consistency test of its own: its
@@ -23,7 +24,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine.consistency import ConsistencyTrace
-from engine.errors import SpecError
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.gap_fill import spline_fill
 from engine.geometry import BoolArray, FloatArray
@@ -64,13 +64,8 @@ def triangulate_filter(
     if spec.gap_fill == "spline":
         points, _ = spline_fill(points)
     estimates, held = hold_nearest(points)
-    never = np.flatnonzero(np.isnan(estimates).any(axis=-1).all(axis=0))
-    if never.size:
-        raise SpecError(
-            "filter.method",
-            f"'triangulate' has no position for marker(s) {[int(m) + 1 for m in never]}: never "
-            "seen by two cameras at once",
-        )
+    never = np.isnan(estimates).any(axis=-1).all(axis=0)  # (M,): not one fix in the run
+    estimates[:, never] = problem.prior_mean_m[never]
     weights = np.ones((1, markers))
     for k in range(frames):
         hooks.observe(k, estimates[k][None], weights)

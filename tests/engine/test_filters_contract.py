@@ -12,6 +12,7 @@ from engine.filters.gaussian import run_gaussian_filter
 from engine.filters.particle import run_clouds
 from engine.measurement import simulate_capture
 from engine.methods import CAPABILITIES, MOTION_MODEL_NAMES, SMOOTHER_NAMES
+from engine.presets import preset_scene
 from engine.run import random_streams
 from engine.scene import build_scene
 from engine.spec import FilterSpec, method_fields
@@ -84,6 +85,37 @@ def test_end_to_end_run_has_no_nan(method):
     )
     for row in result.summary["markers"]:
         assert all(v is None or np.isfinite(v) for v in row.values() if isinstance(v, float))
+
+
+THREE_D_PRESETS = ("lab-8-cams", "lab-8-cams-occluded", "seed-cube-3d", "gait-lab")
+
+
+@pytest.mark.parametrize("preset", THREE_D_PRESETS)
+@pytest.mark.parametrize("method", sorted(m for m in FILTERS if m != "grid"))
+def test_every_method_runs_on_every_3d_preset(method, preset):
+    """A few frames of each 3D preset (gait-lab: 5 of its recorded frames): positions
+    (T, M, 3), finite estimates where the truth is known, finite metrics (the metrics' own
+    finiteness checks run in engine.run)."""
+    scene: dict = {"preset": preset, "frames": 5}
+    if preset == "gait-lab":  # a recording's length is its own: 5 frames from the first
+        scene = preset_scene(preset)  # with every marker's truth (the prior's mean)
+        positions = scene["motion"]["positions_m"]
+        start = next(k for k, frame in enumerate(positions)
+                     if all(None not in point for point in frame))
+        scene["motion"]["positions_m"] = positions[start : start + 5]
+        scene.pop("frames", None)
+    result = run(
+        RunSpec.model_validate(
+            {
+                "scene": scene,
+                "filter": method_fields({"method": method, "particles": 50}),
+            }
+        )
+    )
+    estimates, truth = result.arrays["estimates_m"], result.arrays["truth_m"]
+    assert estimates.shape[-1] == truth.shape[-1] == 3
+    assert np.isfinite(estimates[~np.isnan(truth).any(axis=-1)]).all()
+    assert "centroids_px" in result.arrays and result.arrays["centroids_px"].shape[-1] == 2
 
 
 # ---------------------------------------------------------------------------------------------
