@@ -676,10 +676,29 @@ class RigidBody3D:
     def consistency(self) -> ConsistencyTrace:
         return ConsistencyTrace.from_nis(self.nis, self.dof, self.reinitialised_frames)
 
+    def shape_std_mm(self, x: FloatArray, p: FloatArray) -> FloatArray:
+        """Per marker sqrt(trace) of its offset's covariance with the body frame's six gauge
+        freedoms projected out ``(M,)``: P_s = Pi P_bb Pi^T, Pi = I - G (G^T G)^-1 G^T, G the
+        offsets' change under a translation t and a rotation phi of the body frame (db_m = t
+        - [b_m]_x phi). The frame is where frame 0's triangulations put it, so the raw offset
+        std carries that frame's error (about 0.6 mm on lab-8-cams-occluded) although the
+        shape is known ten times better; P_s is the covariance of the offsets after a
+        least-squares alignment onto the true layout (linearised Procrustes)."""
+        b = self.offsets(x)
+        gauge = np.zeros((self.m, 3, 6))
+        gauge[:, :, :3] = np.eye(3)
+        gauge[:, :, 3:] = -skew(b)
+        g = gauge.reshape(3 * self.m, 6)
+        projector = np.eye(3 * self.m) - g @ np.linalg.solve(g.T @ g, g.T)
+        block = p[POSE_ERROR_DIM:, POSE_ERROR_DIM:]
+        shape = (projector @ block @ projector.T).reshape(self.m, 3, self.m, 3)
+        variance = np.einsum("mimi->m", shape)
+        return np.asarray(1000 * np.sqrt(np.maximum(variance, 0.0)), dtype=float)
+
     def summary(self, x: FloatArray, p: FloatArray) -> dict[str, object]:
         """``summary.rigid`` in the planar filter's shape, from the last (filtered or smoothed)
-        frame's offsets: per marker offset_m (3), std_mm sqrt(trace of its covariance), the
-        frames that updated it."""
+        frame's offsets: per marker offset_m (3), std_mm (``shape_std_mm``: None for a fixed
+        layout), the frames whose centroids updated it."""
         spec = self.spec
         levels: dict[str, object] = {"rigid_noise": spec.rigid_noise}
         for j, (name, base) in enumerate(
@@ -690,13 +709,12 @@ class RigidBody3D:
             levels[name] = {"median": float(np.median(used)), "max": float(used.max())}
         rows: list[dict[str, object]] = []
         offsets = self.offsets(x)
+        std_mm = self.shape_std_mm(x, p)
         for i, marker in enumerate(self.markers):
-            rows_i = slice(POSE_ERROR_DIM + 3 * i, POSE_ERROR_DIM + 3 * i + 3)
-            std = float(1000 * np.sqrt(np.trace(p[rows_i, rows_i])))
             rows.append({
                 "marker": int(marker) + 1,
                 "offset_m": [float(v) for v in offsets[i]],
-                "std_mm": std if self.learned else None,
+                "std_mm": float(std_mm[i]) if self.learned else None,
                 "samples": int(self.layout_samples[i]),
             })
         return {

@@ -5,6 +5,8 @@ re-initialisation of a lost filter, and the FILTERS['rigid'] dispatch."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -141,7 +143,7 @@ def test_filter_and_smoother_are_consistent_and_learn_the_layout(noise: str) -> 
     accel, angular = 4.0, 8.0
     spec = spec_of(rigid_layout="learned", rigid_noise=noise, accel_noise_m_s2=accel,
                    angular_accel_noise_rad_s2=angular)
-    filtered, smoothed, layout_err, first_err = [], [], [], []
+    filtered, smoothed, layout_err, first_err, shape_sq, std_sq = [], [], [], [], [], []
     for run in range(4):
         rng = np.random.default_rng(10 + run)
         truth = model_motion(120, rng, accel, angular)
@@ -153,13 +155,19 @@ def test_filter_and_smoother_are_consistent_and_learn_the_layout(noise: str) -> 
         body = RigidBody3D(problem, spec, np.arange(8))
         body.run()
         learnt = body.offsets(body.track.x[-1])
-        _, _, shape_residual = fit_pose_3d(learnt, BOX)  # the gauge removed
+        centre, rot, shape_residual = fit_pose_3d(learnt, BOX)  # the gauge removed
         layout_err.append(shape_residual)
+        shape_sq.append(np.sum((centre + learnt @ rot.T - BOX) ** 2))
+        assert isinstance(out, RigidOutput) and out.rigid is not None
+        rows: Any = out.rigid["layout"]
+        std_sq.append(np.sum(np.array([r["std_mm"] for r in rows]) ** 2) / 1e6)
         tri = sensor.triangulate(problem.measured[:1])[0]
         first_err.append(fit_pose_3d(tri - tri.mean(0), BOX)[2])
     assert 2.5 < np.mean(filtered) < 3.6, filtered
     assert 2.5 < np.mean(smoothed) < 3.6, smoothed
     assert np.mean(layout_err) < 0.3 * np.mean(first_err), (layout_err, first_err)
+    # the reported shape std says how far the learnt shape is from the true one
+    assert 0.5 < np.sum(shape_sq) / np.sum(std_sq) < 2.0, (shape_sq, std_sq)
 
 
 def test_a_marker_seen_by_one_camera_alone_stays_bounded() -> None:
