@@ -20,7 +20,7 @@ from api.formats import (
 )
 from api.problems import ProblemError
 from api.responses import CSV_200, problems
-from api.routers.recordings import submit_repair
+from api.routers.recordings import scene_from_recording, submit_repair
 from api.schemas import (
     JobAccepted,
     JobBody,
@@ -65,6 +65,8 @@ def submit(
     if body.repair is not None:
         job_id, created = submit_repair(db, settings, body, idempotency_key)
     else:
+        if body.scene is not None and "recording_id" in body.scene:  # a recording as truth
+            body = scene_from_recording(db, body)
         job_id, created = services.submit_job(db, settings, body, idempotency_key)
     response.headers["Location"] = f"/jobs/{job_id}"
     if not created:

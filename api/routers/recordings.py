@@ -1,5 +1,6 @@
 """/recordings: upload a marker capture (C3D, TRC, CSV), read its gaps, download it, delete it;
-and the repair jobs on them (``POST /jobs`` with ``repair``, ``GET /jobs/{id}/repaired.{fmt}``).
+the repair jobs on them (``POST /jobs`` with ``repair``, ``GET /jobs/{id}/repaired.{fmt}``); and
+a job's scene taking a recording as its 3D truth (``"scene": {"recording_id": 7, ...}``).
 
 Uploads: ``multipart/form-data`` (field ``file``; the format from ``?format=``, else the file
 name's extension, else the content), or the raw file as the body: ``application/octet-stream``
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import email.parser
 import email.policy
+import math
 from pathlib import Path as FilePath
 from typing import Annotated, Any, Literal
 
@@ -338,6 +340,29 @@ def submit_repair(
     except queue.IdempotencyConflictError as conflict:
         raise ProblemError(409, str(conflict), type_="/problems/idempotency-key-reused",
                            title="Idempotency-Key reused") from None
+
+
+def scene_from_recording(db: Database, body: JobBody) -> JobBody:
+    """A job whose scene names ``recording_id``: the recording's trajectories become the scene's
+    3D truth, ``motion: {"kind": "explicit", "positions_m": ...}`` (null where the recording
+    has no sample: no truth there), the rest of the scene (cameras, occluders, a preset, ...)
+    as given. 422 naming ``scene.recording_id`` for an unknown recording, ``scene.motion`` when
+    a motion is given too."""
+    scene = dict(body.scene or {})
+    recording_id = scene.pop("recording_id")
+    if not isinstance(recording_id, int) or isinstance(recording_id, bool) or not (
+            1 <= recording_id <= MAX_ID):
+        raise _invalid("scene.recording_id", "int_type", f"a recording id (1 .. {MAX_ID})")
+    if "motion" in scene:
+        raise _invalid("scene.motion", "not_with_recording",
+                       "the recording is the scene's motion: give one or the other")
+    recording = recordings.load(db, recording_id)
+    if recording is None:
+        raise _invalid("scene.recording_id", "unknown_recording", f"no recording {recording_id}")
+    positions = [[[None, None, None] if math.isnan(sample[0]) else [float(v) for v in sample]
+                  for sample in frame] for frame in recording.positions_m.tolist()]
+    scene["motion"] = {"kind": "explicit", "positions_m": positions}
+    return body.model_copy(update={"scene": scene})
 
 
 @repaired_router.get("/{job_id}/repaired.{format}", dependencies=[Read],

@@ -2,7 +2,8 @@
 delete refused while a repair job is queued, the real worker process running the smoother, the
 typed summary, and the repaired file in three formats: the C3D read back with ezc3d (filled
 samples have residual 0, measured ones keep their coordinates), the CSV's ``filled`` and
-``std_mm`` columns, the TRC through engine.formats."""
+``std_mm`` columns, the TRC through engine.formats. Then a clip of it as a job's 3D truth
+(``"scene": {"recording_id": ...}``): the job's truth is the recording, null where it has none."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import ezc3d
 import httpx
 import numpy as np
 
-from engine.formats import read_markers
+from engine.formats import MarkerRecording, markers_bytes, read_markers
 from tests.api.test_recordings import _problem, eb015pi, empty_recordings, upload
 from tests.service.fixtures import Backend, Processes, wait_status
 
@@ -125,6 +126,33 @@ def test_a_repair_job_runs_in_the_worker_and_serves_repaired_files(
         assert response.status_code == 200
         trc = read_markers(response.content, format="trc")
         np.testing.assert_array_equal(trc.missing, repaired.missing)
+
+        # a recording as a scene's 3D truth: 25 frames of it (two markers missing at first)
+        clip = MarkerRecording(labels=original.labels, rate_hz=original.rate_hz,
+                               positions_m=original.positions_m[35:60])
+        assert clip.missing[0].sum() == 2 and not clip.missing[-1].any()
+        response = api.post("/recordings?name=clip", content=markers_bytes(clip, "csv"),
+                            headers={"content-type": "text/csv"})
+        assert response.status_code == 201, response.text
+        clip_id = response.json()["id"]
+        for scene, field, rule in [
+            ({"preset": "lab-8-cams", "recording_id": clip_id + 1000}, "scene.recording_id",
+             "unknown_recording"),
+            ({"preset": "lab-8-cams", "recording_id": clip_id, "motion": {"kind": "line"}},
+             "scene.motion", "not_with_recording"),
+        ]:
+            error = _problem(api.post("/jobs", json={"scene": scene}), 422)["errors"][0]
+            assert (error["field"], error["rule"]) == (field, rule), error
+        response = api.post("/jobs", json={"scene": {"preset": "lab-8-cams",
+                                                     "recording_id": clip_id},
+                                           "filter": {"method": "ekf"}, "seed": 1})
+        assert response.status_code == 202, response.text
+        scene_job = wait_status(api, response.json()["id"], timeout_s=120)
+        assert scene_job["status"] == "succeeded", scene_job
+        assert scene_job["spec"]["scene"]["frames"] == 25
+        truth = [np.array([[np.nan] * 3 if p is None else p for p in m["truth_m"]], dtype=float)
+                 for m in api.get(f"/jobs/{scene_job['id']}/trajectories").json()["markers"]]
+        np.testing.assert_allclose(np.stack(truth, axis=1), clip.positions_m, atol=1e-6)
 
         # the job is done: the recording can go, the repaired files stay
         assert api.delete(recording["url"]).status_code == 204
