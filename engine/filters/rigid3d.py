@@ -822,13 +822,10 @@ def rigid3d(
     return rigid3d_pass(problem, spec, rng, hooks).output
 
 
-def rigid3d_smooth(
-    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
-) -> tuple[FilterOutput, FloatArray, FloatArray, dict[str, object]]:
-    """Filter, then RTS (module docstring): (filtered output, smoothed means ``(T, M, 3)``,
-    covariances ``(T, M, 3, 3)``, smoother info). Markers outside the body keep their filtered
-    estimates in the smoothed arrays (their RTS is the per-marker one's)."""
-    result = rigid3d_pass(problem, spec, rng, hooks)
+def smooth_pass(result: Rigid3DRun) -> tuple[FloatArray, FloatArray, dict[str, object]]:
+    """RTS of a finished pass (module docstring): smoothed means ``(T, M, 3)``, covariances
+    ``(T, M, 3, 3)`` and the smoother's info (with the layout). Markers outside the body keep
+    their filtered estimates."""
     body = result.body
     xs, rs, ps = body.smooth()
     means, covs = body.positions(xs, rs, ps)
@@ -840,4 +837,14 @@ def rigid3d_smooth(
         "memory_bytes": int(body.track.p.nbytes * 3),
         "layout": body.summary(xs[0], ps[0])["layout"],
     }
+    return estimates, covariances, info
+
+
+def rigid3d_smooth(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
+) -> tuple[FilterOutput, FloatArray, FloatArray, dict[str, object]]:
+    """Filter, then RTS: (filtered output, smoothed means ``(T, M, 3)``, covariances
+    ``(T, M, 3, 3)``, smoother info); ``rigid3d_pass`` then ``smooth_pass``."""
+    result = rigid3d_pass(problem, spec, rng, hooks)
+    estimates, covariances, info = smooth_pass(result)
     return result.output, estimates, covariances, info
