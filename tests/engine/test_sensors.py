@@ -15,7 +15,8 @@ from engine.filters.unscented import merwe_weights, unscented_update
 from engine.pcrb import measurement_information
 from engine.presets import preset_scene
 from engine.scene import build_scene
-from engine.sensors import SENSORS, BearingCamera, Sensor
+from engine.sensors import SENSORS, BearingCamera, PinholeCamera, Sensor
+from engine.sensors.pinhole import look_at_rotation
 from engine.spec import SceneSpec
 
 
@@ -29,7 +30,27 @@ def _bearing_example() -> BearingCamera:
     )
 
 
-EXAMPLES: dict[str, Callable[[], Sensor]] = {"bearing": _bearing_example}
+def _pinhole_example() -> PinholeCamera:
+    """Three pinhole cameras around the +-4 m cube of ``_points``: unequal noise, one with
+    Brown-Conrady distortion, one with a range limit; small images, so views are limited."""
+    positions = np.array([[10.0, -2.0, 3.0], [-9.0, 4.0, 1.0], [1.0, 11.0, -2.0]])
+    up = np.array([0.0, 0.0, 1.0])
+    rotations = np.array([look_at_rotation(p, np.zeros(3), up) for p in positions])
+    return PinholeCamera(
+        rotation=rotations,
+        translation_m=-np.einsum("cij,cj->ci", rotations, positions),
+        focal_px=np.array([[600.0, 600.0], [500.0, 520.0], [700.0, 700.0]]),
+        principal_point_px=np.array([[320.0, 240.0], [330.0, 250.0], [320.0, 240.0]]),
+        image_size_px=np.array([[640.0, 480.0]] * 3),
+        distortion=np.array([[0.0] * 5, [-0.05, 0.01, 1e-3, -1e-3, 0.0], [0.0] * 5]),
+        noise_std_px=np.array([0.3, 0.5, 0.2]),
+        max_range_m=np.array([np.inf, np.inf, 13.0]),
+    )
+
+
+EXAMPLES: dict[str, Callable[[], Sensor]] = {
+    "bearing": _bearing_example, "pinhole": _pinhole_example,
+}
 """A sensor of each registered kind, with cameras of unequal noise and limited views."""
 
 
