@@ -354,3 +354,51 @@ def test_start_pose_recovers_a_quadratic_motion_and_widens_with_noise():
     assert spreads[1] > 2.5 * spreads[0]
     poses[0] = np.nan
     assert start_pose(poses, dt, 0.3) is None
+
+
+def test_fitted_start_is_the_mixture_prior_given_the_fit():
+    """The cloud's frame-0 spin: each particle's scale-mixture prior component times the fit's
+    Gaussian, weighted by the component's evidence (``PoseCloud.start_from_fit``), against
+    importance sampling of the same posterior (prior draws weighted by the fit's likelihood)."""
+    from engine.filters.adaptive_noise import prior_spread_multipliers
+    from engine.filters.rigid import LayoutStart, PoseCloud
+
+    problem, _ = pose_model_scene(1, 5, 10.0, 2.0)
+    spec = FilterSpec(method="rigid", particles=20_000, rigid_noise="adaptive")
+    fit_mean = np.array([0.0, 0.0, 0.0, 1.0, -2.0, 9.0])
+    fit_cov = np.diag([1e-4, 1e-4, 1e-4, 4.0, 4.0, 3.0**2])
+    cloud = PoseCloud(
+        problem, spec, np.random.default_rng(0), np.arange(4), LayoutStart(None, fit_mean, fit_cov)
+    )
+    w = np.exp(cloud.log_weights)
+    spin = cloud.poses[:, 5]
+    rng = np.random.default_rng(1)
+    n = 200_000
+    prior = spec.prior_angular_velocity_std_rad_s * prior_spread_multipliers(n, rng)
+    draws = prior * rng.standard_normal(n)
+    iw = np.exp(-0.5 * (draws - 9.0) ** 2 / 9.0)
+    iw /= iw.sum()
+    oracle_mean, oracle_sd = iw @ draws, np.sqrt(iw @ draws**2 - (iw @ draws) ** 2)
+    assert abs(w @ spin - oracle_mean) < 0.05 * oracle_sd + 0.03, (w @ spin, oracle_mean)
+    assert abs(np.sqrt(w @ spin**2 - (w @ spin) ** 2) - oracle_sd) < 0.05 * oracle_sd
+    # the linear velocity: one Gaussian prior (std 10 m/s) times the fit
+    v_mean = 100.0 / (100.0 + 4.0) * 1.0
+    assert abs(w @ cloud.poses[:, 3] - v_mean) < 0.05
+
+
+def test_fitted_start_follows_a_fast_spin_from_the_first_frames():
+    """Development scene 30 (a 14-marker body spinning at 9.2 rad/s): the default filter,
+    which found the spin only among the few particles its mixture prior put there (99 mm
+    before the fitted start), is within 1.3x of the best hand-tuned fixed-noise filter."""
+    drawn = robustness_scenes(30, 1)[29]
+    assert drawn.spin_rad_s > 9
+    worst = {}
+    for name, extra in [
+        ("default", {}),
+        ("tuned", {"rigid_noise": "fixed", "accel_noise_m_s2": 50.0,
+                   "angular_accel_noise_rad_s2": 60.0, "prior_angular_velocity_std_rad_s": 16.0}),
+    ]:
+        spec = {"scene": drawn.scene, "filter": {"method": "rigid", "particles": 2000, **extra},
+                "seed": 0}
+        worst[name], _ = _worst_erm_mm(run(RunSpec.model_validate(spec)), drawn.truth_m)
+    assert worst["default"] < 1.3 * worst["tuned"], worst
