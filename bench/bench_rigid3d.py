@@ -9,7 +9,8 @@ exactly one camera the pooled RMSE and the worst marker's; the rows are ``triang
 EKF + RTS (constant velocity, ``--accel``), and the rigid filter with and without RTS, with the
 layout learned (the default spec otherwise: self-tuning noise) or given, and with the fixed
 default noise. The learnt layout's error (shape, after Kabsch onto the true layout) and the
-consistency flags are printed beside. Speed: the rigid filter against the per-marker default
+consistency flags are printed beside. Robustness (issue 15 in 3D): the default filter against
+fixed-noise settings on a 12 rad/s spin and a fast figure-eight in the unoccluded lab. Speed: the rigid filter against the per-marker default
 (``ekf``, default spec) on ``lab-8-cams``, warm, best of ``--repeats``, no observers.
 """
 
@@ -116,6 +117,62 @@ def accuracy(seed: int, accel: float) -> dict[str, dict[str, float]]:
     return results
 
 
+def fast_scene(kind: str, sensor: Any, frames: int = 300) -> np.ndarray:
+    """Marker truth ``(T, 8, 3)`` of the 0.40 x 0.30 x 0.20 m box in the lab: 'spin' (12 rad/s
+    about a tilted axis while circling at 1.6 m/s) or 'fast8' (a 1 s figure-eight, peak
+    acceleration ~90 m/s^2, yawing +-2 rad)."""
+    from engine.filters.rigid3d import so3_exp
+
+    dt = 0.01
+    t = np.arange(frames) * dt
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    box = corners * np.array([0.20, 0.15, 0.10])
+    if kind == "spin":
+        axis = np.array([0.3, 0.5, 0.8]) / np.linalg.norm([0.3, 0.5, 0.8])
+        centre = np.stack([0.8 * np.cos(2 * t), 0.8 * np.sin(2 * t), 0.9 + 0 * t], -1)
+        rotations = [so3_exp(12.0 * tk * axis) for tk in t]
+    else:
+        phase = 2 * np.pi * t
+        centre = np.stack([0.8 * np.sin(phase), 0.4 * np.sin(2 * phase),
+                           0.9 + 0.05 * np.sin(2 * phase)], -1)
+        rotations = [so3_exp(np.array([0.0, 0.0, 2 * np.sin(p)])) for p in phase]
+    return np.stack([c + box @ r.T for c, r in zip(centre, rotations, strict=True)])
+
+
+def robustness(seed: int) -> None:
+    """Issue 15's question in 3D: the default (self-tuning) filter against fixed-noise
+    settings on motions nobody tuned it for; worst-marker RMSE mm, layout learnt."""
+    problem0, _, _ = preset("lab-8-cams", seed)
+    sensor = problem0.sensor
+    settings: list[tuple[str, dict[str, Any]]] = [
+                ("default (adaptive)", {}), ("fixed 150 / 20 (default levels)",
+                                           {"rigid_noise": "fixed"}),
+                ("fixed 400 / 100", {"rigid_noise": "fixed", "accel_noise_m_s2": 400.0,
+                                     "angular_accel_noise_rad_s2": 100.0}),
+                ("fixed 30 / 20", {"rigid_noise": "fixed", "accel_noise_m_s2": 30.0}),
+                ("fixed 10 / 5", {"rigid_noise": "fixed", "accel_noise_m_s2": 10.0,
+                                  "angular_accel_noise_rad_s2": 5.0})]
+    for kind in ("spin", "fast8"):
+        truth = fast_scene(kind, sensor)
+        rng = np.random.default_rng(seed)
+        pixels = sensor.project(truth) + 0.3 * rng.standard_normal((*truth.shape[:2],
+                                                                    sensor.cameras, 2))
+        measured = np.where(sensor.visible(truth)[..., None], pixels, np.nan)
+        problem = TrackingProblem(sensor, measured, truth[0], 0.01)
+        accel = np.linalg.norm(np.diff(truth[:, 0], 2, axis=0), axis=-1) / 0.01**2
+        print(f"-- {kind}: 300 frames, marker acceleration median {np.median(accel):.0f}, "
+              f"max {accel.max():.0f} m/s^2; accel / angular noise m/s^2 / rad/s^2")
+        for label, fields in settings:
+            spec = rigid_spec(rigid_layout="learned", **fields)
+            out, est_s, _, _ = rigid3d_smooth(problem, spec, np.random.default_rng(seed),
+                                              FilterHooks())
+            assert isinstance(out, RigidOutput) and out.consistency is not None
+            worst = [1000 * np.sqrt(np.mean(np.sum((e - truth) ** 2, -1), 0)).max()
+                     for e in (out.estimates_m, est_s)]
+            print(f"{label:<34} filter {worst[0]:7.2f}  + rts {worst[1]:7.2f}  inconsistent "
+                  f"{int(out.consistency.inconsistent.sum())} frames", flush=True)
+
+
 def speed(repeats: int) -> None:
     problem, _, _ = preset("lab-8-cams", 0)
     ekf = FilterSpec.model_validate({"method": "ekf"})
@@ -142,6 +199,7 @@ def main() -> None:
                         help="white-noise acceleration of the per-marker iekf row, m/s^2")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--no-speed", action="store_true")
+    parser.add_argument("--no-robustness", action="store_true")
     args = parser.parse_args()
     runs = [accuracy(seed, args.accel) for seed in args.seeds]
     if len(runs) > 1:
@@ -155,6 +213,8 @@ def main() -> None:
     print(f"targets: rigid learned + rts worst {best['worst']:.2f} mm <= 0.1 x "
           f"{reference['worst']:.1f} = {0.1 * reference['worst']:.2f}; one-camera frames "
           f"pooled {best['single_pooled']:.2f} <= 2, worst {best['single_worst']:.2f} <= 3")
+    if not args.no_robustness:
+        robustness(args.seeds[0])
     if not args.no_speed:
         speed(args.repeats)
 
