@@ -10,8 +10,9 @@ EKF + RTS (constant velocity, ``--accel``), and the rigid filter with and withou
 layout learned (the default spec otherwise: self-tuning noise) or given, and with the fixed
 default noise. The learnt layout's error (shape, after Kabsch onto the true layout) and the
 consistency flags are printed beside. Robustness (issue 15 in 3D): the default filter against
-fixed-noise settings on a 12 rad/s spin and a fast figure-eight in the unoccluded lab. Speed: the rigid filter against the per-marker default
-(``ekf``, default spec) on ``lab-8-cams``, warm, best of ``--repeats``, no observers.
+fixed-noise settings on a 12 rad/s spin and a fast figure-eight in the unoccluded lab. Speed:
+the rigid filter against the per-marker default (``ekf``, default spec) on ``lab-8-cams``,
+warm, best of ``--repeats``, no observers.
 """
 
 from __future__ import annotations
