@@ -6,7 +6,10 @@ One independent filter per marker, all advanced together: states ``(N, M, D)``, 
 of a set of markers one frame at a time, so that other filters (the rigid-body filter) can
 track some markers with it and the rest otherwise. What a step records (the run's outputs, a
 smoother's history) is kept by the collectors of ``collectors.py``; ``reference.py`` is the
-bootstrap step in plain numpy, the oracle this compiled path is tested against.
+bootstrap step in plain numpy, the oracle this compiled path is tested against. Particles are
+drawn from the motion model (the bootstrap proposal) or from the linearised optimal proposal,
+which sees the frame's measurements (``proposals.py``; spec ``filter.proposal``, ``proposal_of``:
+the bootstrap in planar scenes, the linearised proposal in 3D ones).
 """
 
 from __future__ import annotations
