@@ -52,7 +52,7 @@ def frustum_corners_m(scene: Scene, depth_m: float = FRUSTUM_DEPTH_M) -> FloatAr
     cx, cy = sensor.principal_point_px[:, :1], sensor.principal_point_px[:, 1:]
     camera = depth_m * np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], axis=-1)
     shifted = camera - sensor.translation_m[:, None, :]
-    return np.asarray(np.einsum("cji,ckj->cki", sensor.rotation, shifted))
+    return np.ascontiguousarray(np.einsum("cji,ckj->cki", sensor.rotation, shifted))
 
 
 def box_edges_m(scene: Scene) -> FloatArray:
@@ -69,14 +69,15 @@ def box_edges_m(scene: Scene) -> FloatArray:
     corners = centres[:, None, :] + np.einsum(
         "kij,kvj->kvi", rotation, _UNIT_CORNERS[None] * sizes[:, None, :])
     edges = np.stack([corners[:, [a, b]] for a, b in _BOX_EDGES], axis=1)  # (K, 12, 2, 3)
-    return np.asarray(edges.reshape(-1, 2, 3))
+    return np.ascontiguousarray(edges.reshape(-1, 2, 3))
 
 
 def polygons_m(scene: Scene) -> list[FloatArray]:
     """The scene's polygons, each ``(V, 3)`` (none for a planar scene)."""
     occluders: Any = scene.occluders
     counts = np.asarray(getattr(occluders, "polygon_vertex_counts", np.zeros(0)), dtype=int)
-    return [np.asarray(occluders.polygon_vertices_m[p, :n]) for p, n in enumerate(counts)]
+    return [np.ascontiguousarray(occluders.polygon_vertices_m[p, :n])
+            for p, n in enumerate(counts)]
 
 
 def occluders_json(scene: Scene) -> dict[str, Any]:
@@ -85,7 +86,8 @@ def occluders_json(scene: Scene) -> dict[str, Any]:
     centres = np.asarray(getattr(occluders, "box_centre_m", np.zeros((0, 3))))
     return {
         "boxes": [
-            {"centre_m": centres[k], "size_m": occluders.box_size_m[k],
+            {"centre_m": np.ascontiguousarray(centres[k]),
+             "size_m": np.ascontiguousarray(occluders.box_size_m[k]),
              "yaw_rad": float(occluders.box_yaw_rad[k])}
             for k in range(centres.shape[0])
         ],
@@ -98,7 +100,7 @@ def cameras_json(scene: Scene) -> dict[str, Any]:
     """The pinhole cameras as the page draws them: centres, frusta, image sizes, intrinsics."""
     sensor: Any = scene.sensor
     return {
-        "positions_m": sensor.positions_m,
+        "positions_m": np.ascontiguousarray(sensor.positions_m),
         "frustum_m": frustum_corners_m(scene),
         "frustum_depth_m": FRUSTUM_DEPTH_M,
         "image_size_px": sensor.image_size_px,
@@ -123,14 +125,15 @@ def camera_view(scene: Scene, arrays: Arrays, camera: int, frame: int) -> dict[s
         else np.zeros_like(seen)
     measured_px = (measured[frame, :, camera] if measured is not None
                    else np.full((truth.shape[0], 2), np.nan))
+    contiguous = np.ascontiguousarray  # rows of bigger arrays, served as JSON
     return {
         "camera": camera,
         "frame": frame,
-        "image_size_px": sensor.image_size_px[camera],
+        "image_size_px": contiguous(sensor.image_size_px[camera]),
         "noise_std_px": float(sensor.noise_std_px[camera]),
-        "measured_px": measured_px,
-        "truth_px": sensor.project(truth)[:, camera],
-        "estimate_px": sensor.project(estimate)[:, camera],
-        "seen": seen,
-        "occluded": occluded,
+        "measured_px": contiguous(measured_px),
+        "truth_px": contiguous(sensor.project(truth)[:, camera]),
+        "estimate_px": contiguous(sensor.project(estimate)[:, camera]),
+        "seen": contiguous(seen),
+        "occluded": contiguous(occluded),
     }

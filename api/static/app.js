@@ -394,6 +394,11 @@ async function drawResult(id, root, shown) {
   downloads(root, id);
   const sceneView = new SceneView(root, id, ov);
   sceneView.draw();
+  if (ov.dimension === 3 && ov.room) {  // the room and camera views (issue 16): room3d.js
+    import("/static/room3d.js").then((room) => shown() && room.showRoom(root, id, ov,
+      root.querySelector("#frame-slider"), root.querySelector("#marker-select"), { api, authLink }))
+      .catch((error) => { root.querySelector("#room-view").textContent = `3D view: ${error.message}`; });
+  }
   errorPlot(root, ov, result);
   chronogram(root.querySelector("#chronogram-canvas"), ov, result.hypothesis_violations || [],
     result.observability_violations || [], result.inconsistent_frames || []);
@@ -645,14 +650,23 @@ class SceneView {
     for (let m = 0; m < this.markers; m++) this.select.add(new Option(`M${m + 1}`, String(m)));
     this.slider.addEventListener("input", () => this.draw());
     this.select.addEventListener("change", () => this.draw());
+    this.axes = [0, 1];  // the world axes drawn: a 3D job picks top / front / side
+    if (ov.dimension === 3) {
+      const projection = root.querySelector("#projection-select");
+      projection.closest("label").hidden = false;
+      projection.addEventListener("change", () => {
+        this.axes = projection.value.split(",").map(Number);
+        this.layer = null; this.fitBounds(); this.draw(false);
+      });
+    }
     this.fitBounds();
   }
 
   fitBounds() {
-    const xs = [], ys = [];
-    for (const [x, y] of this.ov.cameras_m) { xs.push(x); ys.push(y); }
+    const xs = [], ys = [], [a, b] = this.axes;
+    for (const c of this.ov.cameras_m) { xs.push(c[a]); ys.push(c[b]); }
     for (const row of this.ov.truth_m) {
-      for (const p of row) if (p[0] !== null) { xs.push(p[0]); ys.push(p[1]); }
+      for (const p of row) if (p[0] !== null) { xs.push(p[a]); ys.push(p[b]); }
     }
     const pad = 1.0;
     this.x0 = Math.min(...xs) - pad; this.x1 = Math.max(...xs) + pad;
@@ -662,7 +676,8 @@ class SceneView {
   }
 
   px(p) {
-    return [(p[0] - this.x0) * this.scale, this.canvas.height - (p[1] - this.y0) * this.scale];
+    const [a, b] = this.axes;
+    return [(p[a] - this.x0) * this.scale, this.canvas.height - (p[b] - this.y0) * this.scale];
   }
 
   path(ctx, series, m, dash) {
@@ -686,6 +701,16 @@ class SceneView {
     ctx.strokeStyle = "#111"; ctx.lineWidth = 4;
     for (const [a, b] of this.ov.obstacles_m) {
       ctx.beginPath(); ctx.moveTo(...this.px(a)); ctx.lineTo(...this.px(b)); ctx.stroke();
+    }
+    if (this.ov.room) {  // 3D occluders seen along the dropped axis: box edges, polygon outlines
+      ctx.lineWidth = 2;
+      for (const [a, b] of this.ov.room.occluders.box_edges_m) {
+        ctx.beginPath(); ctx.moveTo(...this.px(a)); ctx.lineTo(...this.px(b)); ctx.stroke();
+      }
+      for (const polygon of this.ov.room.occluders.polygons_m) {
+        ctx.beginPath(); polygon.forEach((p, i) => ctx[i ? "lineTo" : "moveTo"](...this.px(p)));
+        ctx.closePath(); ctx.stroke();
+      }
     }
     ctx.lineWidth = 1;
     for (let m = 0; m < this.markers; m++) {
