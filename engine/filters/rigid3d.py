@@ -74,6 +74,7 @@ to it). Marker covariances are the linearised J P J^T of the pose and offset.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -94,6 +95,9 @@ from engine.sensors.base import CAMERA_CLEARANCE_M
 from engine.sensors.pinhole import PinholeCamera
 from engine.sensors.pinhole_kernel import pack_cameras
 from engine.spec import FilterSpec
+
+FrameCallback = Callable[[int, FloatArray, FloatArray, FloatArray], None]
+"""``on_frame(k, x, R, P)``: a frame's filtered nominal state, rotation, error covariance."""
 
 POSE_ERROR_DIM = 12
 """dp, dtheta, dv, dw."""
@@ -239,7 +243,11 @@ class RigidBody3D:
     """The error-state filter of one rigid body of ``markers`` (indices into the problem)."""
 
     def __init__(
-        self, problem: TrackingProblem, spec: FilterSpec, markers: NDArray[np.intp]
+        self,
+        problem: TrackingProblem,
+        spec: FilterSpec,
+        markers: NDArray[np.intp],
+        record: bool = True,
     ) -> None:
         self.problem, self.spec, self.markers = problem, spec, markers
         self.sensor = problem.sensor
@@ -278,7 +286,10 @@ class RigidBody3D:
             self.q_layout[idx, idx] = spec.layout_jitter_m**2
         self.active = np.zeros(self.m, dtype=bool)  # offsets initialised
         self.layout_samples = np.zeros(self.m)  # frames whose centroids updated the offset
-        self.track = ErrorStateTrack.allocate(self.frames, self.n)
+        # every frame's states for the smoother (T n^2 floats, three times): only when asked
+        self.track = ErrorStateTrack.allocate(self.frames if record else 1, self.n)
+        self.record = record
+        self.last: tuple[FloatArray, FloatArray, FloatArray] | None = None
         self.nis, self.dof = np.zeros(self.frames), np.zeros(self.frames)
         self.noise_scales = np.ones((self.frames, 2))
         self.degenerate = np.zeros((self.frames, self.m), dtype=bool)
@@ -598,9 +609,12 @@ class RigidBody3D:
         self.reinitialised_frames.append(frame)
         return x, fitted, fresh
 
-    def run(self) -> ErrorStateTrack:
-        """The forward pass over every frame; fills ``track``, NIS, noise scales."""
+    def run(self, on_frame: FrameCallback | None = None) -> ErrorStateTrack:
+        """The forward pass over every frame: NIS, noise scales, ``track`` (every frame when
+        recording, else frame 0's slot only), ``last`` (the final state); ``on_frame(k, x, R,
+        P)`` after each frame."""
         track = self.track
+        store = self.record
         x, rotation, p = self.prior()
         for k in range(self.frames):
             if k > 0:
@@ -611,9 +625,10 @@ class RigidBody3D:
                 p_pred = propagated + self.process(multipliers)
                 p_pred = 0.5 * (p_pred + p_pred.T)
                 self.noise_scales[k] = np.sqrt(multipliers)
-                track.x_pred[k], track.rotation_pred[k], track.p_pred[k], track.f[k] = (
-                    x_pred, r_pred, p_pred, f,
-                )
+                if store:
+                    track.x_pred[k], track.rotation_pred[k], track.p_pred[k], track.f[k] = (
+                        x_pred, r_pred, p_pred, f,
+                    )
                 info = _inv(p_pred)
                 self.nis[k], self.dof[k] = self.nis_of(info, lin)
                 inconsistent = self.dof[k] > 0 and self.nis[k] > _nis_threshold(int(self.dof[k]))
@@ -622,7 +637,8 @@ class RigidBody3D:
                     restarted = self.reinitialise(k, x_pred, r_pred, p_pred)
                     if restarted is not None:
                         x_pred, r_pred, p_pred = restarted
-                        track.restart[k] = True
+                        if store:
+                            track.restart[k] = True
                         lin = self.linearise(k, x_pred, r_pred)
                         info = _inv(p_pred)
                 x, rotation, p = self.update(k, x_pred, r_pred, p_pred, info, lin)
@@ -635,7 +651,11 @@ class RigidBody3D:
                     x, rotation, p = self.update(0, x, rotation, p, info, lin)
                 else:  # frame 0's centroids are in the triangulated offsets
                     self.layout_samples += self.initialised_at_zero
-            track.x[k], track.rotation[k], track.p[k] = x, rotation, p
+            if store or k == 0:
+                track.x[k], track.rotation[k], track.p[k] = x, rotation, p
+            if on_frame is not None:
+                on_frame(k, x, rotation, p)
+        self.last = x, rotation, p
         return track
 
     # --- outputs ----------------------------------------------------------------------------
@@ -762,31 +782,39 @@ def resolve_layout_3d(spec: FilterSpec) -> FilterSpec:
 
 
 def rigid3d_pass(
-    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
+    problem: TrackingProblem,
+    spec: FilterSpec,
+    rng: np.random.Generator,
+    hooks: FilterHooks,
+    record: bool = True,
 ) -> Rigid3DRun:
-    """Run the body filter and (markers outside ``rigid_markers``) the per-marker iterated EKF
-    under the spec's motion model; report every frame's Gaussian posterior to the hooks."""
+    """Run the body filter and (markers outside ``rigid_markers``, first) the per-marker
+    iterated EKF under the spec's motion model; every frame's Gaussian posterior goes to the
+    hooks as the body filter finishes it (progress, stop requests). ``record``: keep every
+    frame's states for ``smooth_pass`` (T (12 + 3 M)^2 floats, three times)."""
     spec = resolve_layout_3d(spec)
     body_idx = check_rigid3d(problem, spec)
-    markers = problem.shape[1]
+    frames, markers, _ = problem.shape
     free = np.setdiff1d(np.arange(markers), body_idx)
-    body = RigidBody3D(problem, spec, body_idx)
-    track = body.run()
-    means, covs = body.positions(track.x, track.rotation, track.p)
-    frames = problem.shape[0]
     estimates = np.empty((frames, markers, 3))
     covariances = np.empty((frames, markers, 3, 3))
     degenerate = np.zeros((frames, markers), dtype=bool)
-    estimates[:, body_idx], covariances[:, body_idx] = means, covs
     if free.size:
         free_est, free_cov, free_bad = free_marker_pass(problem, spec, free)
         estimates[:, free], covariances[:, free], degenerate[:, free] = free_est, free_cov, free_bad
+    body = RigidBody3D(problem, spec, body_idx, record=record)
     recorder = GaussianTrack(problem, spec, rng, hooks)
-    for k in range(frames):
+
+    def on_frame(k: int, x: FloatArray, rotation: FloatArray, p: FloatArray) -> None:
+        estimates[k, body_idx], covariances[k, body_idx] = body.markers_of(x, rotation, p)
         recorder.record(k, estimates[k], covariances[k], degenerate[k])
-    out = recorder.output()
+
+    body.run(on_frame)
+    assert body.last is not None
+    x_last, _, p_last = body.last
     output = RigidOutput(
-        **vars(out), consistency=body.consistency(), rigid=body.summary(track.x[-1], track.p[-1])
+        **vars(recorder.output()), consistency=body.consistency(),
+        rigid=body.summary(x_last, p_last),
     )
     return Rigid3DRun(output, body, free)
 
@@ -819,7 +847,7 @@ def rigid3d(
 ) -> FilterOutput:
     """The 3D rigid filter (module docstring): a ``RigidOutput`` with the consistency trace
     and ``summary.rigid``."""
-    return rigid3d_pass(problem, spec, rng, hooks).output
+    return rigid3d_pass(problem, spec, rng, hooks, record=False).output
 
 
 def smooth_pass(result: Rigid3DRun) -> tuple[FloatArray, FloatArray, dict[str, object]]:
@@ -827,6 +855,8 @@ def smooth_pass(result: Rigid3DRun) -> tuple[FloatArray, FloatArray, dict[str, o
     ``(T, M, 3, 3)`` and the smoother's info (with the layout). Markers outside the body keep
     their filtered estimates."""
     body = result.body
+    if not body.record:
+        raise ValueError("the pass did not record its states (rigid3d_pass(record=True))")
     xs, rs, ps = body.smooth()
     means, covs = body.positions(xs, rs, ps)
     estimates = np.array(result.output.estimates_m)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from engine.errors import SpecError
+from engine.errors import Cancelled, SpecError
 from engine.filters import FILTERS, FilterHooks, TrackingProblem
 from engine.filters.rigid import RigidOutput, rigid
 from engine.filters.rigid3d import (
@@ -273,3 +273,16 @@ def test_compiled_linearisation_matches_the_sensor() -> None:
     reference = body.point_terms(1, world)
     for got, want in zip(compiled, reference, strict=True):
         np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-9, atol=1e-9)
+
+
+def test_progress_and_stop_requests_are_per_frame() -> None:
+    sensor = lab()
+    rng = np.random.default_rng(11)
+    truth = model_motion(30, rng, 4.0, 8.0)
+    problem = problem_of(sensor, capture(sensor, truth, rng), truth)
+    done: list[int] = []
+    hooks = FilterHooks(progress=lambda k, total: done.append(k),
+                        should_stop=lambda: len(done) >= 5)
+    with pytest.raises(Cancelled):
+        FILTERS["rigid"](problem, spec_of(), np.random.default_rng(0), hooks)
+    assert done == [1, 2, 3, 4, 5]
