@@ -69,9 +69,11 @@ LINEARIZATION_ITERATIONS = 5
 ITERATION_TOLERANCE_M = 1e-6
 """The Gauss-Newton iteration of the linearisation point stops once no marker's point moves
 more than this (a micrometre). A well-seen marker's update moves its prediction by about a
-millimetre and the next step by far less than this: two linearisations. Measured on the
-occluded lab (``bench/bench_3d.py``, 3 seeds at 500 particles): worst-marker RMSE 236 mm
-mean at 1e-6 m, 260 at 1e-3, 383 at 5e-3, 340 without iterating; the clean lab unchanged."""
+millimetre and the next step by far less than this: two linearisations. Measured on
+lab-8-cams-occluded (constant velocity, 30 m/s^2, 500 particles, 6 filter seeds): worst-marker
+RMSE 222 mm mean (22 mm on the frames two cameras or more see) at 1e-6 m, 392 (56) at 5e-3,
+327 (54) with one linearisation; on lab-8-cams the same errors, about 15 % more time at 500
+particles."""
 
 POINT_TOLERANCE = 1e-12
 """A conditional covariance whose largest eigenvalue is below this fraction of the position
