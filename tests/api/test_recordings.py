@@ -1,7 +1,8 @@
 """/recordings through HTTP on a real uvicorn server, on SQLite and PostgreSQL: upload a real C3D
 (../shared/realdata/Eb015pi.c3d), its gaps against ezc3d's own reading, paging, downloads in the
-three formats read back with engine.formats, delete, and the errors (corrupt file 422, over the
-upload limit 413, an unknown content type 415)."""
+three formats read back with engine.formats, delete, and the errors (corrupt file 422, an unknown
+content type 415, a download a C3D cannot hold 409; the 413 over the upload limit is in
+test_repair_jobs, whose server has a small one)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import pytest
 
 from engine.formats import MarkerRecording, markers_bytes, read_markers
 from engine.formats.recording import runs_of
-from tests.service.fixtures import Backend, Processes
+from tests.service.fixtures import Backend
 
 PROBLEM = "application/problem+json"
 
@@ -166,19 +167,5 @@ def test_a_recording_a_c3d_cannot_hold_is_a_409_not_a_500(api: httpx.Client,
     body = _problem(api.get(f"{url}/markers", params={"format": "c3d"}), 409)
     assert "C3D" in body["detail"] and "CSV" in body["detail"]
     back = read_markers(api.get(f"{url}/markers", params={"format": "csv"}).content, "csv")
-    assert back.std_m is not None
-    np.testing.assert_allclose(back.std_m, big.std_m)
-
-
-def test_an_upload_over_the_limit_is_413(sqlite_backend: Backend, procs: Processes,
-                                         eb015pi: Path) -> None:
-    url = procs.server(sqlite_backend, MOCAP_MAX_RECORDING_BYTES="100000",
-                       MOCAP_MAX_BODY_BYTES="1000000")
-    data = eb015pi.read_bytes()
-    assert 100_000 < len(data) < 1_000_000
-    with httpx.Client(base_url=url, timeout=30) as client:
-        body = _problem(client.post("/recordings?format=c3d", content=data, headers={
-            "content-type": "application/octet-stream"}), 413)
-        assert "MOCAP_MAX_RECORDING_BYTES" in body["detail"]
-        body = _problem(client.post("/recordings", files={"file": ("e.c3d", data)}), 413)
-        assert "100000" in body["detail"]
+    assert back.std_m is not None and big.std_m is not None
+    np.testing.assert_allclose(back.std_m, np.full((frames, 1), 0.002))

@@ -1,9 +1,10 @@
-"""Repair jobs end to end (SQLite): upload Eb015pi.c3d, validation of ``POST /jobs {repair}``, a
-delete refused while a repair job is queued, the real worker process running the smoother, the
-typed summary, and the repaired file in three formats: the C3D read back with ezc3d (filled
-samples have residual 0, measured ones keep their coordinates), the CSV's ``filled`` and
-``std_mm`` columns, the TRC through engine.formats. Then a clip of it as a job's 3D truth
-(``"scene": {"recording_id": ...}``): the job's truth is the recording, null where it has none."""
+"""Repair jobs end to end (SQLite): an upload over the server's limit (413), upload Eb015pi.c3d,
+validation of ``POST /jobs {repair}``, a delete refused while a repair job is queued, the real
+worker process running the smoother, the typed summary, and the repaired file in three formats:
+the C3D read back with ezc3d (filled samples have residual 0, measured ones keep their
+coordinates), the CSV's ``filled`` and ``std_mm`` columns, the TRC through engine.formats.
+Then a clip of it as a job's 3D truth (``"scene": {"recording_id": ...}``): the job's truth is
+the recording, null where it has none."""
 
 from __future__ import annotations
 
@@ -27,8 +28,16 @@ def test_a_repair_job_runs_in_the_worker_and_serves_repaired_files(
 ) -> None:
     sqlite_backend.reset()
     empty_recordings(sqlite_backend)
-    url = procs.server(sqlite_backend)
+    limit = 200_000  # the upload limit of this server: Eb015pi.c3d (156,672 bytes) is under it
+    url = procs.server(sqlite_backend, MOCAP_MAX_RECORDING_BYTES=str(limit))
     with httpx.Client(base_url=url, timeout=60) as api:
+        data = eb015pi.read_bytes()
+        assert len(data) < limit < len(data) + 100_000
+        padded = data + bytes(100_000)
+        body = _problem(api.post("/recordings?format=c3d", content=padded, headers={
+            "content-type": "application/octet-stream"}), 413)
+        assert "MOCAP_MAX_RECORDING_BYTES" in body["detail"] and str(limit) in body["detail"]
+        _problem(api.post("/recordings", files={"file": ("e.c3d", padded)}), 413)
         recording = upload(api, eb015pi)
         labels = recording["labels"]
         rid = recording["id"]
