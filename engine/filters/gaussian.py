@@ -39,6 +39,7 @@ from engine.geometry import BoolArray, FloatArray
 from engine.motion_models import motion_model_of
 from engine.sensors import CAMERA_CLEARANCE_M as CAMERA_CLEARANCE_M  # re-exported
 from engine.sensors import Sensor
+from engine.sensors.base import PositionFixes
 from engine.spec import FilterSpec
 
 RowArray = TypeVar("RowArray", FloatArray, BoolArray)
@@ -215,20 +216,52 @@ def run_gaussian_filter(
     hooks: FilterHooks,
     update: GaussianUpdate,
 ) -> FilterOutput:
-    """The frame loop shared by the Kalman family: predict (not at frame 0), update, record."""
+    """The frame loop shared by the Kalman family: predict (not at frame 0), restart a lost
+    marker (``restart_lost``), update, record."""
     model = motion_model_of(spec, problem.frame_period_s, problem.dimension)
     F = np.asarray(model.transition(), dtype=float)
     Q = np.asarray(model.process_covariance(), dtype=float)
+    P0 = np.asarray(model.prior_covariance(spec.prior_std_m), dtype=float)
     track = GaussianTrack(problem, spec, rng, hooks)
-    x, P = gaussian_prior(
-        np.asarray(model.prior_covariance(spec.prior_std_m), dtype=float), problem.prior_mean_m
-    )
+    x, P = gaussian_prior(P0, problem.prior_mean_m)
+    fixes: PositionFixes | None = None
     for k in range(problem.shape[0]):
         if k > 0:
             x, P = gaussian_predict(x, P, F, Q)
+        lost = lost_markers(problem.sensor, problem.measured[k], x[:, : problem.dimension])
+        if lost.any():
+            if fixes is None:
+                fixes = problem.sensor.position_fixes(problem.measured)
+            x, P, lost = restart_lost(x, P, lost & fixes.valid[k], fixes.points_m[k], P0)
         x, P, degenerate = update(k, x, P)
-        track.record(k, x, P, degenerate)
+        track.record(k, x, P, degenerate | lost)
     return track.output()
+
+
+def lost_markers(sensor: Sensor, z: FloatArray, positions_m: FloatArray) -> BoolArray:
+    """``(M,)``: markers measured this frame (``z`` ``(M, C, *Z)``) whose every measuring
+    camera is singular at the predicted position (``sensor.singular``: on a bearing camera,
+    behind a pinhole one): no update can reach them, and a prediction behind the cameras is
+    never corrected again (a constant-velocity filter drifts off after a long single-camera
+    stretch). Never the case in the planar presets (a marker on a camera)."""
+    observed = observed_cameras(z)
+    singular = sensor.singular(positions_m) & observed
+    return np.asarray(observed.any(axis=-1) & (singular == observed).all(axis=-1))
+
+
+def restart_lost(
+    x: FloatArray, P: FloatArray, restart: BoolArray, points_m: FloatArray, P0: FloatArray
+) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """Re-initialise the ``restart`` markers ``(M,)`` at this frame's position fixes
+    ``(M, P)`` with the prior covariance P0 (other state components 0), as at frame 0; they
+    are then updated with the frame's measurements and flagged degenerate."""
+    if not restart.any():
+        return x, P, restart
+    x, P = x.copy(), P.copy()
+    x[restart] = 0.0
+    x[restart, : points_m.shape[-1]] = points_m[restart]
+    P[restart] = P0
+    return x, P, restart
 
 
 def sensor_update_inputs(

@@ -257,3 +257,27 @@ def test_consistency_nis_leaves_out_a_camera_the_mean_is_behind():
     expected, expected_dof = sensor_nis(behind, cov, z[:, 1:], others)
     assert dof == expected_dof == 6 and np.isfinite(nis)
     assert nis == pytest.approx(expected, rel=1e-12)
+
+
+@pytest.mark.parametrize("method", ["ekf", "iekf", "ukf"])
+def test_a_prediction_behind_every_measuring_camera_restarts_at_the_fix(method):
+    """A marker whose prediction has drifted behind the cameras that measure it can never be
+    updated (no camera can linearise there): the filter restarts it at the frame's
+    triangulation, flags the frame, and tracks it again."""
+    sensor = _ring_of_pinholes(4, 20.0, 5.0, 0.5)
+    frames = 12
+    truth = np.zeros((frames, 1, D)) + np.array([0.1, -0.2, 0.3])
+    z = sensor.project(truth)
+    z = z + 0.5 * np.random.default_rng(3).standard_normal(z.shape)
+    far = np.array([[60.0, 60.0, 15.0]])  # behind cameras 0 and 1, the only ones that see
+    z[:, :, 2:] = np.nan
+    z[:6, :, 1] = np.nan  # frames 0-5: camera 0 alone (no fix); then both: a fix
+    problem = TrackingProblem(sensor, z, far, 0.01)
+    spec = FilterSpec.model_validate(method_fields({
+        "method": method, "process_noise_m": 0.01, "prior_std_m": 0.05,
+    }))
+    out = FILTERS[method](problem, spec, np.random.default_rng(0), FilterHooks())
+    assert out.degenerate[6, 0] and not out.degenerate[7:].any()  # restarted at the fix
+    assert np.linalg.norm(out.estimates_m[5, 0] - far[0]) < 1.0  # stuck until then
+    error_m = np.linalg.norm(out.estimates_m[6:, 0] - truth[6:, 0], axis=-1)
+    assert error_m.max() < 0.05  # two cameras at 20 m, 0.5 px: about 1 cm
