@@ -268,7 +268,8 @@ def chronogram_figure(spec: RunSpec, arrays: Arrays, summary: RunSummary) -> Fig
     both 2-camera checks marked distinctly: the frames breaking the thesis' count check (red
     triangles, top row), the frames where some marker is not observable (purple ticks, second
     row: no two seeing cameras' lines of sight cross at ``min_crossing_angle_deg``) and, with
-    the ``observable`` array, each marker's unobservable stretches hatched in purple."""
+    the ``observable`` array, each marker's unobservable stretches hatched in purple; in 3D
+    the cells seen by exactly one camera (teal squares: the marker is only on a ray)."""
     not_seeing = arrays["cameras_not_seeing"].astype(float)
     cameras = arrays["visible"].shape[2]
     frames, markers = not_seeing.shape
@@ -326,6 +327,12 @@ def chronogram_figure(spec: RunSpec, arrays: Arrays, summary: RunSummary) -> Fig
                 label=None if labelled else "marker not observable (hatched)",
             )
             labelled = True
+    truth = arrays.get("truth_m")
+    if truth is not None and truth.shape[-1] == 3:  # 3D: cells seen by exactly one camera
+        frame_index, marker_index = np.nonzero(cameras - not_seeing == 1)
+        if frame_index.size:
+            ax.scatter(frame_index, marker_index + 1, marker="s", s=6, color=SINGLE_CAMERA_COLOUR,
+                       linewidths=0, label="seen by one camera only (a ray, no triangulation)")
     ax.set_xlim(-0.5, frames - 0.5)
     ax.set_ylim(0.5, markers + 0.5)  # the check rows sit above the axes (clip_on=False)
     if ax.get_legend_handles_labels()[0]:
@@ -339,6 +346,10 @@ def chronogram_figure(spec: RunSpec, arrays: Arrays, summary: RunSummary) -> Fig
     ax.set_ylabel("marker")
     ax.set_title("Occlusion chronogram and the 2-camera checks", pad=30)
     return figure
+
+
+SINGLE_CAMERA_COLOUR = "#00838f"
+"""Teal: a 3D marker seen by exactly one camera (the dashboard's chronogram uses it too)."""
 
 
 def _runs(flags: np.ndarray) -> list[tuple[int, int]]:

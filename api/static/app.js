@@ -596,7 +596,7 @@ function chronogram(canvas, ov, broken, unobservableFrames, inconsistentFrames =
   const left = 40, top = 37, width = canvas.width - left - 10;
   const rowHeight = Math.max(2, Math.floor((canvas.height - top - 24) / Math.max(1, markers)));
   ctx.clearRect(0, 0, canvas.width, canvas.height);
-  let cells = 0, unobservable = 0;
+  let cells = 0, unobservable = 0, single = 0;
   for (let b = 0; b < bins; b++) {
     const x0 = left + (ov.frames[b] * width) / frames;
     const x1 = left + ((b + 1 < bins ? ov.frames[b + 1] : frames) * width) / frames;
@@ -610,6 +610,11 @@ function chronogram(canvas, ov, broken, unobservableFrames, inconsistentFrames =
         ctx.fillStyle = "#7b1fa2";
         ctx.fillRect(x0, y + h * 0.55, Math.max(1, x1 - x0), Math.max(1, h * 0.45));
         unobservable++;
+      }
+      if (ov.dimension === 3 && cameras - ov.cameras_not_seeing[b][m] === 1) {  // on a ray only
+        ctx.fillStyle = "#00838f";
+        ctx.fillRect(x0, y, Math.max(1, x1 - x0), Math.max(1, h * 0.4));
+        single++;
       }
     }
   }
@@ -634,6 +639,7 @@ function chronogram(canvas, ov, broken, unobservableFrames, inconsistentFrames =
   canvas.dataset.broken = String(broken.length);
   canvas.dataset.unobservableFrames = String(unobservableFrames.length);
   canvas.dataset.unobservableCells = String(unobservable);
+  canvas.dataset.singleCameraCells = String(single);
   canvas.dataset.inconsistentFrames = String(inconsistentFrames.length);
 }
 

@@ -18,7 +18,7 @@ from tests.dashboard.browser import ARTIFACTS
 from tests.service.fixtures import wait_for
 
 TIMEOUT_MS = 60_000
-FRAMES = 40
+FRAMES = 100  # frames 91-99: some markers are seen by one camera only
 JOB_3D: dict[str, Any] = {
     "scene": {"preset": "lab-8-cams-occluded", "frames": FRAMES},
     "filter": {"method": "bootstrap", "particles": 200},
@@ -82,7 +82,9 @@ def test_figures_and_json_endpoints_of_a_3d_job(job: tuple[str, int]) -> None:
 
 def test_job_page_draws_the_room_and_the_camera_views(job: tuple[str, int], page: Any) -> None:
     url, job_id = job
-    visible = httpx.get(f"{url}/jobs/{job_id}/overview", timeout=30).json()["visible"]
+    overview = httpx.get(f"{url}/jobs/{job_id}/overview", timeout=30).json()
+    visible = overview["visible"]
+    single = int((np.array(overview["cameras_not_seeing"]) == 8 - 1).sum())
     page.goto(f"{url}/#/jobs/{job_id}")
     page.locator("#summary-table tbody tr").nth(7).wait_for(timeout=TIMEOUT_MS)
     room = page.locator("#room-view")
@@ -97,6 +99,8 @@ def test_job_page_draws_the_room_and_the_camera_views(job: tuple[str, int], page
         assert _drawn(before) > 0.02
         assert canvas.get_attribute("data-seen") == str(sum(visible[0][0]))  # lines of sight
         marker = canvas.get_attribute("data-marker")
+    chronogram = page.locator("#chronogram-canvas")
+    assert chronogram.get_attribute("data-single-camera-cells") == str(single) != "0"
     # the orthographic views (the fallback, always there): top, then front
     scene = page.locator("#scene-canvas")
     top = scene.screenshot()

@@ -75,6 +75,28 @@ def test_scene_is_three_orthographic_views_and_a_3d_view(stored: tuple[Any, ...]
     np.testing.assert_allclose(truth_line.get_ydata(), arrays["truth_m"][:, 0, 2])
 
 
+def test_chronogram_marks_the_cells_seen_by_one_camera(stored: tuple[Any, ...]) -> None:
+    spec, stored_arrays, summary = stored
+    arrays = dict(stored_arrays)
+    visible = arrays["visible"].copy()
+    visible[5:9, 2] = False  # marker 3 left to camera 4 in frames 5-8, marker 6 to none in 7
+    visible[5:9, 2, 3] = True
+    visible[7, 5] = False
+    arrays["visible"], arrays["cameras_not_seeing"] = visible, (~visible).sum(axis=2)
+    single = visible.sum(axis=2) == 1
+    assert single.sum() == 4
+    ax = RUN_FIGURES["chronogram"](spec, arrays, summary).axes[0]
+    marks = next(c for c in ax.collections if "one camera" in str(c.get_label()))
+    frames, markers = np.nonzero(single)
+    np.testing.assert_array_equal(marks.get_offsets(), np.stack([frames, markers + 1], axis=1))
+
+
+def test_camera_figure_refuses_a_planar_scene() -> None:
+    spec = RunSpec.model_validate({"scene": {"preset": "seed-cube"}})
+    with pytest.raises(ValueError, match="pinhole"):
+        camera_figure(spec, {}, None, 0, 0)  # type: ignore[arg-type]
+
+
 def test_trajectories_have_a_z_row(stored: tuple[Any, ...]) -> None:
     figure = RUN_FIGURES["trajectories"](*stored)
     assert [ax.get_ylabel() for ax in figure.axes] == ["x (m)", "y (m)", "z (m)"]
