@@ -33,9 +33,14 @@ gaps); a larger repair is refused with a message pointing to the CSV format.
 from __future__ import annotations
 
 import contextlib
+import io
+import json
 import os
+import select
+import signal
 import struct
 import tempfile
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -65,6 +70,9 @@ STD_ROWS, STD_COLUMNS = 250, 32
 may hold)."""
 MAX_REPAIR_VALUES = 25_000
 """Floats the ``MOCAP_PF`` group may hold (100 KB of the parameter section's 130 KB)."""
+
+READ_TIMEOUT_S = 10.0
+"""ezc3d's parse of a file may take this long (plus 1 s per MB) before it is called a loop."""
 
 C3D_MAGIC = 0x50
 """Byte 2 of every C3D file's header."""
@@ -145,37 +153,77 @@ def check_structure(data: bytes, source: str | Path) -> None:
         )
 
 
+def check_parameters(data: bytes, source: str | Path) -> None:
+    """Walk the parameter section's records (C3D manual, "the parameter section") and refuse
+    one that leaves the section, overlaps the next, or has an unknown type, before ezc3d reads
+    it (ezc3d crashes or loops on such records). Each record: name length (int8, negative =
+    locked; 0 ends), group id (int8: negative a group, positive a parameter of that group),
+    the name, int16 offset to the next record (0: last), then a group's description, or a
+    parameter's type (-1 char, 1 byte, 2 int16, 4 float), dimensions and data, description."""
+    start = (data[0] - 1) * 512
+    end = min(len(data), start + data[start + 2] * 512)
+    order = PROCESSORS[data[start + 3]]
+    position = start + 4
+    groups: set[int] = set()
+    members: set[int] = set()
+    while position + 2 <= end:
+        length, group = struct.unpack("bb", data[position : position + 2])
+        if length == 0:
+            break
+        name = data[position + 2 : position + 2 + abs(length)].decode("latin-1")
+        link = position + 2 + abs(length)
+        if group == 0 or link + 3 > end or not all(c >= " " for c in name):
+            raise FormatError(source, f"corrupt parameter section at byte {position}")
+        (offset,) = struct.unpack(order + "h", data[link : link + 2])
+        if group < 0:
+            groups.add(-group)
+            content_end = link + 3 + data[link + 2]
+        else:
+            members.add(group)
+            kind = struct.unpack("b", data[link + 2 : link + 3])[0]
+            ndims = data[link + 3] if link + 3 < end else 255
+            if kind not in (-1, 1, 2, 4) or ndims > 7 or link + 4 + ndims > end:
+                raise FormatError(source, f"corrupt parameter {name!r} (byte {position})")
+            dims = data[link + 4 : link + 4 + ndims]
+            size = abs(kind) * int(np.prod([int(d) for d in dims])) if ndims else abs(kind)
+            described = link + 4 + ndims + size
+            if described >= end:
+                raise FormatError(source, f"parameter {name!r} runs past its section")
+            content_end = described + 1 + data[described]
+        if content_end > end:
+            raise FormatError(source, f"parameter record at byte {position} runs past its section")
+        if offset == 0:
+            break
+        following = link + offset
+        if offset < 0 or following < content_end or following > end:
+            raise FormatError(source, f"corrupt parameter section: a bad link at byte {link}")
+        position = following
+    if members - groups:
+        raise FormatError(source, f"parameters of undefined groups {sorted(members - groups)}")
+
+
 def _read_path(path: Path, source: str | Path, data: bytes) -> MarkerRecording:
     check_structure(data, source)
-    try:
-        c3d = ezc3d.c3d(str(path))
-    except Exception as error:  # ezc3d raises RuntimeError, OSError, IndexError...
-        raise FormatError(source, f"corrupt C3D file ({error})") from None
-    header = c3d["header"]["points"]
-    points = np.asarray(c3d["data"]["points"], dtype=float)
-    if points.ndim != 3 or points.shape[0] < 3:
-        raise FormatError(source, "no 3D point data")
+    check_parameters(data, source)
+    meta, arrays = _isolated_extract(path, source, len(data))
+    points = arrays["points"]  # (3, M, T)
     markers, frames = points.shape[1], points.shape[2]
-    expected = int(header["last_frame"]) - int(header["first_frame"]) + 1
+    expected = meta["last_frame"] - meta["first_frame"] + 1
     if markers > 0 and frames < expected:
         raise FormatError(source, f"truncated: {frames} of its {expected} frames are in the file")
-    group = c3d["parameters"]["POINT"]
-    rate = float(np.ravel(group["RATE"]["value"])[0]) if "RATE" in group else 0.0
-    if not rate > 0:
-        rate = float(header["frame_rate"])
-    units = _string(group, "UNITS").strip().lower()
+    rate = meta["rate"] if meta["rate"] is not None and meta["rate"] > 0 else meta["frame_rate"]
+    units = meta["units"].strip().lower()
     if units not in UNIT_M:
         raise FormatError(source, f"POINT:UNITS {units!r} is not one of mm, cm, m")
-    labels = _labels(group, markers)
-    residuals = np.asarray(c3d["data"]["meta_points"]["residuals"], dtype=float)[0]
-    xyz = points[:3].transpose(2, 1, 0) * UNIT_M[units]  # (T, M, 3)
-    invalid = (
-        (residuals.T < 0)
-        | np.all(points[:3] == 0, axis=0).T
-        | ~np.isfinite(points[:3]).all(axis=0).T
-    )
+    raw = meta["labels"][:markers]
+    labels = unique_labels(raw + [""] * (markers - len(raw)))
+    residuals = arrays["residuals"]  # (M, T)
+    xyz = points.transpose(2, 1, 0) * UNIT_M[units]  # (T, M, 3)
+    invalid = (residuals.T < 0) | np.all(points == 0, axis=0).T | ~np.isfinite(points).all(axis=0).T
     xyz[invalid] = np.nan
-    filled, std_m = _repair_info(c3d["parameters"], markers, frames, int(header["first_frame"]) + 1)
+    first_frame = meta["first_frame"] + 1  # ezc3d counts from 0, the file from 1
+    group = {k.split(":", 1)[1]: v for k, v in arrays.items() if k.startswith(GROUP + ":")}
+    filled, std_m = _repair_info(group if meta["has_group"] else None, markers, frames, first_frame)
     if filled is not None:
         filled &= ~invalid
     if std_m is not None:
@@ -185,36 +233,116 @@ def _read_path(path: Path, source: str | Path, data: bytes) -> MarkerRecording:
         labels=labels,
         rate_hz=rate,
         positions_m=xyz,
-        first_frame=int(header["first_frame"]) + 1,
+        first_frame=first_frame,
         filled=filled,
         std_m=std_m,
     )
 
 
-def _string(group: dict[str, Any], name: str) -> str:
-    if name not in group:
-        return ""
-    value = group[name]["value"]
-    return str(value[0]) if len(value) else ""
-
-
-def _labels(group: dict[str, Any], markers: int) -> tuple[str, ...]:
-    raw: list[str] = []
+def _extract(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """What the reader needs from ezc3d's parse: header frames and rate, ``POINT`` labels,
+    rate and units, the points (3, M, T), residuals (M, T) and the ``MOCAP_PF`` values."""
+    c3d = ezc3d.c3d(str(path))
+    header = c3d["header"]["points"]
+    point = c3d["parameters"]["POINT"]
+    labels: list[str] = []
     name, k = "LABELS", 1
-    while name in group and len(raw) < markers:
-        raw.extend(str(label) for label in group[name]["value"])
+    while name in point:
+        labels.extend(str(label) for label in point[name]["value"])
         k += 1
         name = f"LABELS{k}"
-    raw = raw[:markers] + [""] * (markers - len(raw))
-    return unique_labels(raw)
+    rate = np.ravel(point["RATE"]["value"]) if "RATE" in point else np.zeros(0)
+    units = point["UNITS"]["value"] if "UNITS" in point else []
+    points = np.asarray(c3d["data"]["points"], dtype=float)
+    if points.ndim != 3 or points.shape[0] < 3:
+        raise ValueError("no 3D point data")
+    meta = {
+        "first_frame": int(header["first_frame"]),
+        "last_frame": int(header["last_frame"]),
+        "frame_rate": float(header["frame_rate"]),
+        "rate": float(rate[0]) if rate.size else None,
+        "units": str(units[0]) if len(units) else "",
+        "labels": labels,
+        "has_group": GROUP in c3d["parameters"],
+    }
+    arrays = {
+        "points": np.ascontiguousarray(points[:3]),
+        "residuals": np.asarray(c3d["data"]["meta_points"]["residuals"], dtype=float)[0],
+    }
+    if meta["has_group"]:
+        for key, parameter in c3d["parameters"][GROUP].items():
+            if key != "__METADATA__":
+                arrays[f"{GROUP}:{key}"] = np.asarray(parameter["value"], dtype=float)
+    return meta, arrays
+
+
+def _isolated_extract(
+    path: Path, source: str | Path, size: int
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """``_extract`` in a forked child process: ezc3d crashes (segmentation fault) or loops on
+    some corrupt parameter values (a missing ANALOG:SCALE, short FORCE_PLATFORM tables...) that
+    no check here can foresee, and neither may take the reading process down. The child sends
+    JSON + an ``.npz`` (no pickle) through a pipe; a crash, a loop past ``READ_TIMEOUT_S``
+    (+ 1 s per MB) or an ezc3d exception is a ``FormatError``."""
+    if not hasattr(os, "fork"):
+        try:
+            return _extract(path)
+        except Exception as error:
+            raise FormatError(source, f"corrupt C3D file ({error})") from None
+    read_end, write_end = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: parse, send, leave without running any of the parent's cleanup
+        status = 1
+        try:
+            os.close(read_end)
+            try:
+                meta, arrays = _extract(path)
+                buffer = io.BytesIO()
+                np.savez(buffer, allow_pickle=False, **arrays)
+                head = json.dumps(meta).encode()
+                payload = len(head).to_bytes(8, "little") + head + buffer.getvalue()
+                status = 0
+            except Exception as error:
+                payload = str(error).encode(errors="replace")
+            with os.fdopen(write_end, "wb") as out:
+                out.write(payload)
+        finally:
+            os._exit(status)
+    os.close(write_end)
+    chunks: list[bytes] = []
+    deadline = time.monotonic() + READ_TIMEOUT_S + size / 1e6
+    with os.fdopen(read_end, "rb", buffering=0) as pipe:
+        while True:
+            left = deadline - time.monotonic()
+            ready, _, _ = select.select([pipe], [], [], max(left, 0.0))
+            if not ready:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+                raise FormatError(source, "corrupt C3D file: ezc3d did not finish reading it")
+            chunk = pipe.read(1 << 20)
+            if not chunk:
+                break
+            chunks.append(chunk)
+    _, status = os.waitpid(pid, 0)
+    payload = b"".join(chunks)
+    if os.WIFSIGNALED(status):
+        raise FormatError(
+            source, f"corrupt C3D file: ezc3d crashed reading it (signal {os.WTERMSIG(status)})"
+        )
+    if os.WEXITSTATUS(status) != 0:
+        raise FormatError(source, f"corrupt C3D file ({payload.decode(errors='replace')})")
+    length = int.from_bytes(payload[:8], "little")
+    meta = json.loads(payload[8 : 8 + length])
+    with np.load(io.BytesIO(payload[8 + length :]), allow_pickle=False) as archive:
+        arrays = {key: archive[key] for key in archive.files}
+    return meta, arrays
 
 
 def _repair_info(
-    parameters: dict[str, Any], markers: int, frames: int, first_frame: int
+    group: dict[str, np.ndarray] | None, markers: int, frames: int, first_frame: int
 ) -> tuple[np.ndarray | None, FloatArray | None]:
-    if GROUP not in parameters:
+    if group is None:
         return None, None
-    group = parameters[GROUP]
     filled_runs = _runs(group, "FILLED", markers, frames, first_frame)
     filled = mask_of(filled_runs, frames, markers) if filled_runs is not None else None
     std_runs = _runs(group, "STD_RUNS", markers, frames, first_frame)
@@ -235,16 +363,16 @@ def _repair_info(
     return filled, std_mm / 1000.0
 
 
-def _chunks(group: dict[str, Any], name: str) -> Iterator[np.ndarray]:
+def _chunks(group: dict[str, np.ndarray], name: str) -> Iterator[np.ndarray]:
     key, k = name, 1
     while key in group:
-        yield np.asarray(group[key]["value"], dtype=float)
+        yield np.asarray(group[key], dtype=float)
         k += 1
         key = f"{name}{k}"
 
 
 def _runs(
-    group: dict[str, Any], name: str, markers: int, frames: int, first_frame: int
+    group: dict[str, np.ndarray], name: str, markers: int, frames: int, first_frame: int
 ) -> list[Gap] | None:
     parts = [c.reshape(3, -1) if c.size % 3 == 0 else None for c in _chunks(group, name)]
     if not parts:

@@ -198,3 +198,24 @@ def test_corrupt_files_are_format_errors(realdata, tmp_path):
         read_c3d(b"frame,time_s\n" * 100)
     with pytest.raises(FormatError, match="cannot read"):
         read_c3d(tmp_path / "absent.c3d")
+
+
+# Byte changes (offset, value) inside Eb015pi's parameter section on which ezc3d 1.7 crashes
+# (segmentation fault) or loops: the parameter walk refuses the first three, the last one
+# crashes ezc3d in the child process that reads the file.
+EZC3D_CRASHES = [
+    [(3124, 137), (2496, 210), (945, 196), (2115, 135), (3375, 3)],  # segfault
+    [(1802, 228), (2636, 66), (1072, 229), (2920, 63), (2397, 61)],  # endless loop
+    [(2200, 197), (1430, 168), (920, 241), (3521, 67), (2628, 4)],  # segfault
+    [(2628, 37)],  # ANALOG:SCALE renamed: a valid section, ezc3d segfaults (isolated: an error)
+]
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("changes", EZC3D_CRASHES)
+def test_corrupt_parameters_never_reach_ezc3d(realdata, changes):
+    data = bytearray((realdata / "Eb015pi.c3d").read_bytes())
+    for offset, value in changes:
+        data[offset] = value
+    with pytest.raises(FormatError, match=r"parameter|crashed"):
+        read_markers(bytes(data), format="c3d")
