@@ -25,6 +25,10 @@ most 255 values per dimension and about 32 KB, so it is stored sparse, in runs:
 - a list longer than one parameter holds continues in ``FILLED2``, ``STD_RUNS2``, ``STD_MM2``...
   (as ``POINT:LABELS2`` does).
 
+ezc3d loops or crashes on some corrupt files, so the header and the parameter records are
+checked here first and ezc3d's parse runs in a forked child process (``_isolated_extract``):
+whatever the file, reading it gives a recording or a ``FormatError``.
+
 The parameter section holds at most 255 blocks of 512 bytes (130 KB), so the group is kept under
 ``MAX_REPAIR_VALUES`` floats (3 per run plus one per std: e.g. 20,000 filled samples in 1,500
 gaps); a larger repair is refused with a message pointing to the CSV format.
