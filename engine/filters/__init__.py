@@ -49,7 +49,7 @@ from engine.filters.rigid import (
     rigid_history_dim,
     rigid_output,
 )
-from engine.filters.rigid3d import rigid3d
+from engine.filters.rigid3d import rigid3d_filter
 from engine.filters.triangulation import triangulate_filter
 from engine.filters.unscented import ukf, ukf_update
 from engine.methods import CAPABILITIES, MethodCapabilities
@@ -141,7 +141,7 @@ def _rigid(
     problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
 ) -> FilterOutput:
     """The planar rigid particle filter, or in 3D the SE(3) error-state filter (rigid3d)."""
-    return (rigid3d if problem.dimension == 3 else rigid)(problem, spec, rng, hooks)
+    return (rigid3d_filter if problem.dimension == 3 else rigid)(problem, spec, rng, hooks)
 
 
 def _rigid_clouds(

@@ -34,8 +34,13 @@ information form, R diagonal::
     A_i = Pbar^-1 + H_i^T W H_i,   delta_{i+1} = A_i^-1 H_i^T W (z - h(x_i) + H_i delta_i),
     x_{i+1} = xbar [+] delta_{i+1},   P = A^-1 (last linearisation),
 
-up to ``UPDATE_ITERATIONS`` iterations (stops when no position, angle or offset moves more than
-``UPDATE_TOLERANCE``). The covariance reset of the injected angle (Sola's G = I - [dtheta/2]_x)
+up to ``UPDATE_ITERATIONS`` iterations, relinearising only while a step moves some position,
+offset (m) or angle (rad) by more than ``UPDATE_TOLERANCE`` (1 mm: the pinhole's curvature over
+1 mm at the lab's 2-5 m is ~1e-4 px against 0.3 px of noise). Measured on
+``lab-8-cams-occluded`` (seeds 0, 1): one iteration (the EKF) and 2-6 agree to 3 um in every
+worst-marker RMSE, so a frame tracked in steady state costs one linearisation; the iterations
+are for the large corrections of frame 0 (a 5 cm prior), a re-initialisation and fast motion.
+The covariance reset of the injected angle (Sola's G = I - [dtheta/2]_x)
 is left out: dtheta is below a milliradian after the first frames.
 
 Learned layout (``rigid_layout`` 'learned'): the offsets are state components (linear-Gaussian
@@ -56,7 +61,12 @@ chain over the levels (``NOISE_SWITCH`` per frame), its probabilities updated by
 predictive likelihood N(z; h(xbar), H Pbar_j H^T + R) at the prediction (by Woodbury: only
 n x n factorisations), the frame then predicted with E[s^2] under the posterior. The adaptive
 mode also widens the angular-velocity prior by ``PRIOR_SPREAD_HIGH`` (a Gaussian filter needs no
-samples to cover a wide prior). 'fixed' uses the spec's levels as given.
+samples to cover a wide prior). 'fixed' uses the spec's levels as given. Measured on
+``lab-8-cams-occluded`` (seeds 0-2, + RTS, worst marker): 0.55 mm adaptive against 1.02 mm at
+the fixed default levels (150 m/s^2, 20 rad/s^2: the posterior settles near 3 m/s^2 and 8
+rad/s^2). The planar filter's ``AdaptiveNoise`` (per-particle log-scales, selected by
+resampling) needs particles; this is its Gaussian counterpart. Likewise ``layout.fit_pose`` is
+planar: ``fit_pose_3d`` is its Kabsch form.
 
 Consistency (``engine.consistency``): the NIS nu^T S^-1 nu of the frame's centroids against the
 prediction (the full S, the pose correlating the markers), chi-square with as many degrees of
@@ -67,8 +77,10 @@ adaptive filter re-initialises the pose from the frame's triangulated markers (3
 Smoother (``rigid3d_smooth``): RTS on the error state, with the linearisation points stored:
 G_k = P_k F_{k+1}^T Pbar_{k+1}^-1, delta_k = G_k (x^s_{k+1} [-] xbar_{k+1}) (the angle part
 Log(R^s_{k+1} Rbar_{k+1}^T)), x^s_k = x_k [+] delta_k, P^s_k = P_k + G_k (P^s_{k+1} -
-Pbar_{k+1}) G_k^T; a re-initialisation cuts the smoother (the frames before it are smoothed up
-to it). Marker covariances are the linearised J P J^T of the pose and offset.
+Pbar_{k+1}) G_k^T; a re-initialisation cuts the smoother at itself and at the first of the
+inconsistent frames that led to it, which keep their filtered estimates (no motion model
+explains them: smoothed through, they would drag the frames before them along). Marker
+covariances are the linearised J P J^T of the pose and offset.
 """
 
 from __future__ import annotations
@@ -105,7 +117,7 @@ P_, TH_, V_, W_ = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 
 UPDATE_ITERATIONS = 6
 """Most Gauss-Newton iterations of one update."""
-UPDATE_TOLERANCE = 1e-6
+UPDATE_TOLERANCE = 1e-3
 """An update has converged when no position or offset (m) or angle (rad) moves more."""
 GAUGE_STD = 1e-4
 """Prior std of the frame-0 pose (m, rad) when the layout is learnt: the body frame's gauge."""
@@ -634,11 +646,12 @@ class RigidBody3D:
                 inconsistent = self.dof[k] > 0 and self.nis[k] > _nis_threshold(int(self.dof[k]))
                 self.lost_frames = self.lost_frames + 1 if inconsistent else 0
                 if self.reinitialise_when_lost and self.lost_frames >= LOST_AFTER_FRAMES:
+                    first_lost = max(1, k - self.lost_frames + 1)
                     restarted = self.reinitialise(k, x_pred, r_pred, p_pred)
                     if restarted is not None:
                         x_pred, r_pred, p_pred = restarted
-                        if store:
-                            track.restart[k] = True
+                        if store:  # the smoother stops at the lost run and the restart
+                            track.restart[first_lost : k + 1] = True
                         lin = self.linearise(k, x_pred, r_pred)
                         info = _inv(p_pred)
                 x, rotation, p = self.update(k, x_pred, r_pred, p_pred, info, lin)
@@ -842,7 +855,7 @@ def free_marker_pass(
     return est, cov, bad
 
 
-def rigid3d(
+def rigid3d_filter(
     problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
 ) -> FilterOutput:
     """The 3D rigid filter (module docstring): a ``RigidOutput`` with the consistency trace

@@ -203,6 +203,10 @@ def test_a_lost_filter_reinitialises_from_triangulation() -> None:
     assert out.rigid is not None and out.rigid["reinitialised_frames"]
     after = out.consistency.reinitialised_frames[0] + 5
     assert 1000 * np.abs(out.estimates_m[after:] - truth[after:]).max() < 3.0
+    # the smoother stops at the restart: both sides smoothed on their own
+    _, smoothed, _, _ = rigid3d_smooth(problem, spec, np.random.default_rng(6), FilterHooks())
+    assert 1000 * np.abs(smoothed[5:38] - truth[5:38]).max() < 3.0
+    assert 1000 * np.abs(smoothed[after:] - truth[after:]).max() < 3.0
     # the fixed-noise filter does not re-initialise but flags the frames
     fixed = FILTERS["rigid"](problem, spec.model_copy(update={"rigid_noise": "fixed"}), rng,
                              FilterHooks())
