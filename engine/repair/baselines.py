@@ -59,6 +59,7 @@ Clusters = Sequence[Sequence[int]] | None
 Predictor = Callable[[FloatArray, int, IntArray, BoolArray, IntArray], FloatArray]
 
 PCA_VARIANCE_KEPT = 0.99  # of the summed singular values (Gloersen & Federolf's MinCumSV)
+MAX_REFERENCE_FRAMES = 1000  # training frames a rigid reference shape is averaged over
 PCA_MISSING_WEIGHT = 0.02  # the weight of the missing marker's own columns (theirs)
 
 
@@ -225,8 +226,11 @@ def rigid_reference(
     positions_m: FloatArray, marker: int, donors: IntArray, train: BoolArray
 ) -> tuple[FloatArray, FloatArray]:
     """The cluster's reference shape ``(K, 3)`` and the marker's place ``(3,)`` in it: every
-    training frame carried onto the first one by its Kabsch fit, then averaged."""
+    training frame (at most ``MAX_REFERENCE_FRAMES``, evenly spaced) carried onto the first one
+    by its Kabsch fit, then averaged."""
     frames = np.flatnonzero(train)
+    if len(frames) > MAX_REFERENCE_FRAMES:  # evenly spaced: the mean shape is as good
+        frames = frames[np.linspace(0, len(frames) - 1, MAX_REFERENCE_FRAMES).astype(int)]
     cluster = positions_m[frames][:, donors]
     R, p = kabsch(cluster[0], cluster)
     # inverse motion: x_ref = R^T (x - p)
@@ -316,10 +320,14 @@ def pca_predict_with(sigma_m: float) -> Predictor:
         )
         w = np.repeat(w, 3)
         cols = np.concatenate(([marker], donors))
-        # a coordinate system moving with the subject: the donors' mean, frame by frame
-        centre = positions_m[:, donors].mean(axis=1, keepdims=True)
-        local = (positions_m[:, cols] - centre).reshape(len(positions_m), 3 * (K + 1))
-        N = local[train]
+
+        def local(rows: IntArray | BoolArray) -> tuple[FloatArray, FloatArray]:
+            # a coordinate system moving with the subject: the donors' mean, frame by frame
+            block = positions_m[rows][:, cols]
+            centre = block[:, 1:].mean(axis=1, keepdims=True)
+            return (block - centre).reshape(len(block), 3 * (K + 1)), centre[:, 0]
+
+        N, _ = local(train)
         N0 = N.copy()
         N0[:, :3] = 0.0
         mean, mean0 = N.mean(axis=0), N0.mean(axis=0)
@@ -331,12 +339,12 @@ def pca_predict_with(sigma_m: float) -> Predictor:
         s0, V0 = principal_axes(N0n)
         k = max(components_kept(s), components_kept(s0))
         V, V0 = V[:, :k], V0[:, :k]
-        M0 = local[frames].copy()
+        M0, centre = local(frames)
         M0[:, :3] = 0.0
         M0n = (M0 - mean0) / std * w
         recon = M0n @ V0 @ (V.T @ V0) @ V.T
         y = mean[:3] + recon[:, :3] * std[:3] / w[:3]
-        out: FloatArray = y + centre[frames, 0]
+        out: FloatArray = y + centre
         return out
 
     return predict

@@ -24,6 +24,7 @@ from engine.geometry import FloatArray
 
 MIN_FRAMES_TOGETHER = 10
 MAD_TO_STD = 1.4826
+MAX_FRAMES = 2000  # frames (evenly spaced) the spreads are computed over
 
 
 @dataclass(frozen=True)
@@ -38,10 +39,12 @@ class Cluster:
 
 
 def pairwise_spread(positions_m: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """``(M, M)`` robust spread and plain std of every pair's distance (module docstring);
-    inf for a pair seen together in fewer than ``MIN_FRAMES_TOGETHER`` frames, 0 on the
-    diagonal."""
-    markers = positions_m.shape[1]
+    """``(M, M)`` robust spread and plain std of every pair's distance (module docstring), over
+    at most ``MAX_FRAMES`` evenly spaced frames; inf for a pair seen together in fewer than
+    ``MIN_FRAMES_TOGETHER`` of them, 0 on the diagonal."""
+    frames, markers = positions_m.shape[:2]
+    if frames > MAX_FRAMES:  # memory: T x pairs; the spread of a subsample is as telling
+        positions_m = positions_m[np.linspace(0, frames - 1, MAX_FRAMES).round().astype(int)]
     i, j = np.triu_indices(markers, k=1)
     d = np.linalg.norm(positions_m[:, i] - positions_m[:, j], axis=-1)  # (T, pairs)
     count = np.isfinite(d).sum(axis=0)

@@ -32,7 +32,9 @@ to the in-sample mean squared error, with blocks of about the gap's length (3 to
 that the interval is honest where the model has to extrapolate.
 
 The posterior of ``e`` at the gap frames G given the observed ``e + v`` at the training frames O
-within reach (``scipy.linalg.cho_factor``):
+within reach (``max(gap, 4 l)`` frames, at most ``MAX_SIDE_OBSERVATIONS`` each side: the
+Matern-3/2 process is Markov in ``(e, e')``, the nearest samples carry what the far ones say),
+by Cholesky (``scipy.linalg``):
 
     mean = K_GO (K_OO + r I)^-1 z_O,   var = s^2 + r - diag(K_GO (K_OO + r I)^-1 K_OG),
 
@@ -46,7 +48,7 @@ was visible); a marker never seen stays missing.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg import cholesky, solve_triangular
 
 from engine.geometry import BoolArray, FloatArray
 from engine.repair.baselines import (
@@ -68,6 +70,7 @@ from engine.repair.gaps import (
 from engine.repair.result import RepairOptions, RepairResult, missing_causes
 
 CV_BLOCKS = 5
+MAX_SIDE_OBSERVATIONS = 400  # measured frames conditioned on, each side of a gap segment
 SQRT3 = float(np.sqrt(3.0))
 NUGGET_GRID = np.geomspace(1e-5, 0.5, 32)  # r / (r + s^2)
 
@@ -127,11 +130,15 @@ def gp_posterior(
     t_o = observed.astype(float)
     K = matern32(t_o[:, None] - t_o[None, :], s2, length)
     K[np.diag_indices_from(K)] += r
-    factor = cho_factor(K, lower=True, check_finite=False)
-    Kgo = matern32(frames.astype(float)[:, None] - t_o[None, :], s2, length)
-    mean = Kgo @ cho_solve(factor, z[observed], check_finite=False)
-    solved = cho_solve(factor, Kgo.T, check_finite=False)
-    var = s2 + r - np.einsum("go,og->g", Kgo, solved)
+    L = cholesky(K, lower=True, check_finite=False)
+    A = solve_triangular(  # L^-1 K_OG
+        L,
+        matern32(t_o[:, None] - frames.astype(float)[None, :], s2, length),
+        lower=True,
+        check_finite=False,
+    )
+    mean = A.T @ solve_triangular(L, z[observed], lower=True, check_finite=False)
+    var = s2 + r - np.einsum("og,og->g", A, A)
     return mean, np.maximum(var, r)
 
 
@@ -239,9 +246,13 @@ def smoother(
                 r, s2, length = fit_noise(z[:, k], max(2 * length_gap, 10))
                 r, s2 = r * ratio[k], s2 * ratio[k]
                 reach = max(length_gap, int(4 * length), 10)
-                near = train_frames[
-                    (train_frames >= segment.start - reach) & (train_frames < segment.stop + reach)
-                ]
+                before = train_frames[
+                    (train_frames >= segment.start - reach) & (train_frames < segment.start)
+                ][-MAX_SIDE_OBSERVATIONS:]
+                after = train_frames[
+                    (train_frames >= segment.stop) & (train_frames < segment.stop + reach)
+                ][:MAX_SIDE_OBSERVATIONS]
+                near = np.concatenate((before, after))
                 if near.size == 0:
                     var[:, k] = s2 + r
                     continue
