@@ -41,6 +41,7 @@ import io
 import json
 import os
 import select
+import shutil
 import signal
 import struct
 import tempfile
@@ -106,11 +107,11 @@ def read_c3d(source: str | Path | bytes) -> MarkerRecording:
 def write_c3d(recording: MarkerRecording, path: str | Path) -> None:
     """Write ``recording`` as a float C3D file (the conventions in the module docstring)."""
     target = Path(path)
-    if target.suffix.lower() != ".c3d":
-        # ezc3d appends ".c3d" to any other name: write beside and move.
+    if not str(target).endswith(".c3d"):
+        # ezc3d appends ".c3d" to any other name (".C3D" too): write elsewhere and move.
         with _temporary_file(None) as temporary:
             _write_path(recording, temporary)
-            os.replace(temporary, target)
+            shutil.move(temporary, target)
         return
     _write_path(recording, target)
 
@@ -227,7 +228,12 @@ def _read_path(path: Path, source: str | Path, data: bytes) -> MarkerRecording:
     xyz[invalid] = np.nan
     first_frame = meta["first_frame"] + 1  # ezc3d counts from 0, the file from 1
     group = {k.split(":", 1)[1]: v for k, v in arrays.items() if k.startswith(GROUP + ":")}
-    filled, std_m = _repair_info(group if meta["has_group"] else None, markers, frames, first_frame)
+    try:
+        filled, std_m = _repair_info(
+            group if meta["has_group"] else None, markers, frames, first_frame
+        )
+    except FormatError as error:
+        raise FormatError(source, f"{GROUP} group: {error.message}") from None
     if filled is not None:
         filled &= ~invalid
     if std_m is not None:
@@ -357,7 +363,7 @@ def _repair_info(
     )
     count = sum(run.length for run in std_runs)
     if values.size < count:
-        raise FormatError("MOCAP_PF", f"STD_MM has {values.size} values for {count} samples")
+        raise FormatError(GROUP, f"STD_MM has {values.size} values for {count} samples")
     std_mm = np.full((frames, markers), np.nan)
     offset = 0
     for run in std_runs:
@@ -382,7 +388,7 @@ def _runs(
     if not parts:
         return None
     if any(p is None for p in parts):
-        raise FormatError("MOCAP_PF", f"{name} is not a (3, runs) table")
+        raise FormatError(GROUP, f"{name} is not a (3, runs) table")
     table = np.concatenate([p for p in parts if p is not None], axis=1).astype(int)
     runs = [Gap(int(m) - 1, int(s) - first_frame, int(n)) for m, s, n in table.T]
     for run in runs:
@@ -392,7 +398,7 @@ def _runs(
             and run.length >= 1
             and run.start + run.length <= frames
         ):
-            raise FormatError("MOCAP_PF", f"{name} run {run} is outside the recording")
+            raise FormatError(GROUP, f"{name} run {run} is outside the recording")
     return runs
 
 

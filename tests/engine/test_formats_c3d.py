@@ -167,7 +167,9 @@ def test_a_repair_too_large_for_c3d_parameters_is_refused(tmp_path):
 def test_other_suffix_and_bytes(tmp_path):
     recording = dataclasses.replace(synthetic(), filled=None, std_m=None)
     write_markers(recording, tmp_path / "out.bin", format="c3d")
-    assert not (tmp_path / "out.bin.c3d").exists()
+    write_markers(recording, tmp_path / "upper.C3D")
+    assert not (tmp_path / "out.bin.c3d").exists() and not (tmp_path / "upper.C3D.c3d").exists()
+    assert read_markers(tmp_path / "upper.C3D").labels == recording.labels
     back = read_markers(tmp_path / "out.bin")  # found by content
     assert back.filled is None and back.std_m is None
     assert read_markers(markers_bytes(recording, "c3d")).labels == recording.labels
@@ -219,3 +221,18 @@ def test_corrupt_parameters_never_reach_ezc3d(realdata, changes):
         data[offset] = value
     with pytest.raises(FormatError, match=r"parameter|crashed"):
         read_markers(bytes(data), format="c3d")
+
+
+def test_a_bad_repair_group_names_the_file(tmp_path):
+    import ezc3d
+
+    c3d = ezc3d.c3d()
+    c3d["parameters"]["POINT"]["RATE"]["value"] = [100.0]
+    c3d["parameters"]["POINT"]["LABELS"]["value"] = ["a", "b"]
+    c3d["data"]["points"] = np.ones((4, 2, 10))
+    c3d.add_parameter("MOCAP_PF", "FILLED", np.array([[3.0], [1.0], [4.0]]))  # marker 3 of 2
+    path = tmp_path / "bad_group.c3d"
+    c3d.write(str(path))
+    with pytest.raises(FormatError, match="MOCAP_PF group: FILLED run") as error:
+        read_c3d(path)
+    assert error.value.source == str(path)
