@@ -236,3 +236,15 @@ def test_a_bad_repair_group_names_the_file(tmp_path):
     with pytest.raises(FormatError, match="MOCAP_PF group: FILLED run") as error:
         read_c3d(path)
     assert error.value.source == str(path)
+
+
+def test_more_than_255_labels_continue_in_labels2(tmp_path):
+    markers = 300
+    positions = np.random.default_rng(0).normal(size=(5, markers, 3))
+    recording = MarkerRecording(tuple(f"marker_{k}" for k in range(markers)), 100.0, positions)
+    path = tmp_path / "many_labels.c3d"
+    write_markers(recording, path)
+    assert read_markers(path).labels == recording.labels
+    labels, _, _, points, reader = read_with_c3d_package(path)
+    second = [label.strip() for label in reader.get("POINT:LABELS2").string_array]
+    assert labels + second == list(recording.labels) and points.shape[1] == markers
