@@ -290,3 +290,26 @@ def test_progress_and_stop_requests_are_per_frame() -> None:
     with pytest.raises(Cancelled):
         FILTERS["rigid"](problem, spec_of(), np.random.default_rng(0), hooks)
     assert done == [1, 2, 3, 4, 5]
+
+
+def test_a_marker_first_seen_late_gets_its_offset_then() -> None:
+    """Marker 1 unseen for 20 frames: added at its first triangulation (delayed
+    initialisation), tracked from there; the smoother carries its offset back to frame 0."""
+    sensor = lab()
+    rng = np.random.default_rng(12)
+    truth = model_motion(60, rng, 4.0, 8.0)
+    measured = capture(sensor, truth, rng)
+    measured[:20, 0] = np.nan
+    problem = problem_of(sensor, measured, truth)
+    spec = spec_of(rigid_layout="learned", accel_noise_m_s2=4.0, angular_accel_noise_rad_s2=8.0)
+    out, smoothed, cov_s, _ = rigid3d_smooth(problem, spec, rng, FilterHooks())
+    error_mm = 1000 * np.linalg.norm(out.estimates_m[:, 0] - truth[:, 0], axis=-1)
+    assert error_mm[:20].min() > 50.0  # unknown offset: the body centre, with a wide std
+    assert np.sqrt(np.trace(out.covariances_m2[10, 0])) > 0.5
+    assert error_mm[21:].max() < 3.0
+    smoothed_mm = 1000 * np.linalg.norm(smoothed[:, 0] - truth[:, 0], axis=-1)
+    assert smoothed_mm.max() < 3.0
+    assert nees(smoothed[:, 0] - truth[:, 0], cov_s[:, 0]).mean() < 6.0
+    assert out.rigid is not None
+    rows: Any = out.rigid["layout"]
+    assert rows[0]["samples"] == 39 and rows[1]["samples"] == 60
