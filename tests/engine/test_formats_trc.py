@@ -102,3 +102,22 @@ def test_errors_name_what_is_wrong():
         read_trc("\n".join(lines[:6]).encode())
     with pytest.raises(FormatError, match="UTF-8"):
         read_trc(Path(__file__).read_bytes()[:0] + b"PathFileType\xff\n" * 6)
+
+
+def test_opensim_style_header_with_trailing_tabs_and_crlf():
+    lines = [
+        "PathFileType\t4\t(X/Y/Z)\tsubject01_walk1.trc\t\t\t\t\t\t\t",
+        "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame"
+        "\tOrigNumFrames\t\t\t",
+        "60\t60\t2\t3\tmm\t60\t1\t2\t\t\t",
+        "Frame#\tTime\tR.ASIS\t\t\tL.ASIS\t\t\tV.Sacral\t\t",
+        "\t\tX1\tY1\tZ1\tX2\tY2\tZ2\tX3\tY3\tZ3",
+        "",
+        "1\t0\t1\t2\t3\t4\t5\t6\t7\t8\t9",
+        "2\t0.016667\t1\t2\t3\t\t\t\t7\t8\t9",
+    ]
+    recording = read_trc("\r\n".join(lines).encode())
+    assert recording.labels == ("R.ASIS", "L.ASIS", "V.Sacral")
+    assert recording.rate_hz == 60.0 and recording.frames == 2 and recording.first_frame == 1
+    assert recording.missing.tolist() == [[False, False, False], [False, True, False]]
+    np.testing.assert_allclose(recording.positions_m[0, 2], [0.007, 0.008, 0.009])
