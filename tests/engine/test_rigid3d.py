@@ -310,6 +310,6 @@ def test_a_marker_first_seen_late_gets_its_offset_then() -> None:
     smoothed_mm = 1000 * np.linalg.norm(smoothed[:, 0] - truth[:, 0], axis=-1)
     assert smoothed_mm.max() < 3.0
     assert nees(smoothed[:, 0] - truth[:, 0], cov_s[:, 0]).mean() < 6.0
-    assert out.rigid is not None
+    assert isinstance(out, RigidOutput) and out.rigid is not None
     rows: Any = out.rigid["layout"]
     assert rows[0]["samples"] == 39 and rows[1]["samples"] == 60
