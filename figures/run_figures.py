@@ -158,14 +158,19 @@ def scene_figure_3d(scene: Scene, arrays: Arrays, summary: RunSummary) -> Figure
     return figure
 
 
+UNSEEN_GREY, OUT_OF_VIEW_GREY = "0.62", "0.82"
+"""Camera views: a marker the camera did not see (occluded; out of view or behind), drawn
+dashed so that it is told apart from a palette's own grey."""
+
+
 def camera_figure(
     spec: RunSpec, arrays: Arrays, summary: RunSummary, camera: int, frame: int
 ) -> Figure:
     """What camera ``camera`` (0-based) saw at ``frame``: its image rectangle (pixels, v down as
     in the image), the measured centroids with their noise circle (3 sigma), the projections
     of the truth (circles) and of the estimate (crosses), markers the camera did not see
-    greyed (occluded: grey, out of view: light grey). Raises ValueError on a planar scene or
-    an index out of range."""
+    greyed and dashed (occluded: grey, out of view: light grey). Raises ValueError on a
+    planar scene or an index out of range."""
     scene = build_scene(spec.scene)
     if not is_pinhole(scene):
         raise ValueError("camera views need pinhole cameras (a 3D scene)")
@@ -182,11 +187,12 @@ def camera_figure(
     ax.add_patch(Rectangle((0, 0), width, height, fill=False, edgecolor="black", linewidth=1.5))
     for m in range(markers):
         seen, occluded = bool(view["seen"][m]), bool(view["occluded"][m])
-        colour = colours[m] if seen else ("0.45" if occluded else "0.75")
+        colour = colours[m] if seen else (UNSEEN_GREY if occluded else OUT_OF_VIEW_GREY)
         truth_px, estimate_px = view["truth_px"][m], view["estimate_px"][m]
         measured_px = view["measured_px"][m]
         if np.all(np.isfinite(truth_px)):
             ax.scatter(truth_px[0], truth_px[1], s=40, facecolors="none", edgecolors=colour,
+                       linestyles="solid" if seen else "dashed",
                        label="truth projection" if m == 0 else None)
             ax.annotate(f"M{m + 1}", tuple(truth_px), textcoords="offset points", xytext=(6, 6),
                         color=colour, fontsize="small")

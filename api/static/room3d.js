@@ -124,7 +124,8 @@ async function buildRoom(container, ov, markerSelect) {
         estimateMeshes[m].visible = finite(e); if (finite(e)) estimateMeshes[m].position.set(...e);
       }
       if (sight) { scene.remove(sight); sight.geometry.dispose(); sight = null; }
-      const target = ov.truth_m[bin][chosen];
+      const truth = ov.truth_m[bin][chosen];  // no truth (a recording): sight to the estimate
+      const target = finite(truth) ? truth : ov.estimates_m[bin][chosen];
       let seen = 0;
       if (finite(target)) {
         const geometry = new THREE.BufferGeometry(), positions = [], colours = [];
@@ -169,13 +170,23 @@ async function buildRoom(container, ov, markerSelect) {
 
 /* One camera's image at one frame: the image rectangle, measured centroids with a 3-sigma
    circle (at least 2 px on screen), the projections of the truth (circles) and of the estimate
-   (crosses), markers the camera did not see in grey (occluded: dark, out of view: light). */
-function drawCameraView(canvas, view) {
+   (crosses), markers the camera did not see in grey (occluded: dark, out of view: light).
+   `zoom`: the window is the markers' bounding box (with a margin) instead of the image. */
+function drawCameraView(canvas, view, zoom = false) {
   const ctx = canvas.getContext("2d");
   const [w, h] = view.image_size_px;
   const pad = 10;
-  const scale = Math.min((canvas.width - 2 * pad) / w, (canvas.height - 2 * pad) / h);
-  const x = (u) => pad + u * scale, y = (v) => pad + v * scale;  // image rows grow downwards
+  let [u0, v0, u1, v1] = [0, 0, w, h];
+  const drawn = [...view.truth_px, ...view.estimate_px, ...view.measured_px]
+    .filter((p) => p && p[0] !== null);
+  if (zoom && drawn.length) {
+    u0 = Math.min(...drawn.map((p) => p[0])); u1 = Math.max(...drawn.map((p) => p[0]));
+    v0 = Math.min(...drawn.map((p) => p[1])); v1 = Math.max(...drawn.map((p) => p[1]));
+    const margin = Math.max(5, 0.15 * Math.max(u1 - u0, v1 - v0));
+    u0 -= margin; u1 += margin; v0 -= margin; v1 += margin;
+  }
+  const scale = Math.min((canvas.width - 2 * pad) / (u1 - u0), (canvas.height - 2 * pad) / (v1 - v0));
+  const x = (u) => pad + (u - u0) * scale, y = (v) => pad + (v - v0) * scale;  // rows grow down
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   ctx.fillStyle = "#fafafa"; ctx.fillRect(x(0), y(0), w * scale, h * scale);
   ctx.strokeStyle = "#111"; ctx.lineWidth = 1.5; ctx.strokeRect(x(0), y(0), w * scale, h * scale);
@@ -183,8 +194,9 @@ function drawCameraView(canvas, view) {
   const markers = view.truth_px.length;
   let centroids = 0;
   for (let m = 0; m < markers; m++) {
-    const colour = view.seen[m] ? markerColour(m, markers) : view.occluded[m] ? "#737373" : "#bfbfbf";
-    ctx.strokeStyle = colour; ctx.fillStyle = colour;
+    // not seen: light grey and dashed (the palette's own grey, M8, stays solid)
+    const colour = view.seen[m] ? markerColour(m, markers) : view.occluded[m] ? "#9e9e9e" : "#d0d0d0";
+    ctx.strokeStyle = colour; ctx.fillStyle = colour; ctx.setLineDash(view.seen[m] ? [] : [3, 2]);
     const t = view.truth_px[m], e = view.estimate_px[m], z = view.measured_px[m];
     if (t && t[0] !== null) {
       ctx.beginPath(); ctx.arc(x(t[0]), y(t[1]), 6, 0, 2 * Math.PI); ctx.stroke();
@@ -203,13 +215,14 @@ function drawCameraView(canvas, view) {
       centroids++;
     }
   }
-  ctx.fillStyle = "#333";
-  ctx.fillText(`C${view.camera + 1}, frame ${view.frame}: ${centroids} of ${markers} markers seen`,
-    x(0) + 4, y(0) + 12);
+  ctx.setLineDash([]); ctx.fillStyle = "#333";
+  ctx.fillText(`C${view.camera + 1}, frame ${view.frame}: ${centroids} of ${markers} markers seen` +
+    (zoom ? ` (zoomed: ${Math.round(u1 - u0)} px wide)` : ""), pad + 4, pad + 12);
   canvas.dataset.frame = String(view.frame);
   canvas.dataset.camera = String(view.camera);
   canvas.dataset.centroids = String(centroids);
   canvas.dataset.occluded = String(view.occluded.filter(Boolean).length);
+  canvas.dataset.zoom = String(zoom);
 }
 
 /* The room card of a 3D job: the three.js room (or a note when WebGL is missing) and the
@@ -223,6 +236,7 @@ export async function showRoom(root, id, ov, slider, markerSelect, { api, authLi
   const cameraSelect = card.querySelector("#camera-select");
   const cameraCanvas = card.querySelector("#camera-canvas");
   const figureLink = card.querySelector(".camera-figure");
+  const zoom = card.querySelector("#camera-zoom");
   if (figureLink) authLink(figureLink, null);
   const cameraCount = ov.room.cameras.positions_m.length;
   for (let c = 0; c < cameraCount; c++) cameraSelect.add(new Option(`C${c + 1}`, String(c)));
@@ -243,7 +257,7 @@ export async function showRoom(root, id, ov, slider, markerSelect, { api, authLi
     if (figureLink) figureLink.href = `/jobs/${id}/figures/camera.png?camera=${camera}&frame=${frame}`;
     try {
       const view = await getJson(`/jobs/${id}/camera_view?camera=${camera}&frame=${frame}`);
-      if (ticket === pending) drawCameraView(cameraCanvas, view);
+      if (ticket === pending) drawCameraView(cameraCanvas, view, zoom && zoom.checked);
     } catch (error) { cameraCanvas.dataset.error = error.message; }
     try {
       const answer = await getJson(`/jobs/${id}/cloud?frame=${frame}`);
@@ -256,6 +270,7 @@ export async function showRoom(root, id, ov, slider, markerSelect, { api, authLi
   slider.addEventListener("input", update);
   markerSelect.addEventListener("change", update);
   cameraSelect.addEventListener("change", update);
+  if (zoom) zoom.addEventListener("change", update);
   await update();
   return room;
 }

@@ -120,6 +120,11 @@ def test_job_page_draws_the_room_and_the_camera_views(job: tuple[str, int], page
     assert camera.get_attribute("data-centroids") == str(sum(view["seen"])) != "0"
     assert camera.get_attribute("data-occluded") == str(sum(view["occluded"]))
     assert _drawn(camera.screenshot()) > 0.02
+    whole = camera.screenshot()
+    page.check("#camera-zoom")
+    wait_for(lambda: camera.get_attribute("data-zoom") == "true", timeout_s=30)
+    assert camera.screenshot() != whole
+    assert camera.get_attribute("data-centroids") == str(sum(view["seen"]))
     if renderer == "webgl":
         assert canvas.get_attribute("data-frame-bin") == "30"
         assert canvas.get_attribute("data-marker") != marker  # the markers moved

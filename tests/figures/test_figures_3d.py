@@ -124,7 +124,7 @@ def test_camera_view_equals_an_independent_projection(stored: tuple[Any, ...]) -
         assert ax.get_xlabel() == "u (px)" and ax.get_ylim()[0] > ax.get_ylim()[1]  # v down
         colours = [tuple(c.get_edgecolor()[0][:3]) for c in ax.collections
                    if len(c.get_offsets()) and c.get_facecolor().size == 0]  # truth circles
-        grey = sum(np.allclose(rgb, 0.45) or np.allclose(rgb, 0.75) for rgb in colours)
+        grey = sum(np.allclose(rgb, 0.62) or np.allclose(rgb, 0.82) for rgb in colours)
         assert len(colours) == int(np.isfinite(truth_circles[:, 0]).sum())
         assert grey == int((~arrays["visible"][12, :, camera]).sum())
         greyed += grey
