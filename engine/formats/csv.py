@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.formats.recording import FormatError, MarkerRecording, build
+from engine.formats.recording import FormatError, MarkerRecording, build, check_frame_span
 
 COLUMNS = ("frame", "time_s", "marker", "x_mm", "y_mm", "z_mm", "visible")
 REPAIR_COLUMNS = ("filled", "std_mm")
@@ -68,6 +68,7 @@ def read_csv(source: str | Path | bytes, rate_hz: float | None = None) -> Marker
     if not rows:
         raise FormatError(name, "no sample rows")
     first, last = min(times), max(times)
+    check_frame_span(name, first, last, len(times))
     rate = rate_hz if rate_hz is not None else _rate(times, name)
     table = np.array(rows, dtype=float)
     t_index = table[:, 0].astype(int) - first

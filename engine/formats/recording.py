@@ -170,6 +170,19 @@ def unique_labels(raw: list[str]) -> tuple[str, ...]:
     return tuple(out)
 
 
+MAX_FRAME_SPAN_FACTOR = 4
+"""A text file's frame numbers may span at most this many times its frames (+ 100): frames
+absent from it become rows of NaN, and frame numbers 1 and 10^9 must not allocate 10^9 rows."""
+
+
+def check_frame_span(source: str | Path, first: int, last: int, count: int) -> None:
+    """Refuse frame numbers that jump far beyond the frames a file has."""
+    if last - first + 1 > MAX_FRAME_SPAN_FACTOR * count + 100:
+        raise FormatError(
+            source, f"frame numbers {first}..{last} span far more than its {count} frames"
+        )
+
+
 def build(source: str | Path, **fields: object) -> MarkerRecording:
     """``MarkerRecording(**fields)``, its validation errors reported as a ``FormatError``."""
     try:

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.formats.recording import FormatError, MarkerRecording, build
+from engine.formats.recording import FormatError, MarkerRecording, build, check_frame_span
 
 UNIT_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 HEADER_KEYS = (
@@ -87,7 +87,7 @@ def read_trc(source: str | Path | bytes) -> MarkerRecording:
         try:
             frames.append(int(float(cells[0])))
             row = [_number(c) for c in cells[2 : 2 + width]]
-        except (ValueError, IndexError) as error:
+        except (ValueError, IndexError, OverflowError) as error:
             raise FormatError(name, f"line {number}: {error}") from None
         values_mm.append(row + [math.nan] * (width - len(row)))
     if not frames:
@@ -95,6 +95,7 @@ def read_trc(source: str | Path | bytes) -> MarkerRecording:
     first, last = min(frames), max(frames)
     if len(set(frames)) != len(frames):
         raise FormatError(name, "a frame number appears twice")
+    check_frame_span(name, first, last, len(frames))
     positions = np.full((last - first + 1, len(labels), 3), np.nan)
     positions[np.asarray(frames) - first] = (
         np.asarray(values_mm, dtype=float).reshape(len(frames), len(labels), 3) * UNIT_M[units]

@@ -136,6 +136,8 @@ def test_holes_rate_and_errors(tmp_path):
         read_csv(text.replace("4,5,6", "4,five,6").encode())
     with pytest.raises(FormatError, match="missing column"):
         read_csv(b"frame,time_s,marker,x_mm\n1,0,A,1\n")
+    with pytest.raises(FormatError, match="span"):
+        read_csv(text.replace("5,0.02,A", "900000000,0.02,A").encode())
     with pytest.raises(FormatError, match="no sample"):
         read_csv(text.splitlines()[0].encode())
 

@@ -121,3 +121,13 @@ def test_opensim_style_header_with_trailing_tabs_and_crlf():
     assert recording.rate_hz == 60.0 and recording.frames == 2 and recording.first_frame == 1
     assert recording.missing.tolist() == [[False, False, False], [False, True, False]]
     np.testing.assert_allclose(recording.positions_m[0, 2], [0.007, 0.008, 0.009])
+
+
+def test_frame_numbers_that_jump_are_refused():
+    lines = trc_bytes(synthetic(frames=3, markers=2)).decode().split("\n")
+    lines[6] = "1000000000" + lines[6][lines[6].index("\t") :]
+    with pytest.raises(FormatError, match="span"):
+        read_trc("\n".join(lines).encode())
+    lines[6] = "inf" + lines[6][lines[6].index("\t") :]
+    with pytest.raises(FormatError, match="line 7"):
+        read_trc("\n".join(lines).encode())
