@@ -993,9 +993,13 @@ class FilterSpec(_Spec):
         0.5, gt=0, le=1, description="SIS resamples when ESS < ess_threshold * N."
     )
     motion_model: MotionModelName = Field(
-        "random_walk", description="The motion model (engine.motion_models.MOTION_MODELS)."
+        "random_walk", description="The motion model (engine.motion_models.MOTION_MODELS). "
+        "3D scenes' per-marker methods: 'random_walk' unless accel_noise_m_s2 alone is set "
+        "(then 'constant_velocity')."
     )
-    process_noise_m: Length = Field(0.1, description="Random-walk step std per frame.")
+    process_noise_m: Length = Field(0.1, description="Random-walk step std per frame (3D "
+                                    "scenes' per-marker methods: 2 m/s x frame_period_s, "
+                                    "20 mm at 100 Hz).")
     prior_std_m: Length = 0.05
     prior_offset_m: AnyPoint = Field(
         (0.0, 0.0), description="Offset of the prior mean from the truth at frame 0 (D "
@@ -1007,7 +1011,8 @@ class FilterSpec(_Spec):
     )
     accel_noise_m_s2: PositiveFloat = Field(
         150.0, le=MAX_ACCELERATION_M_S2,
-        description="Constant-velocity models: white-noise acceleration std.",
+        description="Constant-velocity models: white-noise acceleration std (3D scenes' "
+        "per-marker methods: 30 m/s^2; the rigid filter's body: 150).",
     )
     prior_velocity_std_m_s: PositiveFloat = Field(
         10.0, le=MAX_SPEED_M_S,
@@ -1280,6 +1285,18 @@ def method_fields(filter_fields: dict[str, Any]) -> dict[str, Any]:
 
 RADII_3D_MM = (5.0, 20.0, 100.0)
 """Default radii of the P(error <= r) metrics of a 3D scene (a planar one: 100 mm)."""
+MOTION_MODEL_3D = "random_walk"
+"""A 3D scene's default per-marker motion model (``RunSpec``; planar scenes: ``FilterSpec``'s)."""
+RANDOM_WALK_SPEED_3D_M_S = 2.0
+"""A 3D scene's default random-walk step: ``process_noise_m = RANDOM_WALK_SPEED_3D_M_S *
+frame_period_s`` (20 mm per frame at 100 Hz, 40 mm at 50 Hz). A random walk cannot run away
+where a marker is unobserved (a constant-velocity model at 150 m/s^2 diverges to kilometres on
+lab-8-cams-occluded's single-camera stretches) and tracks unseen motions (README, 3D capture)."""
+ACCEL_NOISE_3D_M_S2 = 30.0
+"""A 3D scene's default white-noise acceleration when a client picks ``constant_velocity``
+without setting ``accel_noise_m_s2`` (at 0.3 px the issue's prototype and the linearised
+proposal reach the PCRB at 30 m/s^2 on lab-8-cams)."""
+_PER_MARKER_KINDS = ("particle", "gaussian")
 
 
 class RunSpec(_Spec):
@@ -1325,5 +1342,32 @@ class RunSpec(_Spec):
                 update={"prior_offset_m": offset}))
         if d == 3 and "radii_mm" not in self.model_fields_set:
             object.__setattr__(self, "radii_mm", list(RADII_3D_MM))
+        if d == 3:
+            motion = _motion_defaults_3d(self.filter, self.scene.frame_period_s)
+            if motion:
+                object.__setattr__(self, "filter", self.filter.model_copy(update=motion))
         return self
+
+
+def _motion_defaults_3d(spec: FilterSpec, frame_period_s: float) -> dict[str, Any]:
+    """The per-marker motion fields a client left unset, at their 3D defaults: the model
+    ``MOTION_MODEL_3D`` unless it set a field of the other one (``accel_noise_m_s2`` alone
+    means ``constant_velocity``), ``process_noise_m = RANDOM_WALK_SPEED_3D_M_S *
+    frame_period_s``, ``accel_noise_m_s2 = ACCEL_NOISE_3D_M_S2``. Only the methods that
+    track marker by marker (particle and Gaussian kinds; not ``rigid``, whose body noise is
+    its own, nor ``grid`` / ``triangulate``)."""
+    if spec.method == "rigid" or CAPABILITIES[spec.method].kind not in _PER_MARKER_KINDS:
+        return {}
+    given = spec.model_fields_set
+    motion: dict[str, Any] = {}
+    if "motion_model" not in given:
+        chosen = ("constant_velocity" if "accel_noise_m_s2" in given
+                  and "process_noise_m" not in given else MOTION_MODEL_3D)
+        if chosen != spec.motion_model:
+            motion["motion_model"] = chosen
+    if "process_noise_m" not in given:
+        motion["process_noise_m"] = RANDOM_WALK_SPEED_3D_M_S * frame_period_s
+    if "accel_noise_m_s2" not in given:
+        motion["accel_noise_m_s2"] = ACCEL_NOISE_3D_M_S2
+    return motion
 
