@@ -460,18 +460,33 @@ class RigidBody3D:
 
     def transition(
         self, x: FloatArray, rotation: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(xbar, Rbar, F) of the nominal motion (module docstring)."""
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """(xbar, Rbar, Exp(dt w), dt J_l(dt w)) of the nominal motion (module docstring)."""
         dt = self.dt
-        f = np.eye(self.n)
-        f[P_, V_] = dt * np.eye(3)
         phi = dt * x[W_]
         step = so3_exp(phi)
-        f[TH_, TH_] = step
-        f[TH_, W_] = dt * left_jacobian(phi)
         xbar = x.copy()
         xbar[P_] += dt * x[V_]
-        return xbar, step @ rotation, f
+        return xbar, step @ rotation, step, dt * left_jacobian(phi)
+
+    def transition_matrix(self, step: FloatArray, spin: FloatArray) -> FloatArray:
+        """F ``(n, n)``: the identity but dp' += dt dv, dtheta' = step dtheta + spin dw."""
+        f = np.eye(self.n)
+        f[P_, V_] = self.dt * np.eye(3)
+        f[TH_, TH_] = step
+        f[TH_, W_] = spin
+        return f
+
+    def propagate(self, p: FloatArray, step: FloatArray, spin: FloatArray) -> FloatArray:
+        """F P F^T in O(n) rows: F differs from the identity only in the pose rows."""
+        dt = self.dt
+        a = p.copy()
+        a[P_] += dt * p[V_]
+        a[TH_] = step @ p[TH_] + spin @ p[W_]
+        b = a.copy()
+        b[:, P_] += dt * a[:, V_]
+        b[:, TH_] = a[:, TH_] @ step.T + a[:, W_] @ spin.T
+        return b
 
     def process(self, multipliers: FloatArray) -> FloatArray:
         """Q at variance multipliers (linear, angular) of the spec's levels."""
@@ -630,17 +645,18 @@ class RigidBody3D:
         x, rotation, p = self.prior()
         for k in range(self.frames):
             if k > 0:
-                x_pred, r_pred, f = self.transition(x, rotation)
-                propagated = f @ p @ f.T
+                x_pred, r_pred, step, spin = self.transition(x, rotation)
+                propagated = self.propagate(p, step, spin)
                 lin = self.linearise(k, x_pred, r_pred)
                 multipliers = self.tune_noise(propagated, lin)
                 p_pred = propagated + self.process(multipliers)
                 p_pred = 0.5 * (p_pred + p_pred.T)
                 self.noise_scales[k] = np.sqrt(multipliers)
                 if store:
-                    track.x_pred[k], track.rotation_pred[k], track.p_pred[k], track.f[k] = (
-                        x_pred, r_pred, p_pred, f,
+                    track.x_pred[k], track.rotation_pred[k], track.p_pred[k] = (
+                        x_pred, r_pred, p_pred,
                     )
+                    track.f[k] = self.transition_matrix(step, spin)
                 info = _inv(p_pred)
                 self.nis[k], self.dof[k] = self.nis_of(info, lin)
                 inconsistent = self.dof[k] > 0 and self.nis[k] > _nis_threshold(int(self.dof[k]))

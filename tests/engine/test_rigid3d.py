@@ -313,3 +313,18 @@ def test_a_marker_first_seen_late_gets_its_offset_then() -> None:
     assert isinstance(out, RigidOutput) and out.rigid is not None
     rows: Any = out.rigid["layout"]
     assert rows[0]["samples"] == 39 and rows[1]["samples"] == 60
+
+
+def test_sparse_covariance_propagation_is_f_p_ft() -> None:
+    sensor = lab()
+    rng = np.random.default_rng(13)
+    truth = model_motion(3, rng, 4.0, 8.0)
+    body = RigidBody3D(problem_of(sensor, capture(sensor, truth, rng), truth), spec_of(),
+                       np.arange(8))
+    a = rng.normal(size=(body.n, body.n))
+    p = a @ a.T
+    x = rng.normal(size=body.n)
+    _, _, step, spin = body.transition(x, np.eye(3))
+    f = body.transition_matrix(step, spin)
+    np.testing.assert_allclose(body.propagate(p, step, spin), f @ p @ f.T, rtol=1e-12,
+                               atol=1e-12)
