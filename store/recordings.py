@@ -108,16 +108,21 @@ def load(db: Database, recording_id: int) -> MarkerRecording | None:
         filled=arrays.get("filled"), std_m=arrays.get("std_m"))
 
 
-def active_jobs_using(db: Database, recording_id: int) -> list[int]:
-    """Queued or running repair jobs on the recording (they would read it), by id."""
+def repair_jobs(db: Database, recording_id: int) -> list[tuple[int, str]]:
+    """``(id, status)`` of the repair jobs on the recording, oldest first (the spec's
+    ``repair.recording_id``: ``json_extract`` on SQLite, ``#>`` on PostgreSQL)."""
+    recording = JOBS.c.spec[("repair", "recording_id")].as_integer()
     with db.reading() as connection:
         rows = connection.execute(
-            sa.select(JOBS.c.id, JOBS.c.spec)
-            .where(JOBS.c.status.in_([JobStatus.QUEUED, JobStatus.RUNNING]))
+            sa.select(JOBS.c.id, JOBS.c.status).where(recording == recording_id)
             .order_by(JOBS.c.id)).all()
-    return [int(job_id) for job_id, spec in rows
-            if isinstance(spec, dict) and isinstance(spec.get("repair"), dict)
-            and spec["repair"].get("recording_id") == recording_id]
+    return [(int(job_id), str(status)) for job_id, status in rows]
+
+
+def active_jobs_using(db: Database, recording_id: int) -> list[int]:
+    """Queued or running repair jobs on the recording (they would read it), by id."""
+    return [job_id for job_id, status in repair_jobs(db, recording_id)
+            if status in (JobStatus.QUEUED, JobStatus.RUNNING)]
 
 
 def delete(db: Database, recording_id: int) -> bool:

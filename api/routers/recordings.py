@@ -29,7 +29,7 @@ from api.schemas import JobBody, iso
 from engine.formats import FormatError, MarkerRecording, detect_format, markers_bytes, read_markers
 from store import queue, recordings
 from store.db import Database
-from store.models import MAX_ID
+from store.models import MAX_ID, JobStatus
 from store.results import load_arrays, load_summary
 from store.settings import Settings
 
@@ -89,13 +89,22 @@ class RecordingSummary(BaseModel):
     url: str
 
 
+class RepairJobRef(BaseModel):
+    """A repair job on the recording."""
+
+    id: int
+    status: JobStatus
+    url: str
+
+
 class RecordingOut(RecordingSummary):
-    """A recording: its labels, per-marker missing fraction and every gap."""
+    """A recording: its labels, per-marker missing fraction, every gap and its repair jobs."""
 
     labels: list[str]
     missing_fraction: float = Field(description="Of all samples.")
     markers: list[MarkerGaps]
     gaps: list[GapOut] = Field(description="By marker, then start.")
+    repairs: list[RepairJobRef] = Field(description="Its repair jobs, oldest first.")
 
 
 class RecordingPage(BaseModel):
@@ -114,7 +123,8 @@ def _summary(found: Any) -> dict[str, Any]:
             "url": f"/recordings/{int(found.id)}"}
 
 
-def _detail(found: Any, recording: MarkerRecording) -> RecordingOut:
+def _detail(found: Any, recording: MarkerRecording,
+            repairs: list[tuple[int, str]]) -> RecordingOut:
     gaps = recording.gaps()
     labels = recording.labels
     fractions = recording.missing_fraction
@@ -127,7 +137,10 @@ def _detail(found: Any, recording: MarkerRecording) -> RecordingOut:
     return RecordingOut(**_summary(found), labels=list(labels), missing_fraction=total,
                         markers=markers,
                         gaps=[GapOut(marker=labels[g.marker], start=g.start, length=g.length)
-                              for g in gaps])
+                              for g in gaps],
+                        repairs=[RepairJobRef(id=job_id, status=JobStatus(status),
+                                              url=f"/jobs/{job_id}")
+                                 for job_id, status in repairs])
 
 
 def _not_found(recording_id: int) -> ProblemError:
@@ -204,7 +217,7 @@ def _store(db: Database, settings: Settings, data: bytes, content_type: str,
     recording_id = recordings.insert(db, recording, name=label[:200] if label else None,
                                      format_=format_, size_bytes=len(data))
     found = recordings.row(db, recording_id)
-    return _detail(found, recording)
+    return _detail(found, recording, [])
 
 
 @router.post("", status_code=201, response_model=RecordingOut, dependencies=[Write],
@@ -250,9 +263,10 @@ def _load(db: Database, recording_id: int) -> tuple[Any, MarkerRecording]:
 @router.get("/{recording_id}", response_model=RecordingOut, dependencies=[Read],
             responses=problems(401, 404, 422))
 def get_recording(recording_id: RecordingId, db: DbDep) -> RecordingOut:
-    """Labels, frames, rate, per-marker missing fraction and every gap (start, length)."""
+    """Labels, frames, rate, per-marker missing fraction, every gap (start, length) and the
+    recording's repair jobs."""
     found, recording = _load(db, recording_id)
-    return _detail(found, recording)
+    return _detail(found, recording, recordings.repair_jobs(db, recording_id))
 
 
 def file_response(recording: MarkerRecording, format_: str, stem: str) -> Response:

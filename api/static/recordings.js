@@ -251,6 +251,18 @@ function showRecording(id, jobId) {
       `${(100 * recording.missing_fraction).toFixed(1)} % missing in ` +
       `${recording.gaps.length} gaps (longest ${gapsLongest} frames)`;
     gapChronogram(canvas, recording, null);
+    if (recording.repairs.length) {  // its repair jobs, each a link to this page with it
+      const list = document.createElement("p");
+      list.className = "repair-list";
+      list.append("Repairs: ");
+      for (const job of recording.repairs) {
+        const a = document.createElement("a");
+        a.href = `#/recordings/${id}/repairs/${job.id}`;
+        a.textContent = `job ${job.id} (${job.status})`;
+        list.append(a, " ");
+      }
+      form.append(list);
+    }
     if (jobId) pollRepair();
   })();
 }

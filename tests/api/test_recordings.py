@@ -123,6 +123,16 @@ def test_upload_get_list_download_delete(api: httpx.Client, fresh: Backend,
         np.testing.assert_array_equal(back.missing, missing)
         np.testing.assert_allclose(back.positions_m, original.positions_m, atol=1e-6)
 
+    # a queued repair job (no worker here) holds the recording; cancelled, it lets it go
+    job = api.post("/jobs", json={"repair": {"recording_id": created["id"]}})
+    assert job.status_code == 202, job.text
+    job_id = job.json()["id"]
+    assert api.get(created["url"]).json()["repairs"] == [
+        {"id": job_id, "status": "queued", "url": f"/jobs/{job_id}"}]
+    assert api.get(second["url"]).json()["repairs"] == []
+    assert str(job_id) in _problem(api.delete(created["url"]), 409)["detail"]
+    assert api.post(f"/jobs/{job_id}/cancel").status_code == 200
+    assert api.get(created["url"]).json()["repairs"][0]["status"] == "cancelled"
     assert api.delete(created["url"]).status_code == 204
     _problem(api.get(created["url"]), 404)
     _problem(api.delete(created["url"]), 404)

@@ -63,6 +63,9 @@ def test_upload_repair_and_download_a_capture(
     assert int(plot.get_attribute("data-measured")) == 450 - marker["missing"]
     assert page.locator("#repair-plot canvas").count() >= 1
     page.screenshot(path=str(ARTIFACTS / "recording-repair.png"), full_page=True)
+    links = page.locator(".repair-list a")  # the recording's repair jobs, as it was loaded
+    assert links.count() == 1 and links.inner_text().startswith(f"job {job_id} (")
+    assert links.get_attribute("href") == f"#/recordings/{recording_id}/repairs/{job_id}"
 
     with page.expect_download(timeout=TIMEOUT_MS) as info:
         page.click(".repair-downloads .download-c3d")
