@@ -717,6 +717,14 @@ class SceneView {
         ctx.beginPath(); polygon.forEach((p, i) => ctx[i ? "lineTo" : "moveTo"](...this.px(p)));
         ctx.closePath(); ctx.stroke();
       }
+      ctx.strokeStyle = "rgba(198,40,40,.55)"; ctx.lineWidth = 1;  // the cameras' frusta
+      this.ov.room.cameras.frustum_m.forEach((corners, c) => {
+        const centre = this.ov.room.cameras.positions_m[c];
+        ctx.beginPath();
+        for (const corner of corners) { ctx.moveTo(...this.px(centre)); ctx.lineTo(...this.px(corner)); }
+        corners.forEach((p, i) => ctx[i ? "lineTo" : "moveTo"](...this.px(p)));
+        ctx.closePath(); ctx.stroke();
+      });
     }
     ctx.lineWidth = 1;
     for (let m = 0; m < this.markers; m++) {
