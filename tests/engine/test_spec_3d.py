@@ -8,7 +8,12 @@ import pytest
 from pydantic import ValidationError
 
 from engine.spec import (
+    ACCEL_NOISE_3D_M_S2,
+    METHOD_FIELDS,
+    MOTION_MODEL_3D,
+    RANDOM_WALK_SPEED_3D_M_S,
     CameraSpec,
+    FilterSpec,
     PinholeCameraSpec,
     RunSpec,
     SceneSpec,
@@ -317,3 +322,62 @@ def test_uploaded_centroids_run_like_the_simulated_capture():
     }))
     np.testing.assert_array_equal(uploaded.arrays["estimates_m"], simulated.arrays["estimates_m"])
     np.testing.assert_array_equal(uploaded.arrays["visible"], simulated.arrays["visible"])
+
+
+PER_MARKER_METHODS = [m for m in METHOD_FIELDS if "motion_model" in METHOD_FIELDS[m]
+                      and m != "rigid" and m != "grid"]
+
+
+@pytest.mark.parametrize("method", PER_MARKER_METHODS)
+def test_3d_per_marker_methods_default_to_a_random_walk_of_their_frame_period(method):
+    spec = RunSpec.model_validate({"scene": _scene(frame_period_s=0.02),
+                                   "filter": {"method": method}})
+    assert spec.filter.motion_model == MOTION_MODEL_3D == "random_walk"
+    assert spec.filter.process_noise_m == pytest.approx(RANDOM_WALK_SPEED_3D_M_S * 0.02)
+    assert spec.filter.accel_noise_m_s2 == ACCEL_NOISE_3D_M_S2
+    assert RunSpec.model_validate(spec.model_dump(mode="json")) == spec
+    # A planar scene keeps FilterSpec's defaults, field for field.
+    planar = RunSpec.model_validate({"scene": {"preset": "seed-cube"},
+                                     "filter": {"method": method}})
+    assert planar.filter == FilterSpec.model_validate({"method": method})
+
+
+def test_3d_motion_fields_the_client_set_win():
+    def motion(**fields):
+        f = RunSpec.model_validate({"scene": _scene(frame_period_s=0.01),
+                                    "filter": {"method": "ekf", **fields}}).filter
+        return f.motion_model, f.process_noise_m, f.accel_noise_m_s2
+
+    assert motion(process_noise_m=0.05) == ("random_walk", 0.05, ACCEL_NOISE_3D_M_S2)
+    assert motion(accel_noise_m_s2=50.0) == ("constant_velocity", 0.02, 50.0)
+    assert motion(motion_model="constant_velocity") == ("constant_velocity", 0.02, 30.0)
+    assert motion(motion_model="random_walk", process_noise_m=0.1, accel_noise_m_s2=150.0) == (
+        "random_walk", 0.1, 150.0)
+
+
+def test_3d_defaults_leave_rigid_and_triangulate_alone():
+    default = FilterSpec()
+    for method in ("rigid", "triangulate"):
+        f = RunSpec.model_validate({"scene": _scene(), "filter": {"method": method}}).filter
+        assert (f.motion_model, f.process_noise_m, f.accel_noise_m_s2) == (
+            default.motion_model, default.process_noise_m, default.accel_noise_m_s2)
+
+
+def test_the_3d_default_tracks_the_occluded_lab_as_well_as_triangulate_and_spline():
+    """The oracle is the industry pipeline on the same measurements: the default EKF + RTS
+    stays within 1.5x of triangulate + spline on lab-8-cams-occluded, where
+    constant velocity at 150 m/s^2 (the planar accel default) is far off."""
+    from engine.run import run
+
+    def worst(fields):
+        result = run(RunSpec.model_validate({"scene": {"preset": "lab-8-cams-occluded"},
+                                             "filter": fields}))
+        errors = result.arrays.get("smoothed_errors_mm", result.arrays["errors_mm"])
+        return float(np.max(np.sqrt(np.nanmean(np.asarray(errors) ** 2, axis=0))))
+
+    reference = worst({"method": "triangulate", "gap_fill": "spline"})
+    default = worst({"method": "ekf", "smoother": "rts"})
+    diverging = worst({"method": "ekf", "smoother": "rts", "motion_model": "constant_velocity",
+                       "accel_noise_m_s2": 150.0})
+    assert default <= 1.5 * reference
+    assert diverging > 3 * reference
