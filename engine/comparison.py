@@ -22,6 +22,7 @@ import numpy as np
 
 from engine.run import run
 from engine.spec import RunSpec, method_fields
+from engine.sweeps import mean_std
 
 COMPARE_PRESETS = ("seed-cube", "corridor-5-cams", "corridor-7-cams")
 COMPARE_METHODS = ("ekf", "ukf", "bootstrap")
@@ -102,8 +103,7 @@ def compare_study(
                 }
                 for name, values in stacked.items():
                     per_repeat = values.mean(axis=1) if marker is None else values[:, marker]
-                    row[name] = float(per_repeat.mean())
-                    row[f"{name}_std"] = float(per_repeat.std())
+                    row[name], row[f"{name}_std"] = mean_std(per_repeat.tolist())
                 table.append(row)
     return table
 
@@ -112,13 +112,17 @@ def format_comparison(table: list[dict[str, Any]]) -> str:
     """The rows averaged over markers (``marker == "all"``) as text."""
     lines = [f"{'preset':<16} {'method':<10} {'ERM mm':>16} {'P(<=100mm)':>14} "
              f"{'max mm':>10} {'lost':>6} {'degen':>6} {'time s':>8}"]
+    def std(row: dict[str, Any], name: str, spec: str) -> str:
+        value = row[f"{name}_std"]  # None for a single repeat (no sample std)
+        return "-".ljust(int(spec[1:].split(".")[0])) if value is None else format(value, spec)
+
     for row in table:
         if row["marker"] != "all":
             continue
         lines.append(
             f"{row['preset']:<16} {row['method']:<10} "
-            f"{row['mean_error_mm']:8.1f} ± {row['mean_error_mm_std']:<5.1f} "
-            f"{row['p_within_100mm']:7.3f} ± {row['p_within_100mm_std']:<4.3f} "
+            f"{row['mean_error_mm']:8.1f} ± {std(row, 'mean_error_mm', '<5.1f')} "
+            f"{row['p_within_100mm']:7.3f} ± {std(row, 'p_within_100mm', '<4.3f')} "
             f"{row['max_error_mm']:10.1f} {row['lost_frames']:6.1f} "
             f"{row['degenerate_frames']:6.1f} {row['filter_runtime_s']:8.3f}"
         )

@@ -114,7 +114,9 @@ def check_smoother_spec(spec: RunSpec) -> None:
     check_smoother(filt)
     if FILTERS[filt.method].clouds is not None:  # a particle method records its clouds
         frames, markers = scene_size(spec)
-        needed = history_bytes(filt, frames, markers, spec.scene.frame_period_s)
+        needed = history_bytes(
+            filt, frames, markers, spec.scene.frame_period_s, spec.scene.dimension
+        )
         if needed > MAX_HISTORY_BYTES:
             raise SpecError(
                 "filter.smoother",

@@ -93,9 +93,12 @@ def check_smoother(spec: FilterSpec) -> None:
     FILTERS[spec.method].check_spec(spec)
 
 
-def history_bytes(spec: FilterSpec, frames: int, markers: int, frame_period_s: float) -> int:
-    """Bytes a particle smoother records: T N K (4 D + 8) per cloud (upper bound)."""
-    d = FILTERS[spec.method].history_dim(spec, markers, frame_period_s)
+def history_bytes(
+    spec: FilterSpec, frames: int, markers: int, frame_period_s: float, dimension: int = 2
+) -> int:
+    """Bytes a particle smoother records: T N K (4 D + 8) per cloud (upper bound), D the
+    largest state its clouds record for positions of ``dimension`` coordinates."""
+    d = FILTERS[spec.method].history_dim(spec, markers, frame_period_s, dimension)
     return frames * spec.particles * markers * (4 * d + 8)
 
 

@@ -46,6 +46,7 @@ from engine.filters.scalar import (
 )
 from engine.geometry import FloatArray
 from engine.run import random_streams
+from engine.sweeps import mean_std
 
 METHODS = ("grid", "bootstrap", "ekf", "ukf", "ukf-julier")
 JULIER_UT = (1.0, 0.0, 2.0)
@@ -227,8 +228,7 @@ def run_ungm(
         scores[method] = score
         row: dict[str, Any] = {"method": method, "repeats": repeats}
         for name, values in score.items():
-            row[name] = float(values.mean())
-            row[f"{name}_std"] = float(values.std())
+            row[name], row[f"{name}_std"] = mean_std(values.tolist())
         row["runtime_s"] = runtimes[method]
         row["degenerate_steps"] = flagged[method]
         table.append(row)
@@ -252,7 +252,8 @@ def format_table(result: UngmResult) -> str:
     def cell(row: dict[str, Any], name: str) -> str:
         if name not in row:
             return f"{'-':>20}"
-        return f"{row[name]:9.4g} ± {row[f'{name}_std']:<8.3g}"
+        std = row[f"{name}_std"]
+        return f"{row[name]:9.4g} ± {'-' if std is None else format(std, '<8.3g'):<8}"
 
     for row in result.table:
         lines.append(

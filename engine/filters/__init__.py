@@ -72,8 +72,10 @@ def _reject_mocap(spec: FilterSpec, markers: int) -> None:
     reject_grid_on_mocap()
 
 
-def _motion_state_dim(spec: FilterSpec, markers: int, frame_period_s: float) -> int:
-    return motion_model_of(spec, frame_period_s).state_dim
+def _motion_state_dim(
+    spec: FilterSpec, markers: int, frame_period_s: float, dimension: int = 2
+) -> int:
+    return motion_model_of(spec, frame_period_s, dimension).state_dim
 
 
 @dataclass(frozen=True)
@@ -83,8 +85,8 @@ class FilterMethod:
     ``clouds`` (particle methods) or ``update`` (Kalman family) is how its filter is built;
     ``finish(output, clouds)`` completes a particle method's output from its clouds (the rigid
     filter's consistency trace and summary); ``check_scene(spec, markers)`` raises SpecError
-    for a scene it cannot run on; ``history_dim(spec, markers, frame_period_s)`` is the largest
-    state D its clouds record for a smoother."""
+    for a scene it cannot run on; ``history_dim(spec, markers, frame_period_s, dimension)`` is
+    the largest state D its clouds record for a smoother."""
 
     name: str
     run: Filter
@@ -92,7 +94,7 @@ class FilterMethod:
     update: UpdateBuilder | None = None
     finish: Callable[[FilterOutput, list[Cloud]], FilterOutput] = _unchanged
     check_scene: Callable[[FilterSpec, int], None] = _any_scene
-    history_dim: Callable[[FilterSpec, int, float], int] = _motion_state_dim
+    history_dim: Callable[[FilterSpec, int, float, int], int] = _motion_state_dim
     capabilities: MethodCapabilities = field(init=False)
 
     def __post_init__(self) -> None:

@@ -357,11 +357,16 @@ def check_rigid_scene(spec: FilterSpec, markers: int) -> None:
     rigid_marker_indices(spec, markers)
 
 
-def rigid_history_dim(spec: FilterSpec, markers: int, frame_period_s: float) -> int:
+def rigid_history_dim(
+    spec: FilterSpec, markers: int, frame_period_s: float, dimension: int = 2
+) -> int:
     """The largest state D a smoother records for the rigid filter's clouds (the pose with
-    its layout jitter, or the free markers' motion model)."""
+    its layout jitter, or the free markers' motion model); in 3D (``engine.filters.rigid3d``,
+    a Kalman filter that records no particle history) the per-marker model's, an upper bound."""
+    per_marker = motion_model_of(spec, frame_period_s, dimension).state_dim
+    if dimension != 2:
+        return per_marker
     jitter = 2 * markers if spec.layout_jitter_m > 0 else 0
-    per_marker = motion_model_of(spec, frame_period_s).state_dim
     return max(per_marker, pose_motion_of(spec, frame_period_s, jitter).state_dim)
 
 

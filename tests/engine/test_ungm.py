@@ -163,7 +163,8 @@ def test_table_scores_and_json() -> None:
         errors = result.errors[row["method"]]
         per_run = errors.mean(axis=1)
         assert row["mean_error"] == pytest.approx(per_run.mean())
-        assert row["mean_error_std"] == pytest.approx(per_run.std())
+        # the sample std, n - 1 (engine.sweeps.mean_std)
+        assert row["mean_error_std"] == pytest.approx(per_run.std(ddof=1))
         assert row["rmse"] == pytest.approx(np.sqrt((errors**2).mean(axis=1)).mean())
         assert row["repeats"] == 2 and row["runtime_s"] >= 0
         assert ("rms_from_grid" in row) == (row["method"] != "grid")
