@@ -333,6 +333,9 @@ function showJob(id) {
       return;
     }
     if (!shown()) return;  // left while the answer was on its way
+    if (job.spec.repair) {  // a repair job is shown on its recording's page (recordings.js)
+      location.replace(`#/recordings/${job.spec.repair.recording_id}/repairs/${id}`); return;
+    }
     status.textContent = job.status; status.className = `status ${job.status}`;
     bar.value = job.progress;
     detail.textContent = job.error ? `— ${job.error}` : `attempt ${job.attempts}`;

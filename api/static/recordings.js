@@ -199,7 +199,7 @@ function showRecording(id, jobId) {
     const response = await authFetch(`/jobs/${jobId}/repaired.csv`);
     if (!response.ok || !shown()) return;
     const repaired = parseRepairedCsv(await response.text(), summary.labels, summary.frame_count);
-    gapChronogram(canvas, recording, repaired.filled);
+    if (recording) gapChronogram(canvas, recording, repaired.filled);
     const result = root.querySelector(".repair-result");
     result.hidden = false;
     const lost = summary.still_missing;
@@ -240,7 +240,9 @@ function showRecording(id, jobId) {
 
   (async () => {
     try { recording = await api(`/recordings/${id}`); } catch (error) {
-      if (shown()) info.textContent = error.message;
+      if (!shown()) return;
+      info.textContent = error.message;  // deleted: its repair jobs' results are still shown
+      if (jobId) pollRepair();
       return;
     }
     if (!shown()) return;

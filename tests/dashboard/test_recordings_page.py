@@ -67,6 +67,10 @@ def test_upload_repair_and_download_a_capture(
     assert links.count() == 1 and links.inner_text().startswith(f"job {job_id} (")
     assert links.get_attribute("href") == f"#/recordings/{recording_id}/repairs/{job_id}"
 
+    # the job's own page is its recording's page
+    page.goto(f"{service}/#/jobs/{job_id}")
+    page.wait_for_url(f"**/#/recordings/{recording_id}/repairs/{job_id}", timeout=TIMEOUT_MS)
+    page.locator(".repair-downloads .download-c3d").wait_for(timeout=TIMEOUT_MS)
     with page.expect_download(timeout=TIMEOUT_MS) as info:
         page.click(".repair-downloads .download-c3d")
     download = info.value
@@ -81,3 +85,10 @@ def test_upload_repair_and_download_a_capture(
     measured = ~original.missing
     np.testing.assert_allclose(repaired.positions_m[measured], original.positions_m[measured],
                                atol=1e-6)
+
+    # deleted, the recording's repair is still shown (from the job's result)
+    assert httpx.delete(f"{service}/recordings/{recording_id}", timeout=30).status_code == 204
+    page.reload()
+    page.locator(".repair-result").wait_for(state="visible", timeout=TIMEOUT_MS)
+    assert f"no recording {recording_id}" in page.locator(".recording-info").inner_text()
+    assert page.locator(".repair-downloads a").count() == 3
