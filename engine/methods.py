@@ -38,6 +38,19 @@ class MethodCapabilities:
     kind: MethodKind
     motion_models: tuple[str, ...]
     smoothers: tuple[str, ...]
+    smoothers_3d: tuple[str, ...] | None = None
+    """The smoothers in 3D scenes where they differ (None: ``smoothers``, in every dimension)."""
+
+    def smoothers_in(self, dimension: int) -> tuple[str, ...]:
+        """The smoothers (besides 'none') that can follow the method in a scene of D =
+        ``dimension``."""
+        return self.smoothers if dimension != 3 or self.smoothers_3d is None else self.smoothers_3d
+
+    @property
+    def any_smoothers(self) -> tuple[str, ...]:
+        """The smoothers it takes in some dimension (the spec's Literal)."""
+        extra = () if self.smoothers_3d is None else self.smoothers_3d
+        return (*self.smoothers, *(s for s in extra if s not in self.smoothers))
 
 
 _PARTICLE = MethodCapabilities("particle", MOTION_MODEL_NAMES, PARTICLE_SMOOTHERS)
@@ -48,8 +61,11 @@ CAPABILITIES: dict[str, MethodCapabilities] = {
     "sis": _PARTICLE,
     "regularized": _PARTICLE,
     # The pose's own motion is engine.motion_models.PoseMotion; the motion model names the
-    # per-marker model of the markers outside the body.
-    "rigid": _PARTICLE,
+    # per-marker model of the markers outside the body. In 3D it is a Kalman filter on SE(3)
+    # (engine.filters.rigid3d) followed by its own RTS smoother.
+    "rigid": MethodCapabilities(
+        "particle", MOTION_MODEL_NAMES, PARTICLE_SMOOTHERS, smoothers_3d=GAUSSIAN_SMOOTHERS
+    ),
     "kf": _GAUSSIAN,
     "ekf": _GAUSSIAN,
     "iekf": _GAUSSIAN,

@@ -111,7 +111,7 @@ def check_smoother_spec(spec: RunSpec) -> None:
     filt = spec.filter
     if filt.smoother == "none":
         return
-    check_smoother(filt)
+    check_smoother(filt, spec.scene.dimension)
     if FILTERS[filt.method].clouds is not None:  # a particle method records its clouds
         frames, markers = scene_size(spec)
         needed = history_bytes(
@@ -138,7 +138,7 @@ def check_runnable(spec: RunSpec) -> None:
             "filter.prior_mean_m",
             f"expected one (x, y) per marker: {markers}, got {len(filt.prior_mean_m)}",
         )
-    FILTERS[filt.method].check(filt, markers)  # motion model, smoother, scene
+    FILTERS[filt.method].check(filt, markers, spec.scene.dimension)  # motion, smoother, scene
 
 
 def prior_mean(scene: Scene, capture: Capture, spec: FilterSpec) -> FloatArray:

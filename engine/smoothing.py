@@ -88,9 +88,10 @@ class SmoothedOutput:
     info: dict[str, Any] = field(default_factory=dict)
 
 
-def check_smoother(spec: FilterSpec) -> None:
-    """SpecError unless the spec's method supports its smoother (and its motion model)."""
-    FILTERS[spec.method].check_spec(spec)
+def check_smoother(spec: FilterSpec, dimension: int = 2) -> None:
+    """SpecError unless the spec's method supports its smoother (and its motion model) in a
+    scene of D = ``dimension``."""
+    FILTERS[spec.method].check_spec(spec, dimension)
 
 
 def history_bytes(
@@ -386,9 +387,15 @@ def filter_and_smooth(
 
     The filtered output equals ``FILTERS[spec.method]``'s for the same Generator.
     """
-    check_smoother(spec)
+    check_smoother(spec, problem.dimension)
     started = time.perf_counter()
-    if spec.smoother == "rts":
+    own_rts = FILTERS[spec.method].own_rts
+    if spec.smoother == "rts" and own_rts is not None:
+        output, smooth = own_rts(problem, spec, rng, hooks)
+        filter_s = time.perf_counter() - started
+        started = time.perf_counter()
+        smoothed = SmoothedOutput(*smooth())
+    elif spec.smoother == "rts":
         states = None
         model = motion_model_of(spec, problem.frame_period_s, problem.dimension)
         if model.state_dim == problem.dimension:

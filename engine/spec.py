@@ -1237,7 +1237,7 @@ def _method_model(method: str) -> type[BaseModel]:
     }
     method_field = FilterSpec.model_fields["method"]
     method_default = DEFAULT_METHOD if method == DEFAULT_METHOD else ...
-    smoothers = ("none", *CAPABILITIES[method].smoothers)
+    smoothers = ("none", *CAPABILITIES[method].any_smoothers)
     if "motion_model" in fields:
         models = CAPABILITIES[method].motion_models
         fields["motion_model"] = (

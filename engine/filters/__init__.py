@@ -49,14 +49,22 @@ from engine.filters.rigid import (
     rigid_history_dim,
     rigid_output,
 )
-from engine.filters.rigid3d import rigid3d_filter
+from engine.filters.rigid3d import rigid3d_filter, rigid3d_pass, smooth_pass
 from engine.filters.triangulation import triangulate_filter
 from engine.filters.unscented import ukf, ukf_update
+from engine.geometry import FloatArray
 from engine.methods import CAPABILITIES, MethodCapabilities
 from engine.motion_models import motion_model_of
 from engine.spec import FilterSpec
 
 CloudBuilder = Callable[[TrackingProblem, FilterSpec, np.random.Generator], list[Cloud]]
+SmoothedArrays = tuple[FloatArray, FloatArray, dict[str, object]]
+"""Smoothed means ``(T, M, D)``, covariances ``(T, M, D, D)`` and the smoother's info."""
+OwnRts = Callable[
+    [TrackingProblem, FilterSpec, np.random.Generator, FilterHooks],
+    tuple[FilterOutput, Callable[[], SmoothedArrays]],
+]
+"""A method's own RTS: its forward pass, and the smoother to run after it (timed apart)."""
 """How a particle method builds its clouds, drawing from the Generator as its filter does."""
 
 
@@ -86,7 +94,9 @@ class FilterMethod:
     ``finish(output, clouds)`` completes a particle method's output from its clouds (the rigid
     filter's consistency trace and summary); ``check_scene(spec, markers)`` raises SpecError
     for a scene it cannot run on; ``history_dim(spec, markers, frame_period_s, dimension)`` is
-    the largest state D its clouds record for a smoother."""
+    the largest state D its clouds record for a smoother; ``own_rts`` (``OwnRts``) is the
+    method's own RTS smoother where the generic one (on the per-marker state) does not apply:
+    the 3D rigid filter's, on SE(3)."""
 
     name: str
     run: Filter
@@ -95,6 +105,7 @@ class FilterMethod:
     finish: Callable[[FilterOutput, list[Cloud]], FilterOutput] = _unchanged
     check_scene: Callable[[FilterSpec, int], None] = _any_scene
     history_dim: Callable[[FilterSpec, int, float, int], int] = _motion_state_dim
+    own_rts: OwnRts | None = None
     capabilities: MethodCapabilities = field(init=False)
 
     def __post_init__(self) -> None:
@@ -115,27 +126,36 @@ class FilterMethod:
 
     @property
     def smoothers(self) -> tuple[str, ...]:
-        """The smoothers (besides 'none') that can follow this method."""
+        """The smoothers (besides 'none') that can follow this method in a planar scene."""
         return self.capabilities.smoothers
 
-    def check_spec(self, spec: FilterSpec) -> None:
-        """SpecError for a motion model or a smoother this method does not support."""
+    def check_spec(self, spec: FilterSpec, dimension: int = 2) -> None:
+        """SpecError for a motion model or a smoother this method does not support (in a
+        scene of D = ``dimension``)."""
         if spec.motion_model not in self.motion_models:
             raise SpecError(
                 "filter.motion_model",
                 f"motion model '{spec.motion_model}' works with method '{self.name}' only as "
                 f"one of {list(self.motion_models)}",
             )
-        if spec.smoother != "none" and spec.smoother not in self.smoothers:
-            users = [name for name, record in FILTERS.items() if spec.smoother in record.smoothers]
+        smoothers = self.capabilities.smoothers_in(dimension)
+        if spec.smoother != "none" and spec.smoother not in smoothers:
+            users = [
+                name
+                for name, record in FILTERS.items()
+                if spec.smoother in record.capabilities.smoothers_in(dimension)
+            ]
+            scene = "3D" if dimension == 3 else "planar"
             raise SpecError(
                 "filter.smoother",
-                f"smoother '{spec.smoother}' works with methods {users}, not '{self.name}'",
+                f"in a {scene} scene smoother '{spec.smoother}' works with methods {users}, not "
+                f"'{self.name}' (which takes {['none', *smoothers]})",
             )
 
-    def check(self, spec: FilterSpec, markers: int) -> None:
-        """``check_spec``, then ``check_scene`` for a scene of ``markers`` markers."""
-        self.check_spec(spec)
+    def check(self, spec: FilterSpec, markers: int, dimension: int = 2) -> None:
+        """``check_spec``, then ``check_scene`` for a scene of ``markers`` markers in D =
+        ``dimension``."""
+        self.check_spec(spec, dimension)
         self.check_scene(spec, markers)
 
 
@@ -149,10 +169,18 @@ def _rigid(
 def _rigid_clouds(
     problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator
 ) -> list[Cloud]:
-    if problem.dimension == 3:  # a Kalman filter in 3D: no particle clouds to smooth
+    if problem.dimension == 3:  # check_spec refuses particle smoothers in 3D before this
         raise SpecError("filter.smoother", "in 3D the rigid filter is a Kalman filter: use "
-                        "smoother 'none' (its RTS is engine.filters.rigid3d.rigid3d_smooth)")
+                        "smoother 'none' or 'rts'")
     return rigid_clouds(problem, spec, rng)
+
+
+def _rigid_rts(
+    problem: TrackingProblem, spec: FilterSpec, rng: np.random.Generator, hooks: FilterHooks
+) -> tuple[FilterOutput, Callable[[], SmoothedArrays]]:
+    """The 3D rigid filter's forward pass, and its RTS smoother to run after it."""
+    result = rigid3d_pass(problem, spec, rng, hooks)
+    return result.output, lambda: smooth_pass(result)
 
 
 FILTERS: dict[str, FilterMethod] = {
@@ -166,6 +194,7 @@ FILTERS: dict[str, FilterMethod] = {
         finish=rigid_output,
         check_scene=check_rigid_scene,
         history_dim=rigid_history_dim,
+        own_rts=_rigid_rts,
     ),
     "kf": FilterMethod("kf", kf, update=kf_update),
     "ekf": FilterMethod("ekf", ekf, update=ekf_update),

@@ -121,7 +121,9 @@ def test_unknown_names_and_unknown_fields_are_still_named() -> None:
 
 @pytest.mark.parametrize("method", METHODS)
 def test_the_smoothers_a_method_supports_are_its_schema(method: str) -> None:
-    supported = ("none", *CAPABILITIES[method].smoothers)
+    # The schema takes a smoother the method supports in some dimension; the planar-only or
+    # 3D-only ones are refused when the scene is known (test_filters_contract).
+    supported = ("none", *CAPABILITIES[method].any_smoothers)
     for smoother in ("none", "ffbsi", "fixed_lag", "rts"):
         filt = {"method": method, "smoother": smoother}
         if smoother in supported:

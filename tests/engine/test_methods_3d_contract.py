@@ -19,6 +19,7 @@ from pydantic import ValidationError
 from engine import RunSpec, run
 from engine.errors import SpecError
 from engine.filters import FILTERS
+from engine.run import check_runnable
 from engine.spec import METHOD_FIELDS
 
 PRESETS_3D = ("lab-8-cams", "lab-8-cams-occluded", "seed-cube-3d", "gait-lab")
@@ -77,3 +78,27 @@ def test_method_runs_or_names_the_field(preset: str, method: str) -> None:
     assert np.isfinite(estimates).all()
     assert np.isfinite(result.arrays["errors_mm"][np.isfinite(
         result.arrays["truth_m"][..., 0])]).all()
+
+
+@pytest.mark.parametrize(
+    ("method", "smoother"),
+    [(name, s) for name, record in sorted(FILTERS.items()) if name != "grid"
+     for s in record.capabilities.any_smoothers],
+)
+def test_smoothers_by_dimension(method: str, smoother: str) -> None:
+    """A smoother the method declares for 3D runs there (finite smoothed (T, M, 3)); one it
+    declares only for planar scenes is refused before anything runs, naming filter.smoother
+    (the rigid filter: particle smoothers in 2D, its own RTS on SE(3) in 3D)."""
+    filter_spec: dict[str, Any] = {"method": method, "smoother": smoother}
+    if "particles" in METHOD_FIELDS[method]:
+        filter_spec["particles"] = PARTICLES
+    spec = RunSpec.model_validate(
+        {"scene": _scene("lab-8-cams"), "filter": filter_spec, "seed": 1})
+    if smoother not in FILTERS[method].capabilities.smoothers_in(3):
+        with pytest.raises(SpecError) as caught:
+            check_runnable(spec)
+        assert caught.value.field == "filter.smoother" and "3D" in caught.value.message
+        return
+    check_runnable(spec)
+    smoothed = run(spec).arrays["smoothed_estimates_m"]
+    assert smoothed.shape == (FRAMES, 8, 3) and np.isfinite(smoothed).all()
