@@ -38,7 +38,7 @@ from engine.resampling import RESAMPLERS
 from engine.robustness import ROBUSTNESS_STUDY, robustness_command
 from engine.run import check_runnable, run
 from engine.spec import FilterSpec, RunSpec, method_fields
-from engine.studies import STUDIES, check_study, run_study
+from engine.studies import STUDIES, check_study, default_base, run_study, study_on_preset
 from engine.summary import RunSummary
 from engine.sweeps import apply_overrides
 from engine.ungm import add_ungm_parser, int_at_least
@@ -144,6 +144,7 @@ STUDY_FLAGS: list[tuple[str, str]] = [
     ("particles", "filter.particles"),
     ("seed", "seed"),
     ("repeats", "repeats"),
+    ("preset", "scene.preset"),
 ]
 UNGM_FLAGS: list[tuple[str, str]] = [
     ("ukf_alpha", "ukf_alpha"),
@@ -452,9 +453,13 @@ def _cmd_study(args: argparse.Namespace) -> int:
     if args.name == GAPFILL_STUDY:
         return gapfill_command(args)
     study = STUDIES[args.name]
+    base = None
+    if args.preset is not None:  # particles / noise / compare on another preset (3D too)
+        study = study_on_preset(study, args.preset)
+        base = default_base(args.particles, preset=args.preset)
     repeats = study.default_repeats if args.repeats is None else args.repeats
     check_writable("--json", args.json)
-    check_study(study, repeats=repeats, particles=args.particles, seed=args.seed or 0)
+    check_study(study, repeats=repeats, particles=args.particles, seed=args.seed or 0, base=base)
     print(
         f"study {study.name}: {study.description}; {repeats} repeat(s), {args.particles} particles"
     )
@@ -464,6 +469,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
             repeats=repeats,
             particles=args.particles,
             seed=args.seed or 0,
+            base=base,
             progress=update,
         )
     _print_study(rows, study.parameter)
@@ -534,6 +540,8 @@ def build_parser() -> argparse.ArgumentParser:
     study_p.add_argument("--repeats", type=int_at_least(1), help="default: 1 (beyond: 5)")
     study_p.add_argument("--particles", type=int, default=5000)
     study_p.add_argument("--seed", type=int, default=0)
+    study_p.add_argument("--preset", choices=sorted(PRESETS), help="particles, noise, compare: "
+                         "the scene (default seed-cube; 3D presets too)")
     study_p.add_argument("--json", metavar="PATH")
     study_p.add_argument("--quiet", action="store_true")
     gapfill = study_p.add_argument_group("gapfill (artificial gaps in a real capture)")

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from engine.comparison import COMPARE_POINTS
+from engine.comparison import COMPARE_METHODS, COMPARE_POINTS
 from engine.errors import SpecError
 from engine.run import check_runnable, run
 from engine.spec import RunSpec
@@ -106,10 +106,49 @@ class Study:
             keys = _lift(keys, nested[-1].rsplit(".", 1)[0])
 
 
-def default_base(particles: int = 5000, seed: int = 0) -> dict[str, Any]:
-    """The base run of a study: seed-cube, ``particles`` particles, ``seed``."""
-    return {"scene": {"preset": DEFAULT_PRESET}, "filter": {"particles": particles},
-            "seed": seed}
+def default_base(particles: int = 5000, seed: int = 0,
+                 preset: str = DEFAULT_PRESET) -> dict[str, Any]:
+    """The base run of a study: ``preset`` (default seed-cube), ``particles`` particles,
+    ``seed``."""
+    return {"scene": {"preset": preset}, "filter": {"particles": particles}, "seed": seed}
+
+
+PRESET_STUDIES = ("particles", "noise", "compare")
+"""The studies that run on any preset (``study_on_preset``); the others name their own."""
+
+
+def study_on_preset(study: Study, preset: str) -> Study:
+    """``study`` on ``preset`` instead of seed-cube (run it with ``default_base(preset=...)``):
+    ``particles`` sweeps the same counts; ``noise`` the bearing noise ``NOISE_LEVELS_RAD`` of
+    a planar preset or, on a 3D one, every camera's centroid noise ``NOISE_LEVELS_PX``
+    (``scene.cameras`` with ``noise_std_px`` set: the 3D presets give each camera its own);
+    ``compare`` runs ``engine.comparison.COMPARE_METHODS`` on the preset. SpecError for the
+    other studies (they sweep presets of their own) and for an unknown preset."""
+    if preset == DEFAULT_PRESET and study.name in STUDIES:
+        return study
+    if study.name not in PRESET_STUDIES:
+        raise SpecError("scene.preset", f"study {study.name} runs on its own presets; "
+                        f"{', '.join(PRESET_STUDIES)} take a preset")
+    scene = RunSpec.model_validate({"scene": {"preset": preset}}).scene
+    where = f"{preset}, "
+    if study.name == "particles":
+        return Study(study.name, study.parameter, study.points,
+                     where + study.description.split(", ", 1)[1])
+    if study.name == "compare":
+        points: list[tuple[Any, Overrides]] = [
+            (f"{preset} {method}", {"filter.method": method}) for method in COMPARE_METHODS
+        ]
+        return Study(study.name, study.parameter, points,
+                     where + f"{', '.join(COMPARE_METHODS)} (engine.comparison)")
+    if scene.dimension == 2:
+        return Study(study.name, study.parameter, study.points,
+                     where + study.description.split(", ", 1)[1])
+    cameras = [camera.model_dump() for camera in scene.cameras]
+    points = [(label, {"scene.cameras": [{**camera, "noise_std_px": value}
+                                         for camera in cameras]})
+              for label, value in NOISE_LEVELS_PX.items()]
+    return Study(study.name, "noise_std_px", points,
+                 where + "every camera's centroid noise 0.1 .. 3 px")
 
 
 def _flatten(overrides: Overrides, prefix: str = "") -> Overrides:
@@ -344,6 +383,8 @@ NOISE_LEVELS_RAD = {
     "pi/540": math.pi / 540,
     "pi/900": math.pi / 900,
 }
+NOISE_LEVELS_PX = {"0.1": 0.1, "0.3": 0.3, "1": 1.0, "3": 3.0}
+"""The centroid noise levels of the noise study on a 3D preset (px; the presets' is 0.3)."""
 PARTICLE_COUNTS = [100, 500, 1000, 5000, 10000, 50000]
 
 BEYOND_METHODS: dict[str, Overrides] = {

@@ -6,6 +6,9 @@ from pydantic import ValidationError
 from engine.errors import SpecError
 from engine.spec import MAX_SEED, METHOD_FIELDS, RunSpec, method_fields
 from engine.studies import (
+    NOISE_LEVELS_PX,
+    PARTICLE_COUNTS,
+    PRESET_STUDIES,
     STUDIES,
     NotASweepError,
     Study,
@@ -13,6 +16,7 @@ from engine.studies import (
     check_study,
     default_base,
     run_study,
+    study_on_preset,
 )
 from engine.sweeps import mean_std
 from engine.thesis_reference import THESIS_TABLES
@@ -186,3 +190,35 @@ def test_thesis_tables_name_a_study_and_one_of_its_sweep_keys():
         sweep = STUDIES[table.study].as_sweep().sweep
         assert list(sweep) == [table.parameter], table.table  # the study's own sweep field
         assert all(p.value in sweep[table.parameter] for p in table.points), table.table
+
+
+def _tiny_3d_base(method="ekf"):
+    base = default_base(50, preset="lab-8-cams")
+    return {**base, "scene": {**base["scene"], "frames": 15}, "filter": {"method": method}}
+
+
+def test_compare_and_noise_studies_run_on_a_3d_preset():
+    compare = study_on_preset(STUDIES["compare"], "lab-8-cams")
+    rows = run_study(compare, base=_tiny_3d_base("bootstrap"))
+    assert [r["run"] for r in rows] == [f"lab-8-cams {m}" for m in ("ekf", "ukf", "bootstrap")]
+    for row in rows:
+        assert len(row["markers"]) == 8 and row["worst_mean_error_mm"] < 5.0
+        assert row["min_p_within_100mm"] == 1.0
+    noise = study_on_preset(STUDIES["noise"], "lab-8-cams")
+    assert noise.parameter == "noise_std_px"
+    rows = run_study(noise, base=_tiny_3d_base())
+    erms = [r["average_mean_error_mm"] for r in rows]
+    assert [r["noise_std_px"] for r in rows] == list(NOISE_LEVELS_PX)
+    # Centroid noise 0.1 -> 3 px: the error grows with it (about in proportion).
+    assert erms == sorted(erms) and erms[-1] > 10 * erms[0]
+
+
+def test_the_particles_study_takes_a_3d_preset_and_the_others_refuse_one():
+    study = study_on_preset(STUDIES["particles"], "lab-8-cams-occluded")
+    sweep = study.as_sweep(default_base(preset="lab-8-cams-occluded"))
+    assert sweep.base["scene"] == {"preset": "lab-8-cams-occluded"}
+    assert sweep.sweep == {"filter.particles": PARTICLE_COUNTS}
+    check_study(study, base=default_base(preset="lab-8-cams-occluded"))
+    for name in set(STUDIES) - set(PRESET_STUDIES):
+        with pytest.raises(SpecError, match="its own presets"):
+            study_on_preset(STUDIES[name], "lab-8-cams")
