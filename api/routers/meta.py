@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import functools
 import socket
 
+import orjson
 from fastapi import APIRouter
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 
 from api.deps import DbDep, Read
 from api.schemas import Health, Preset, PresetList, WriteErrorOut, iso
+from engine.errors import SpecError
 from engine.presets import PRESETS, preset_scene
 from store import health
 
@@ -18,10 +21,24 @@ PROBE_SOURCE = f"api:{socket.gethostname()}"
 """This host's row in ``write_probes``."""
 
 
+@functools.cache
+def _presets_json() -> bytes:
+    """The listing, built and serialised once per process: the presets are constants (gait-lab's
+    explicit positions are 450 KB of JSON, 1 s through the generic encoder). A preset whose data
+    is not on this host (gait-lab without its recording: ``MOCAP_REALDATA_DIR``) is left out."""
+    listed = []
+    for name in sorted(PRESETS):
+        try:
+            listed.append(Preset(name=name, scene=preset_scene(name)))
+        except SpecError:
+            continue
+    return orjson.dumps(PresetList(presets=listed).model_dump(mode="json"))
+
+
 @router.get("/presets", response_model=PresetList, dependencies=[Read])
-def presets() -> PresetList:
-    """The named reference scenes, in full."""
-    return PresetList(presets=[Preset(name=n, scene=preset_scene(n)) for n in sorted(PRESETS)])
+def presets() -> Response:
+    """The named reference scenes, in full (those whose data this host has)."""
+    return Response(_presets_json(), media_type="application/json")
 
 
 @router.get("/health", response_model=Health,

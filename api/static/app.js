@@ -233,6 +233,10 @@ async function showSubmit() {
   const root = mount("submit-template");
   const jobForm = root.querySelector("#job-form");
   const studyForm = root.querySelector("#study-form");
+  // Until its handler is attached (after /presets), a click would submit the form as a page
+  // load: the button stays disabled until then (a browser, like Playwright, waits for it).
+  const submitButton = jobForm.querySelector("button[type=submit]");
+  submitButton.disabled = true;
   const presets = await api("/presets");
   const select = jobForm.querySelector("[name=preset]");
   for (const preset of presets.presets) select.add(new Option(preset.name, preset.name));
@@ -269,6 +273,7 @@ async function showSubmit() {
       location.hash = `#/jobs/${accepted.id}`;
     } catch (error) { jobForm.querySelector(".error").textContent = error.message; }
   });
+  submitButton.disabled = false;
   studyFormFrom(studyForm, await api("/studies"));
 }
 
