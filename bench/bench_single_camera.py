@@ -1,0 +1,140 @@
+"""Per-marker tracking where a marker is seen by ONE camera (issue 13's per-marker target).
+
+Prints numbers (never asserts on them). Run: ``python bench/bench_single_camera.py
+[--seeds 0 1 2] [--quick]``.
+
+On ``lab-8-cams-occluded`` (the engine's simulated capture, measurement stream of each seed,
+true frame-0 prior) per row: method x motion model / noise x smoother -> the worst marker's
+RMSE over the whole run, and on the frames where a marker is seen by exactly one camera
+(``capture.visible.sum(-1) == 1``) the pooled RMSE and the worst marker's RMSE, in mm, then
+the mean over seeds. ``triangulate`` + ``spline`` is the reference row. The issue's target:
+the best per-marker method + smoother <= 20 mm worst marker on the single-camera frames.
+
+Motion noise: 'cv A' = constant velocity, white-noise acceleration std A m/s^2; 'rw S' =
+random walk, step std S mm per frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from engine.filters import FilterHooks, TrackingProblem
+from engine.gap_fill import spline_fill
+from engine.measurement import simulate_capture
+from engine.run import random_streams
+from engine.scene import build_scene
+from engine.smoothing import filter_and_smooth
+from engine.spec import FilterSpec, SceneSpec
+
+PRESET = "lab-8-cams-occluded"
+Errors = dict[str, float]
+
+
+def preset(seed: int) -> tuple[TrackingProblem, np.ndarray, np.ndarray]:
+    """(problem with the true frame-0 prior, truth ``(T, M, 3)``, single-camera ``(T, M)``)."""
+    scene = build_scene(SceneSpec.model_validate({"preset": PRESET}))
+    capture = simulate_capture(scene, random_streams(seed)[0])
+    assert scene.truth_m is not None
+    problem = TrackingProblem(scene.sensor, capture.measured, scene.truth_m[0],
+                              scene.frame_period_s)
+    return problem, scene.truth_m, capture.visible.sum(axis=-1) == 1
+
+
+def errors(estimates: np.ndarray, truth: np.ndarray, single: np.ndarray) -> Errors:
+    """Worst-marker RMSE (whole run), single-camera frames pooled and worst marker, mm."""
+    err = 1000 * np.linalg.norm(estimates - truth, axis=-1)  # (T, M) mm
+    worst = float(np.sqrt(np.nanmean(err**2, axis=0)).max())
+    pooled = float(np.sqrt(np.nanmean(err[single] ** 2)))
+    per_marker = [np.sqrt(np.nanmean(err[single[:, m], m] ** 2))
+                  for m in range(err.shape[1]) if single[:, m].any()]
+    return {"worst": worst, "single_pooled": pooled, "single_worst": float(np.max(per_marker))}
+
+
+def spec_of(method: str, motion: str, level: float, smoother: str, **extra: Any) -> FilterSpec:
+    """``motion`` 'cv' (level: accel std m/s^2) or 'rw' (level: step std mm per frame)."""
+    fields: dict[str, Any] = {"method": method, "smoother": smoother, **extra}
+    if motion == "cv":
+        fields.update(motion_model="constant_velocity", accel_noise_m_s2=level)
+    else:
+        fields.update(motion_model="random_walk", process_noise_m=level / 1000.0)
+    return FilterSpec.model_validate(fields)
+
+
+def configurations(quick: bool) -> list[tuple[str, str, float, str, dict[str, Any]]]:
+    """(method, motion, level, smoother, extra spec fields) rows."""
+    rows: list[tuple[str, str, float, str, dict[str, Any]]] = []
+    accels = [3.0, 10.0, 30.0] if quick else [3.0, 5.0, 10.0, 30.0]
+    steps = [10.0] if quick else [5.0, 10.0, 20.0]
+    for a in accels:
+        rows.append(("iekf", "cv", a, "rts", {}))
+    for s in steps:
+        rows.append(("iekf", "rw", s, "rts", {}))
+    rows.append(("iekf", "cv", 10.0, "rts", {"iekf_iterations": 20}))
+    for a in ([10.0] if quick else [5.0, 10.0, 30.0]):
+        rows.append(("ukf", "cv", a, "rts", {}))
+        rows.append(("ekf", "cv", a, "rts", {}))
+    if not quick:
+        rows.append(("bootstrap", "cv", 10.0, "ffbsi",
+                     {"proposal": "linearized", "particles": 2000}))
+    return rows
+
+
+def label_of(method: str, motion: str, level: float, smoother: str, extra: dict[str, Any]
+             ) -> str:
+    noise = f"cv {level:g}" if motion == "cv" else f"rw {level:g}"
+    tail = "".join(f" {k}={v}" for k, v in extra.items() if k != "proposal")
+    if extra.get("proposal"):
+        method = f"{method}/{extra['proposal']}"
+    return f"{method} + {smoother} ({noise}){tail}"
+
+
+def row(label: str, e: Errors) -> None:
+    print(f"{label:<52} {e['worst']:>9.2f} {e['single_pooled']:>10.2f} "
+          f"{e['single_worst']:>11.2f}", flush=True)
+
+
+def run_seed(seed: int, quick: bool) -> dict[str, Errors]:
+    problem, truth, single = preset(seed)
+    print(f"-- {PRESET}, seed {seed}: {single.mean():.1%} single-camera marker-frames")
+    print(f"{'method + smoother (motion noise)':<52} {'worst mm':>9} {'1-cam pool':>10} "
+          f"{'1-cam worst':>11}")
+    results: dict[str, Errors] = {}
+    filled, _ = spline_fill(problem.sensor.triangulate(problem.measured))
+    results["triangulate + spline"] = errors(filled, truth, single)
+    row("triangulate + spline", results["triangulate + spline"])
+    for method, motion, level, smoother, extra in configurations(quick):
+        label = label_of(method, motion, level, smoother, extra)
+        spec = spec_of(method, motion, level, smoother, **extra)
+        _, smoothed, _, _ = filter_and_smooth(problem, spec, np.random.default_rng(seed),
+                                              FilterHooks())
+        results[label] = errors(smoothed.estimates_m, truth, single)
+        row(label, results[label])
+    return results
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--quick", action="store_true", help="fewer rows, no particle row")
+    args = parser.parse_args()
+    runs = [run_seed(seed, args.quick) for seed in args.seeds]
+    print(f"-- mean over seeds {args.seeds}")
+    for label in runs[0]:
+        row(label, {k: float(np.mean([r[label][k] for r in runs])) for k in runs[0][label]})
+    per_marker = {label: float(np.mean([r[label]["single_worst"] for r in runs]))
+                  for label in runs[0] if label != "triangulate + spline"}
+    best = min(per_marker, key=lambda label: per_marker[label])
+    meets = [label for label, value in per_marker.items() if value <= 20.0]
+    print(f"target: best per-marker + smoother <= 20 mm worst marker on single-camera frames: "
+          f"best {best} {per_marker[best]:.2f} mm; meeting it: {', '.join(meets) or 'none'}")
+
+
+if __name__ == "__main__":
+    main()
