@@ -27,11 +27,13 @@ from engine.scene import Scene, build_scene
 from engine.spec import RunSpec
 from engine.thesis_reference import reference_values
 from figures import FORMATS, RUN_FIGURES, render, study_figure
+from figures.repair_figure import repair_figure
 from figures.run_figures import Arrays, camera_figure
 from figures.study_figure import Reference
 from figures.views3d import camera_view, cameras_json, is_pinhole, occluders_json
 from store.models import MAX_ID
-from store.results import load_arrays, load_run_summary, load_served_summary
+from store.recordings import REPAIR_ARRAY_NAMES, RepairSummary, is_repair_summary
+from store.results import load_arrays, load_run_summary, load_served_summary, load_summary
 
 STATIC_DIR = Path(__file__).resolve().parents[1] / "static"
 BatchId = Annotated[int, FastApiPath(ge=1, le=MAX_ID, description="The batch's id.")]
@@ -252,6 +254,50 @@ async def camera_figure_route(
 
     return _figure_response(await run_in_threadpool(draw), fmt,
                             f"job-{job_id}-camera-{camera}-frame-{frame}")
+
+
+@router.get(
+    "/jobs/{job_id}/figures/repair.{fmt}",
+    dependencies=[Read],
+    responses=FIGURE_RESPONSES,
+    response_class=Response,
+)
+async def repair_figure_route(
+    job_id: JobId,
+    fmt: FigureFormat,
+    db: DbDep,
+    marker: Annotated[str | None, Query(description="The marker's label (default: the one "
+                                        "with the most filled samples).")] = None,
+) -> Response:
+    """A finished repair job's figure of one marker (``figures.repair_figure``): x, y, z in
+    mm against time, measured samples, filled ones with their 95 % band, the rest shaded. 422
+    naming `marker` for an unknown label or a job that is not a repair job."""
+
+    def draw() -> tuple[bytes, str]:
+        services.require_succeeded(db, job_id)
+        stored = load_summary(db, job_id)
+        if stored is None or not is_repair_summary(stored):
+            raise ProblemError(422, f"job {job_id} is not a repair job: marker applies to "
+                               "repair jobs only", type_="/problems/not-repair",
+                               title="Not a repair job")
+        summary = RepairSummary.model_validate(stored)
+        arrays = load_arrays(db, job_id, REPAIR_ARRAY_NAMES)
+        filled = arrays["filled"].astype(bool)
+        label = marker if marker is not None else summary.labels[int(np.argmax(filled.sum(0)))]
+        if label not in summary.labels:
+            raise ProblemError(422, f"marker must be one of the job's labels "
+                               f"{summary.labels}, got {label!r}",
+                               type_="/problems/unknown-label", title="Unknown marker")
+        m = summary.labels.index(label)
+        figure = repair_figure(
+            label, summary.rate_hz, arrays["positions_m"][:, m].astype(float),
+            arrays["std_mm"][:, m].astype(float) / 1000, filled[:, m],
+            title=f"job {job_id}, {summary.method} repair")
+        return render(figure, fmt), label
+
+    png_or_svg, label = await run_in_threadpool(draw)
+    safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in label)
+    return _figure_response(png_or_svg, fmt, f"job-{job_id}-repair-{safe}")
 
 
 @router.get(
