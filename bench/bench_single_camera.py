@@ -12,6 +12,11 @@ the best per-marker method + smoother <= 20 mm worst marker on the single-camera
 
 Motion noise: 'cv A' = constant velocity, white-noise acceleration std A m/s^2; 'rw S' =
 random walk, step std S mm per frame.
+
+Robustness (the price of a low motion noise): the same per-marker Gaussian methods at each
+constant-velocity noise on the unoccluded ``lab-8-cams`` and on the fast motions of
+``bench_rigid3d.fast_scene`` (a 12 rad/s spin; a 1 s figure-eight, peak acceleration ~90
+m/s^2), filtered and RTS-smoothed worst-marker RMSE, mm.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from engine.filters import FilterHooks, TrackingProblem
 from engine.gap_fill import spline_fill
@@ -119,10 +125,44 @@ def run_seed(seed: int, quick: bool) -> dict[str, Errors]:
     return results
 
 
+def robustness(seed: int, accels: list[float]) -> None:
+    """Worst-marker RMSE (filter, + rts) of iekf and ukf at each CV noise on lab-8-cams and
+    the fast scenes, all cameras seeing (no occluders)."""
+    from bench_rigid3d import fast_scene
+
+    scene = build_scene(SceneSpec.model_validate({"preset": "lab-8-cams"}))
+    capture = simulate_capture(scene, random_streams(seed)[0])
+    assert scene.truth_m is not None
+    sensor = scene.sensor
+    cases = [("lab-8-cams", TrackingProblem(sensor, capture.measured, scene.truth_m[0],
+                                            scene.frame_period_s), scene.truth_m)]
+    for kind in ("spin", "fast8"):
+        truth = fast_scene(kind, sensor)
+        rng = np.random.default_rng(seed)
+        pixels = sensor.project(truth) + 0.3 * rng.standard_normal(
+            (*truth.shape[:2], sensor.cameras, 2))
+        measured = np.where(sensor.visible(truth)[..., None], pixels, np.nan)
+        cases.append((kind, TrackingProblem(sensor, measured, truth[0], 0.01), truth))
+    print(f"-- robustness, seed {seed}: worst-marker RMSE mm, filter / + rts")
+    print(f"{'scene':<12} {'method':<6} " + " ".join(f"{f'cv {a:g}':>15}" for a in accels))
+    for name, problem, truth in cases:
+        for method in ("iekf", "ukf"):
+            cells = []
+            for a in accels:
+                out, smoothed, _, _ = filter_and_smooth(
+                    problem, spec_of(method, "cv", a, "rts"), np.random.default_rng(seed),
+                    FilterHooks())
+                worst = [1000 * np.sqrt(np.mean(np.sum((e - truth) ** 2, -1), 0)).max()
+                         for e in (out.estimates_m, smoothed.estimates_m)]
+                cells.append(f"{worst[0]:>7.2f}/{worst[1]:<7.2f}")
+            print(f"{name:<12} {method:<6} " + " ".join(cells), flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--quick", action="store_true", help="fewer rows, no particle row")
+    parser.add_argument("--no-robustness", action="store_true")
     args = parser.parse_args()
     runs = [run_seed(seed, args.quick) for seed in args.seeds]
     print(f"-- mean over seeds {args.seeds}")
@@ -134,6 +174,8 @@ def main() -> None:
     meets = [label for label, value in per_marker.items() if value <= 20.0]
     print(f"target: best per-marker + smoother <= 20 mm worst marker on single-camera frames: "
           f"best {best} {per_marker[best]:.2f} mm; meeting it: {', '.join(meets) or 'none'}")
+    if not args.no_robustness:
+        robustness(args.seeds[0], [3.0, 5.0, 10.0, 30.0])
 
 
 if __name__ == "__main__":
