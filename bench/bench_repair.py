@@ -108,12 +108,12 @@ def repair_timing(name: str, runs: int = 3) -> dict[str, Any]:
 
 def repair_figure(path: str, name: str = "BTS") -> None:
     """One marker's smoother repair of a real capture: per axis, the measured samples, the
-    filled segments with their 95 % band, and the samples left missing (shaded)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    filled segments with their 95 % band, and the samples left missing (shaded), drawn by
+    ``figures.repair_figure`` (the figure a repair job serves); the marker is the one with the
+    longest filled run after a measured sample, the window that run with margins."""
     import numpy as np
+
+    from figures.repair_figure import repair_figure as draw_repair
 
     recording = read_markers(REALDATA / f"{name}.c3d")
     result = REPAIR_METHODS["smoother"].repair(
@@ -130,40 +130,16 @@ def repair_figure(path: str, name: str = "BTS") -> None:
                 best, marker, span = b - a, m, (int(a), int(b))
     a, b = span
     lo, hi = max(0, a - best), min(recording.frames, b + best // 2)
-    t = np.arange(lo, hi) / recording.rate_hz
-    measured = ~recording.missing[lo:hi, marker]
-    filled = result.filled[lo:hi, marker]
-    left = result.still_missing[lo:hi, marker]
-    fig, axes = plt.subplots(3, 1, figsize=(8, 6.5), sharex=True)
-    for k, ax in enumerate(axes):
-        x = result.positions_m[lo:hi, marker, k] * 1000
-        s = result.std_axes_m[lo:hi, marker, k] * 1000
-        ax.plot(t[measured], x[measured], ".", ms=3, color="k", label="measured")
-        xf = np.where(filled, x, np.nan)
-        ax.plot(t, xf, "-", color="tab:blue", lw=1.5, label="filled (posterior mean)")
-        ax.fill_between(
-            t,
-            xf - 1.96 * s,
-            xf + 1.96 * s,
-            where=filled,
-            color="tab:blue",
-            alpha=0.25,
-            lw=0,
-            label="95 % interval",
-        )
-        for start in np.flatnonzero(np.diff(np.concatenate(([0], left.astype(int)))) == 1):
-            stop = start + int(np.argmin(left[start:])) if not left[start:].all() else len(t)
-            ax.axvspan(t[start], t[min(stop, len(t) - 1)], color="0.85", lw=0)
-        ax.set_ylabel(f"{'xyz'[k]} (mm)")
-    axes[0].set_title(
-        f"{name}.c3d, marker '{recording.labels[marker]}': smoother repair "
-        f"(grey: left missing, std > 10 mm or out of volume)",
-        fontsize=9,
+    figure = draw_repair(
+        recording.labels[marker],
+        recording.rate_hz,
+        result.positions_m[lo:hi, marker],
+        result.std_axes_m[lo:hi, marker],
+        result.filled[lo:hi, marker],
+        start_frame=lo,
+        title=f"{name}.c3d, smoother repair (grey: left missing, std > 10 mm or out of volume)",
     )
-    axes[0].legend(fontsize=8, loc="best")
-    axes[-1].set_xlabel("time (s)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    figure.savefig(path, dpi=90)
     print(f"wrote {path} (marker {recording.labels[marker]}, filled frames {a}-{b - 1})")
 
 

@@ -45,7 +45,7 @@ def repair_figure(
     ``(T, 3)``: the posterior std of the filled samples (read only where ``filled``);
     ``filled (T,)``: the samples the repair filled. Time is ``(start_frame + t) / rate_hz`` s
     (``start_frame``: the capture frame of row 0, for a window of a longer capture). ``title``
-    goes before the marker and its counts (measured, filled, left missing).
+    is a line above the marker and its counts (measured, filled, left missing).
     """
     positions = np.asarray(positions_m, dtype=float)
     filled = np.asarray(filled, dtype=bool)
@@ -93,7 +93,7 @@ def repair_figure(
         f"marker '{label}': {int(measured.sum())} measured, {int(filled.sum())} filled, "
         f"{int(left.sum())} left missing"
     )
-    axes[0].set_title(f"{title}: {counts}" if title else counts, fontsize=9)
+    axes[0].set_title(f"{title}\n{counts}" if title else counts, fontsize=9)
     axes[0].legend(fontsize=8, loc="best")
     axes[-1].set_xlabel("time (s)")
     figure.tight_layout()

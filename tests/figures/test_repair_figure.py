@@ -99,7 +99,7 @@ def test_the_band_is_mean_plus_minus_1_96_std_of_the_filled_samples(per_axis: bo
         np.testing.assert_allclose(extents, expected, atol=1e-12)
         assert ax.get_ylabel() == f"{'xyz'[k]} (mm)"
     title = axes[0].get_title()
-    assert title == (f"synthetic: marker 'RHEE': {int(measured.sum())} measured, "
+    assert title == (f"synthetic\nmarker 'RHEE': {int(measured.sum())} measured, "
                      f"{int(filled.sum())} filled, {int(left.sum())} left missing")
     assert render(figure, "png").startswith(b"\x89PNG")
 
