@@ -296,7 +296,7 @@ async def repair_figure_route(
         return render(figure, fmt), label
 
     png_or_svg, label = await run_in_threadpool(draw)
-    safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in label)
+    safe = "".join(c if (c.isascii() and c.isalnum()) or c in "-_" else "_" for c in label)
     return _figure_response(png_or_svg, fmt, f"job-{job_id}-repair-{safe}")
 
 
