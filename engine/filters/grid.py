@@ -173,10 +173,14 @@ def grid_on_mocap(
 
 
 def reject_grid_on_mocap() -> NoReturn:
-    """SpecError: the grid filter is one-dimensional, a MOCAP marker state is not."""
+    """SpecError: the grid filter is one-dimensional, a MOCAP marker state is not (a planar
+    scene's markers have 2D positions, a 3D scene's 3D ones)."""
+    from engine.methods import CAPABILITIES
+
+    others = ", ".join(f"'{name}'" for name, c in CAPABILITIES.items() if c.kind != "grid")
     raise SpecError(
         "filter.method",
         "method 'grid' is the one-dimensional point-mass filter (used by `python -m engine "
-        "ungm`); a MOCAP marker state is two-dimensional, so choose one of 'bootstrap', 'sis', "
-        "'kf', 'ekf', 'iekf', 'ukf'",
+        "ungm`); a MOCAP marker state is not one-dimensional (a position in the plane in a "
+        f"planar scene, in space in a 3D one), so choose one of {others}",
     )
