@@ -266,9 +266,13 @@ SECTIONS = {"random": random_section, "lab": lab, "occluded": occluded, "gait": 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("sections", nargs="*", choices=list(SECTIONS), default=[])
+    parser.add_argument("--seeds", type=int, default=1, help="occluded: seeds 0 .. N-1")
     args = parser.parse_args()
     for name in args.sections or list(SECTIONS):
-        SECTIONS[name]()
+        if name == "occluded":
+            occluded(args.seeds)
+        else:
+            SECTIONS[name]()
 
 
 if __name__ == "__main__":
