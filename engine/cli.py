@@ -25,6 +25,7 @@ from tqdm import tqdm
 from engine.consistency import inconsistency_message
 from engine.errors import SpecError
 from engine.filters import FILTERS
+from engine.methods import CAPABILITIES, GAUSSIAN_SMOOTHERS
 from engine.presets import PRESETS
 from engine.repair import DEFAULT_METHOD, REPAIR_METHODS
 from engine.repair.command import (
@@ -259,12 +260,40 @@ def print_table(rows: Sequence[dict[str, Any]], columns: Sequence[tuple[str, str
         print("  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True)))
 
 
-def print_run_summary(summary: RunSummary) -> None:
+KIND_TEXT = {"gaussian": "Kalman filter", "direct": "per-frame triangulation", "grid": "grid"}
+"""How a run's header names a method that is not a particle filter (``engine.methods``)."""
+
+
+def method_kind(method: str, dimension: int) -> str:
+    """The method's kind in a scene of D = ``dimension`` (``engine.methods.CAPABILITIES``): a
+    particle method whose smoothers in that dimension are the Gaussian ones runs as a Kalman
+    filter there (the rigid filter in 3D: ``engine.filters.rigid3d``, followed by its RTS)."""
+    capabilities = CAPABILITIES[method]
+    if capabilities.kind == "particle" and capabilities.smoothers_in(dimension) == (
+        GAUSSIAN_SMOOTHERS
+    ):
+        return "gaussian"
+    return capabilities.kind
+
+
+def method_header(summary: RunSummary, dimension: int = 2) -> str:
+    """'bootstrap (multinomial), 5000 particles'; in a 3D scene a method that is not a particle
+    filter there by its kind instead: 'rigid (Kalman filter)', 'triangulate (per-frame
+    triangulation)'. Planar runs keep the first form, whatever the method."""
+    particles = f"{summary.method} ({summary.resampling}), {summary.particles} particles"
+    if dimension != 3 or summary.method not in CAPABILITIES:
+        return particles
+    kind = method_kind(summary.method, dimension)
+    return particles if kind == "particle" else f"{summary.method} ({KIND_TEXT[kind]})"
+
+
+def print_run_summary(summary: RunSummary, dimension: int = 2) -> None:
     """The per-marker table of a run's summary (ERM, std, max, P(<= r), occluded and
     unobservable frames), the thesis' count check and the observability check, one line each,
-    and the runtimes (what ``python -m engine run`` prints)."""
+    and the runtimes (what ``python -m engine run`` prints). ``dimension``: the scene's D (the
+    header names the method's kind there: ``method_header``)."""
     print(
-        f"{summary.method} ({summary.resampling}), {summary.particles} particles, "
+        f"{method_header(summary, dimension)}, "
         f"{summary.frames} frames, {summary.marker_count} markers, "
         f"{summary.camera_count} cameras, seed {summary.seed}"
     )
@@ -359,7 +388,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     check_writable("--json", args.json)
     with progress_bar("filtering", not args.quiet) as update:
         result = run(spec, progress=update)
-    print_run_summary(result.run_summary)
+    print_run_summary(result.run_summary, int(result.arrays["estimates_m"].shape[-1]))
     if args.json:
         write_json("--json", args.json, result.to_json(include_arrays=True))
     return 0
