@@ -7,7 +7,9 @@ On ``lab-8-cams-occluded`` (the engine's simulated capture, measurement stream o
 true frame-0 prior) per row: method x motion model / noise x smoother -> the worst marker's
 RMSE over the whole run, and on the frames where a marker is seen by exactly one camera
 (``capture.visible.sum(-1) == 1``) the pooled RMSE and the worst marker's RMSE, in mm, then
-the mean over seeds. ``triangulate`` + ``spline`` is the reference row. The issue's target:
+the mean over seeds. ``triangulate`` + ``spline`` is the reference row; a particle row with
+``ffbsi`` is followed by the same cloud history smoothed by RTS on its per-frame moments
+(``moment_rts``, a Gaussian fallback). The issue's target:
 the best per-marker method + smoother <= 20 mm worst marker on the single-camera frames.
 
 Motion noise: 'cv A' = constant velocity, white-noise acceleration std A m/s^2; 'rw S' =
@@ -34,9 +36,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from engine.filters import FilterHooks, TrackingProblem
 from engine.gap_fill import spline_fill
 from engine.measurement import simulate_capture
+from engine.motion_models import motion_model_of
 from engine.run import random_streams
 from engine.scene import build_scene
-from engine.smoothing import filter_and_smooth
+from engine.smoothing import filter_and_smooth, forward_with_history, rts
 from engine.spec import FilterSpec, SceneSpec
 
 PRESET = "lab-8-cams-occluded"
@@ -101,15 +104,38 @@ def label_of(method: str, motion: str, level: float, smoother: str, extra: dict[
     return f"{method} + {smoother} ({noise}){tail}"
 
 
+def moment_rts(problem: TrackingProblem, spec: FilterSpec, seed: int) -> np.ndarray:
+    """A Gaussian fallback smoother for a particle filter: each frame's cloud moment-matched
+    (weighted mean and covariance of the full state), then RTS under the spec's motion model;
+    positions ``(T, M, 3)``."""
+    _, recorded = forward_with_history(problem, spec, np.random.default_rng(seed),
+                                       FilterHooks())
+    model = motion_model_of(spec, problem.frame_period_s, problem.dimension)
+    F = np.asarray(model.transition(), dtype=float)
+    Q = np.asarray(model.process_covariance(), dtype=float)
+    out = np.empty((*problem.shape[:2], problem.dimension))
+    for cloud, history in recorded:
+        states = history.states.astype(float)  # (T, N, K, S)
+        weights = np.exp(history.log_weights.astype(float))
+        weights /= weights.sum(axis=1, keepdims=True)
+        mean = np.einsum("tnk,tnks->tks", weights, states)
+        dev = states - mean[:, None]
+        cov = np.einsum("tnk,tnks,tnkr->tksr", weights, dev, dev)
+        cov += 1e-12 * np.eye(states.shape[-1])
+        smoothed, _ = rts(mean, cov, F, Q)
+        out[:, cloud.markers] = smoothed[..., : problem.dimension]
+    return out
+
+
 def row(label: str, e: Errors) -> None:
-    print(f"{label:<52} {e['worst']:>9.2f} {e['single_pooled']:>10.2f} "
+    print(f"{label:<66} {e['worst']:>9.2f} {e['single_pooled']:>10.2f} "
           f"{e['single_worst']:>11.2f}", flush=True)
 
 
 def run_seed(seed: int, quick: bool) -> dict[str, Errors]:
     problem, truth, single = preset(seed)
     print(f"-- {PRESET}, seed {seed}: {single.mean():.1%} single-camera marker-frames")
-    print(f"{'method + smoother (motion noise)':<52} {'worst mm':>9} {'1-cam pool':>10} "
+    print(f"{'method + smoother (motion noise)':<66} {'worst mm':>9} {'1-cam pool':>10} "
           f"{'1-cam worst':>11}")
     results: dict[str, Errors] = {}
     filled, _ = spline_fill(problem.sensor.triangulate(problem.measured))
@@ -122,6 +148,10 @@ def run_seed(seed: int, quick: bool) -> dict[str, Errors]:
                                               FilterHooks())
         results[label] = errors(smoothed.estimates_m, truth, single)
         row(label, results[label])
+        if smoother == "ffbsi":
+            label = label.replace("ffbsi", "moment-matched rts")
+            results[label] = errors(moment_rts(problem, spec, seed), truth, single)
+            row(label, results[label])
     return results
 
 
