@@ -1055,6 +1055,14 @@ class FilterSpec(_Spec):
         1.0, le=MAX_FACTOR,
         description="Regularised filter: multiplier of the optimal Gaussian-kernel bandwidth."
     )
+    kernel_shrinkage: Literal["auto", "none", "liu_west"] = Field(
+        "auto", description="Regularised filter: 'none' jitters resampled particles by the "
+        "kernel as Musso et al. (the cloud's covariance grows by (1 + h^2) per frame where no "
+        "measurement contracts it); 'liu_west' shrinks them towards the cloud's mean first "
+        "(Liu & West 2001: mean and covariance kept); 'auto' (default): none in planar scenes "
+        "(the thesis' comparisons, unchanged), liu_west in 3D ones (a marker one camera sees "
+        "is unconstrained along its ray)."
+    )
     proposal: Literal["auto", "bootstrap", "linearized"] = Field(
         "auto", description="Per-marker particle filters: where particles are drawn. "
         "'bootstrap' from the motion model (the thesis' filters); 'linearized' from the "
@@ -1201,7 +1209,7 @@ _BY_KIND = {"particle": _PARTICLE, "gaussian": _GAUSSIAN, "grid": (), "direct": 
 _OWN_FIELDS: dict[str, tuple[str, ...]] = {
     "bootstrap": ("proposal",),
     "sis": ("ess_threshold", "proposal"),
-    "regularized": ("bandwidth_scale", "proposal"),
+    "regularized": ("bandwidth_scale", "kernel_shrinkage", "proposal"),
     "rigid": _RIGID,
     "iekf": ("iekf_iterations", "iekf_tolerance_m"),
     "ukf": ("ukf_alpha", "ukf_beta", "ukf_kappa"),

@@ -158,10 +158,15 @@ def regularise(
     columns: BoolArray,
     scale: float,
     rng: np.random.Generator,
+    shrink: bool = False,
 ) -> FloatArray:
     """Jitter the resampled columns by h A eps, eps ~ N(0, I), A A^T the weighted covariance of
     the cloud (``states``, ``weights``) they were drawn from: a draw from its Gaussian-kernel
-    density estimate. D is small, so the D x D algebra is written out on ``(N, M)`` planes."""
+    density estimate. D is small, so the D x D algebra is written out on ``(N, M)`` planes.
+
+    With ``shrink`` (Liu & West 2001), x' = a x + (1 - a) mean + h A eps, a = sqrt(1 - h^2):
+    the jittered cloud keeps the weighted mean and covariance (a^2 + h^2 = 1) instead of
+    growing by (1 + h^2), which compounds where no measurement contracts the cloud."""
     n, markers, d = states.shape
     weighted = weights[..., None] * states
     centred = states - weighted.sum(axis=0)
@@ -175,6 +180,10 @@ def regularise(
     h = scale * kernel_bandwidth(n, d)
     noise = rng.standard_normal(states.shape)
     out = resampled.copy()
+    if shrink:
+        a = math.sqrt(max(0.0, 1.0 - h * h))
+        mean = weighted.sum(axis=0)  # (M, D)
+        out = np.where(columns[:, None], a * resampled + (1.0 - a) * mean, resampled)
     for i in range(d):
         jitter = factor[:, i, 0] * noise[..., 0]
         for j in range(1, i + 1):
@@ -214,6 +223,8 @@ class MarkerClouds:
         self.n = spec.particles
         self.spec, self.rng = spec, rng
         self.ess_fraction, self.regularised = ess_fraction, regularised
+        shrinkage = spec.kernel_shrinkage  # 'auto': Musso's kernel in the plane, Liu-West in 3D
+        self.shrink = shrinkage == "liu_west" or (shrinkage == "auto" and problem.dimension != 2)
         self.model = motion_model_of(spec, problem.frame_period_s, problem.dimension)
         self.resample = RESAMPLERS[spec.resampling]
         self.log_likelihood = log_likelihood or sensor_likelihood_of(problem, self.markers)
@@ -294,7 +305,8 @@ class MarkerClouds:
         resampled = gather_rows(self.states, ancestors)
         if self.regularised:
             resampled = regularise(
-                resampled, self.states, weights, due, self.spec.bandwidth_scale, self.rng
+                resampled, self.states, weights, due, self.spec.bandwidth_scale, self.rng,
+                shrink=self.shrink,
             )
         self.states = resampled
         self.log_weights[:, due] = -np.log(self.n)
