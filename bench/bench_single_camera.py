@@ -9,7 +9,9 @@ RMSE over the whole run, and on the frames where a marker is seen by exactly one
 (``capture.visible.sum(-1) == 1``) the pooled RMSE and the worst marker's RMSE, in mm, then
 the mean over seeds. ``triangulate`` + ``spline`` is the reference row; a particle row with
 ``ffbsi`` is followed by the same cloud history smoothed by RTS on its per-frame moments
-(``moment_rts``, a Gaussian fallback). The issue's target:
+(``moment_rts``, a Gaussian fallback); an iekf + rts row with constant velocity is
+followed by the iterated extended Kalman smoother (``ieks``: relinearised at the smoothed
+trajectory, 2 passes). The issue's target:
 the best per-marker method + smoother <= 20 mm worst marker on the single-camera frames.
 
 Motion noise: 'cv A' = constant velocity, white-noise acceleration std A m/s^2; 'rw S' =
@@ -39,7 +41,12 @@ from engine.measurement import simulate_capture
 from engine.motion_models import motion_model_of
 from engine.run import random_streams
 from engine.scene import build_scene
-from engine.smoothing import filter_and_smooth, forward_with_history, rts
+from engine.smoothing import (
+    filter_and_smooth,
+    forward_with_history,
+    gaussian_with_states,
+    rts,
+)
 from engine.spec import FilterSpec, SceneSpec
 
 PRESET = "lab-8-cams-occluded"
@@ -127,6 +134,51 @@ def moment_rts(problem: TrackingProblem, spec: FilterSpec, seed: int) -> np.ndar
     return out
 
 
+def ieks(problem: TrackingProblem, spec: FilterSpec, seed: int, passes: int) -> np.ndarray:
+    """Iterated extended Kalman smoother (Bell 1994): the spec's Gaussian filter + RTS, then
+    ``passes`` times a forward EKF pass whose update at frame k is linearised at the previous
+    pass's smoothed position (one Gauss-Newton step about it) and RTS again; positions
+    ``(T, M, 3)``. The engine's RTS smooths the filter's own posteriors (linearised at the
+    filtered iterate), i.e. pass 0."""
+    from engine.filters import extended
+    from engine.filters.gaussian import run_gaussian_filter
+
+    model = motion_model_of(spec, problem.frame_period_s, problem.dimension)
+    F = np.asarray(model.transition(), dtype=float)
+    Q = np.asarray(model.process_covariance(), dtype=float)
+    _, x, P = gaussian_with_states(problem, spec, np.random.default_rng(seed), FilterHooks())
+    smoothed, _ = rts(x, P, F, Q)
+    sensor, p = problem.sensor, problem.dimension
+    noise = extended.measurement_rows(sensor, sensor.noise_std)
+    for _ in range(passes):
+        around = smoothed[..., :p].copy()
+        xs: list[np.ndarray] = []
+        Ps: list[np.ndarray] = []
+
+        def update(k: int, x_pred: np.ndarray, P_pred: np.ndarray,
+                   around: np.ndarray = around, xs: list[np.ndarray] = xs,
+                   Ps: list[np.ndarray] = Ps) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            z, points = problem.measured[k], around[k]
+            used, close = extended.sensor_update_inputs(sensor, z, points)
+            H = extended.sensor_jacobian(sensor, points, used, x_pred.shape[-1])
+            R = extended.masked_noise(noise, extended.measurement_rows(sensor, used))
+            K, singular = extended._linearised_gain(P_pred, H, R)
+            linear = x_pred.copy()
+            linear[:, :p] = points
+            residual = extended.masked_residual(sensor, z, sensor.project(points), used)
+            residual -= np.einsum("mcd,md->mc", H, x_pred - linear)
+            x_new = x_pred + np.einsum("mdc,mc->md", K, residual)
+            x_k, P_k, fell_back = extended.accept_update(
+                x_pred, P_pred, x_new, extended.joseph(P_pred, K, H, R))
+            xs.append(np.array(x_k))
+            Ps.append(np.array(P_k))
+            return x_k, P_k, close.any(axis=-1) | singular | fell_back
+
+        run_gaussian_filter(problem, spec, np.random.default_rng(seed), FilterHooks(), update)
+        smoothed, _ = rts(np.stack(xs), np.stack(Ps), F, Q)
+    return np.asarray(smoothed[..., :p])
+
+
 def row(label: str, e: Errors) -> None:
     print(f"{label:<66} {e['worst']:>9.2f} {e['single_pooled']:>10.2f} "
           f"{e['single_worst']:>11.2f}", flush=True)
@@ -148,6 +200,10 @@ def run_seed(seed: int, quick: bool) -> dict[str, Errors]:
                                               FilterHooks())
         results[label] = errors(smoothed.estimates_m, truth, single)
         row(label, results[label])
+        if method == "iekf" and motion == "cv" and not extra:
+            label = label.replace("iekf + rts", "iekf + ieks 2 passes")
+            results[label] = errors(ieks(problem, spec, seed, 2), truth, single)
+            row(label, results[label])
         if smoother == "ffbsi":
             label = label.replace("ffbsi", "moment-matched rts")
             results[label] = errors(moment_rts(problem, spec, seed), truth, single)
