@@ -62,21 +62,7 @@ def body_offsets(body: CubeBody | MarkersBody) -> FloatArray:
     """
     if isinstance(body, MarkersBody):
         return np.asarray(body.offsets_m, dtype=float)
-    h = body.edge_m / 2
-    signs = np.array(
-        [
-            (-1, -1, -1),
-            (1, -1, -1),
-            (1, 1, -1),
-            (-1, 1, -1),
-            (-1, -1, 1),
-            (1, -1, 1),
-            (1, 1, 1),
-            (-1, 1, 1),
-        ],
-        dtype=float,
-    )
-    xyz = h * signs
+    xyz, _ = poses3d.cube_vertices(body.edge_m)  # the vertices M1..M8 (exactly +-edge/2)
     s, a = body.projection_scale, body.projection_angle_rad
     return np.stack(
         [xyz[:, 0] + s * xyz[:, 2] * math.cos(a), xyz[:, 1] + s * xyz[:, 2] * math.sin(a)], axis=1
