@@ -1,6 +1,8 @@
 """Every method on the 3D presets (issue 13's numbers), through ``engine.run.run`` with the
-RunSpec defaults of a 3D scene (``engine.spec.MOTION_MODEL_3D``: a random walk of
-``RANDOM_WALK_SPEED_3D_M_S * frame_period_s`` per frame for the per-marker methods).
+RunSpec defaults of a 3D scene (the particle methods: ``engine.spec.MOTION_MODEL_3D``, a random
+walk of ``RANDOM_WALK_SPEED_3D_M_S * frame_period_s`` per frame; the Kalman family:
+``motion_noise`` 'selected', the model and level of greatest marginal likelihood,
+``engine.motion_selection``; rows marked 'fixed' are the random walk they had before).
 
 Prints tables (never asserts). Run: ``python bench/bench_3d_methods.py [SECTION ...]`` with
 sections ``lab`` (lab-8-cams: worst-marker RMSE, RMSE / PCRB worst marker, median ESS / N,
@@ -19,6 +21,7 @@ curve on the presets' smooth paths, not a strict bound.
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -32,6 +35,8 @@ from engine.run import run
 from engine.spec import RunSpec
 
 Row = dict[str, Any]
+ROWS = re.compile("")
+"""Only the lab / occluded / gait rows whose label this matches (``--rows``)."""
 
 LAB_METHODS: list[tuple[str, dict[str, Any]]] = [
     ("bootstrap (proposal bootstrap) 5000", {"method": "bootstrap", "proposal": "bootstrap",
@@ -45,6 +50,8 @@ LAB_METHODS: list[tuple[str, dict[str, Any]]] = [
     ("kf", {"method": "kf"}),
     ("ekf", {"method": "ekf"}),
     ("ekf + rts", {"method": "ekf", "smoother": "rts"}),
+    ("ekf, motion_noise fixed (random walk)", {"method": "ekf", "motion_noise": "fixed"}),
+    ("ukf, motion_noise fixed (random walk)", {"method": "ukf", "motion_noise": "fixed"}),
     ("iekf", {"method": "iekf"}),
     ("iekf + rts", {"method": "iekf", "smoother": "rts"}),
     ("ukf", {"method": "ukf"}),
@@ -56,9 +63,15 @@ LAB_METHODS: list[tuple[str, dict[str, Any]]] = [
 ]
 OCCLUDED_METHODS: list[tuple[str, dict[str, Any]]] = [
     ("triangulate + spline", {"method": "triangulate", "gap_fill": "spline"}),
+    ("ekf", {"method": "ekf"}),
+    ("iekf", {"method": "iekf"}),
+    ("ukf", {"method": "ukf"}),
     ("ekf + rts", {"method": "ekf", "smoother": "rts"}),
     ("iekf + rts", {"method": "iekf", "smoother": "rts"}),
     ("ukf + rts", {"method": "ukf", "smoother": "rts"}),
+    ("ekf, fixed random walk", {"method": "ekf", "motion_noise": "fixed"}),
+    ("ukf + rts, fixed random walk", {"method": "ukf", "smoother": "rts",
+                                      "motion_noise": "fixed"}),
     ("bootstrap (linearized) 500 + ffbsi", {"method": "bootstrap", "particles": 500,
                                             "smoother": "ffbsi"}),
     ("rigid 500 + rts (layout learned)", {"method": "rigid", "particles": 500,
@@ -140,6 +153,8 @@ def lab() -> None:
     print("-- lab-8-cams (seed 0)")
     rows = []
     for label, fields in LAB_METHODS:
+        if not ROWS.search(label):
+            continue
         result = run_spec({"preset": "lab-8-cams"}, fields, warm=True)
         row = lab_row(label, result)
         if fields.get("method") in ("bootstrap", "sis", "regularized"):  # 3D rigid: a Kalman
@@ -155,6 +170,8 @@ def occluded(seeds: int = 1) -> None:
     for seed in range(seeds):
         print(f"-- lab-8-cams-occluded (seed {seed})")
         for label, fields in OCCLUDED_METHODS:
+            if not ROWS.search(label):
+                continue
             row = single_camera_row(label, run_spec({"preset": "lab-8-cams-occluded"}, fields,
                                                     seed))
             _print([row], [("label", "method", "<40"),
@@ -169,6 +186,8 @@ def gait() -> None:
     print("-- gait-lab (seed 0)")
     order = sorted(GAIT_METHODS, key=lambda item: item[0] != "triangulate + spline")
     for label, fields in order:
+        if not ROWS.search(label):
+            continue
         try:
             row = gait_row(label, run_spec({"preset": "gait-lab"}, fields))
         except Exception as error:  # a method that cannot run here: say so, go on
@@ -237,27 +256,53 @@ def random_scenes(count: int = 10, seed: int = 2026) -> list[dict[str, Any]]:
     return scenes
 
 
+RANDOM_COLUMNS: list[tuple[str, dict[str, Any]]] = [
+    ("triangulate+spline", {"method": "triangulate", "gap_fill": "spline"}),
+    ("bootstrap(lin) 500", {"method": "bootstrap", "particles": 500}),
+    ("ekf", {"method": "ekf"}),
+    ("ekf+rts", {"method": "ekf", "smoother": "rts"}),
+    ("ukf", {"method": "ukf"}),
+    ("ukf+rts", {"method": "ukf", "smoother": "rts"}),
+    ("ekf fixed rw", {"method": "ekf", "motion_noise": "fixed"}),
+    ("ekf+rts fixed rw", {"method": "ekf", "smoother": "rts", "motion_noise": "fixed"}),
+    ("ekf+rts const. velocity 30 m/s^2", {"method": "ekf", "smoother": "rts",
+                                          "motion_model": "constant_velocity",
+                                          "accel_noise_m_s2": 30.0}),
+]
+"""The random section's columns: the defaults (the Kalman family's selected noise), the
+random walk the Kalman family had before ('fixed rw'), and constant velocity at 30 m/s^2."""
+
+
+def _selected(result: Any) -> str:
+    info = result.summary.get("motion_selection")
+    if not info:
+        return "-"
+    if info["motion_model"] == "random_walk":
+        return f"rw {1000 * info['level']:.3g} mm"
+    return f"cv {info['level']:.3g}"
+
+
 def random_section() -> None:
     """The 3D default on the random scenes: worst-marker RMSE against triangulate + spline."""
     print("-- random lab scenes (seed 2026): worst-marker RMSE mm")
-    print("scene | triangulate+spline | bootstrap(lin) 500 | ekf | ekf+rts | "
-          "ekf+rts const. velocity 30 m/s^2 | 1-camera frac | 0-camera frac")
+    print("scene | " + " | ".join(label for label, _ in RANDOM_COLUMNS)
+          + " | selected | 1-camera frac | 0-camera frac")
     for item in random_scenes():
         values = []
         single = unseen = float("nan")
-        for fields in ({"method": "triangulate", "gap_fill": "spline"},
-                       {"method": "bootstrap", "particles": 500}, {"method": "ekf"},
-                       {"method": "ekf", "smoother": "rts"},
-                       {"method": "ekf", "smoother": "rts", "motion_model": "constant_velocity",
-                        "accel_noise_m_s2": 30.0}):
+        chosen = "-"
+        for label, fields in RANDOM_COLUMNS:
             try:
-                row = single_camera_row("", run_spec(item["scene"], fields))
+                result = run_spec(item["scene"], fields)
+                row = single_camera_row("", result)
                 values.append(f"{row['worst_rmse_mm']:.2f}")
                 single, unseen = row["single_fraction"], row["unseen_fraction"]
+                if label == "ekf":
+                    chosen = _selected(result)
             except Exception as error:
                 values.append(f"{type(error).__name__}: {str(error)[:60]}")
-        print(f"{item['label']} | {' | '.join(values)} | {single:.3f} | {unseen:.3f}",
-              flush=True)
+        print(f"{item['label']} | {' | '.join(values)} | {chosen} | {single:.3f} | "
+              f"{unseen:.3f}", flush=True)
 
 
 SECTIONS = {"random": random_section, "lab": lab, "occluded": occluded, "gait": gait}
@@ -267,7 +312,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("sections", nargs="*", choices=list(SECTIONS), default=[])
     parser.add_argument("--seeds", type=int, default=1, help="occluded: seeds 0 .. N-1")
+    parser.add_argument("--rows", default="", help="lab / occluded / gait: only the rows whose "
+                        "label matches this regular expression")
     args = parser.parse_args()
+    global ROWS
+    ROWS = re.compile(args.rows)
     for name in args.sections or list(SECTIONS):
         if name == "occluded":
             occluded(args.seeds)

@@ -17,16 +17,24 @@ the best per-marker method + smoother <= 20 mm worst marker on the single-camera
 Motion noise: 'cv A' = constant velocity, white-noise acceleration std A m/s^2; 'rw S' =
 random walk, step std S mm per frame.
 
+Selected motion noise (``filter.motion_noise`` 'selected', the 3D default of the Kalman
+family; ``engine.motion_selection``): per seed, the model and level each evaluator (``kf`` on
+the position fixes, the default; ``ekf`` on the centroids) chooses and its cost against one
+EKF run, then ekf / iekf / ukf, filtered alone and + rts, at the chosen model ('selected'),
+and with each marker at its own maximum ('selected per marker', the methods run on the markers
+grouped by their choice).
+
 Robustness (the price of a low motion noise): the same per-marker Gaussian methods at each
 constant-velocity noise on the unoccluded ``lab-8-cams`` and on the fast motions of
 ``bench_rigid3d.fast_scene`` (a 12 rad/s spin; a 1 s figure-eight, peak acceleration ~90
-m/s^2), filtered and RTS-smoothed worst-marker RMSE, mm.
+m/s^2), filtered and RTS-smoothed worst-marker RMSE, mm; then the selected noise there.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -35,10 +43,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from engine.filters import FilterHooks, TrackingProblem
+from engine.filters import FILTERS, FilterHooks, TrackingProblem
+from engine.filters.base import FilterOutput
 from engine.gap_fill import spline_fill
 from engine.measurement import simulate_capture
 from engine.motion_models import motion_model_of
+from engine.motion_selection import MotionSelection, select_motion
 from engine.run import random_streams
 from engine.scene import build_scene
 from engine.smoothing import (
@@ -179,12 +189,83 @@ def ieks(problem: TrackingProblem, spec: FilterSpec, seed: int, passes: int) -> 
     return np.asarray(smoothed[..., :p])
 
 
+def chosen_spec(selection: MotionSelection, method: str, smoother: str) -> FilterSpec:
+    """``method`` + ``smoother`` at the selection's model, as a fixed spec."""
+    fields = selection.candidates[selection.chosen].fields()
+    return FilterSpec.model_validate({"method": method, "smoother": smoother, **fields})
+
+
+def estimates_of(problem: TrackingProblem, spec: FilterSpec, seed: int) -> np.ndarray:
+    """The smoothed positions with a smoother, else the filtered ones ``(T, M, 3)``."""
+    if spec.smoother == "none":
+        out: FilterOutput = FILTERS[spec.method](problem, spec, np.random.default_rng(seed),
+                                                 FilterHooks())
+        return out.estimates_m
+    _, smoothed, _, _ = filter_and_smooth(problem, spec, np.random.default_rng(seed),
+                                          FilterHooks())
+    return smoothed.estimates_m
+
+
+def per_marker_estimates(problem: TrackingProblem, selection: MotionSelection, method: str,
+                         smoother: str, seed: int) -> np.ndarray:
+    """Each marker at its own maximum-likelihood candidate: the method run on the markers
+    grouped by their choice, positions ``(T, M, 3)``."""
+    out = np.empty((*problem.shape[:2], problem.dimension))
+    choice = np.argmax(selection.log_likelihood, axis=0)
+    for g in np.unique(choice):
+        markers = np.flatnonzero(choice == g)
+        sub = TrackingProblem(problem.sensor, problem.measured[:, markers],
+                              problem.prior_mean_m[markers], problem.frame_period_s)
+        fields = selection.candidates[int(g)].fields()
+        spec = FilterSpec.model_validate({"method": method, "smoother": smoother, **fields})
+        out[:, markers] = estimates_of(sub, spec, seed)
+    return out
+
+
+def describe(selection: MotionSelection) -> str:
+    chosen = selection.candidates[selection.chosen]
+    level = (f"rw {1000 * chosen.level:.3g} mm" if chosen.motion_model == "random_walk"
+             else f"cv {chosen.level:.3g}")
+    marks = ", ".join(f"{c.motion_model[:2]} {c.level:.3g}"
+                      for c in selection.per_marker_choice())
+    return f"{level} (per marker: {marks})"
+
+
+def selected_rows(problem: TrackingProblem, truth: np.ndarray, single: np.ndarray, seed: int,
+                  results: dict[str, Errors]) -> None:
+    """The selection by both evaluators (choice, cost against one EKF run), then the methods
+    at the ``kf`` evaluator's choice, pooled and per marker."""
+    base = FilterSpec.model_validate({"method": "ekf"})
+    started = time.perf_counter()
+    FILTERS["ekf"](problem, base, np.random.default_rng(seed), FilterHooks())
+    ekf_s = time.perf_counter() - started
+    selections = {}
+    for evaluator in ("kf", "ekf"):
+        selection = select_motion(problem, base, evaluator=evaluator)
+        selections[evaluator] = selection
+        print(f"selection by {evaluator}: {describe(selection)}; {selection.runtime_s:.2f} s = "
+              f"{selection.runtime_s / ekf_s:.1f} x one ekf run ({ekf_s:.2f} s)", flush=True)
+    selection = selections["kf"]
+    for method in ("ekf", "iekf", "ukf"):
+        for smoother in ("none", "rts"):
+            tail = " + rts" if smoother == "rts" else " (filter alone)"
+            label = f"{method}{tail} (selected)"
+            spec = chosen_spec(selection, method, smoother)
+            results[label] = errors(estimates_of(problem, spec, seed), truth, single)
+            row(label, results[label])
+    for method in ("iekf", "ukf"):
+        label = f"{method} + rts (selected per marker)"
+        results[label] = errors(per_marker_estimates(problem, selection, method, "rts", seed),
+                                truth, single)
+        row(label, results[label])
+
+
 def row(label: str, e: Errors) -> None:
     print(f"{label:<66} {e['worst']:>9.2f} {e['single_pooled']:>10.2f} "
           f"{e['single_worst']:>11.2f}", flush=True)
 
 
-def run_seed(seed: int, quick: bool) -> dict[str, Errors]:
+def run_seed(seed: int, quick: bool, fixed: bool = True) -> dict[str, Errors]:
     problem, truth, single = preset(seed)
     print(f"-- {PRESET}, seed {seed}: {single.mean():.1%} single-camera marker-frames")
     print(f"{'method + smoother (motion noise)':<66} {'worst mm':>9} {'1-cam pool':>10} "
@@ -193,7 +274,8 @@ def run_seed(seed: int, quick: bool) -> dict[str, Errors]:
     filled, _ = spline_fill(problem.sensor.triangulate(problem.measured))
     results["triangulate + spline"] = errors(filled, truth, single)
     row("triangulate + spline", results["triangulate + spline"])
-    for method, motion, level, smoother, extra in configurations(quick):
+    selected_rows(problem, truth, single, seed, results)
+    for method, motion, level, smoother, extra in (configurations(quick) if fixed else []):
         label = label_of(method, motion, level, smoother, extra)
         spec = spec_of(method, motion, level, smoother, **extra)
         _, smoothed, _, _ = filter_and_smooth(problem, spec, np.random.default_rng(seed),
@@ -242,6 +324,17 @@ def robustness(seed: int, accels: list[float]) -> None:
                          for e in (out.estimates_m, smoothed.estimates_m)]
                 cells.append(f"{worst[0]:>7.2f}/{worst[1]:<7.2f}")
             print(f"{name:<12} {method:<6} " + " ".join(cells), flush=True)
+    print(f"-- robustness, seed {seed}: the selected noise (kf evaluator), worst-marker RMSE "
+          "mm, filter / + rts")
+    for name, problem, truth in cases:
+        selection = select_motion(problem, FilterSpec.model_validate({"method": "ekf"}))
+        cells = []
+        for method in ("ekf", "iekf", "ukf"):
+            worst = [1000 * np.sqrt(np.mean(np.sum((estimates_of(
+                problem, chosen_spec(selection, method, smoother), seed) - truth) ** 2, -1),
+                0)).max() for smoother in ("none", "rts")]
+            cells.append(f"{method} {worst[0]:.2f}/{worst[1]:.2f}")
+        print(f"{name:<12} {describe(selection)}: " + "  ".join(cells), flush=True)
 
 
 def main() -> None:
@@ -249,8 +342,10 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--quick", action="store_true", help="fewer rows, no particle row")
     parser.add_argument("--no-robustness", action="store_true")
+    parser.add_argument("--selected-only", action="store_true",
+                        help="the selected-noise rows only (no fixed-noise grid)")
     args = parser.parse_args()
-    runs = [run_seed(seed, args.quick) for seed in args.seeds]
+    runs = [run_seed(seed, args.quick, not args.selected_only) for seed in args.seeds]
     print(f"-- mean over seeds {args.seeds}")
     for label in runs[0]:
         row(label, {k: float(np.mean([r[label][k] for r in runs])) for k in runs[0][label]})

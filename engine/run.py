@@ -27,6 +27,7 @@ from engine.metrics import (
     observable_markers,
 )
 from engine.motion_models import motion_model_of
+from engine.motion_selection import select_motion
 from engine.pcrb import rmse_bound_mm, sensor_pcrb_series_mm
 from engine.result import RunResult, finite_or_none
 from engine.scene import Scene, build_scene
@@ -114,6 +115,8 @@ def check_smoother_spec(spec: RunSpec) -> None:
     check_smoother(filt, spec.scene.dimension)
     if FILTERS[filt.method].clouds is not None:  # a particle method records its clouds
         frames, markers = scene_size(spec)
+        if filt.motion_noise == "selected":  # it may select the larger state
+            filt = filt.model_copy(update={"motion_model": "constant_velocity"})
         needed = history_bytes(
             filt, frames, markers, spec.scene.frame_period_s, spec.scene.dimension
         )
@@ -224,6 +227,11 @@ def run(
     observers.append(cloud)
     hooks = FilterHooks(progress=progress, should_stop=should_stop, observers=tuple(observers))
     filter_spec = resolve_layout(spec.filter, scene.truth_m)  # 'auto' layout -> fixed/learned
+    selection = None
+    if filter_spec.motion_noise == "selected":  # the data choose the motion model and noise
+        selection = select_motion(problem, filter_spec, should_stop=should_stop)
+        filter_spec = selection.spec
+        spec = spec.model_copy(update={"filter": selection.spec})  # the bound's, the test's
 
     smoothed: SmoothedOutput | None = None
     smoother_runtime_s: float | None = None
@@ -235,6 +243,8 @@ def run(
         output, smoothed, filter_runtime_s, smoother_runtime_s = filter_and_smooth(
             problem, filter_spec, filter_rng, hooks
         )
+    if selection is not None:
+        filter_runtime_s += selection.runtime_s
     require_finite(scene, output.estimates_m, f"filter.method '{spec.filter.method}'")
     if smoothed is not None:
         require_finite(scene, smoothed.estimates_m, f"filter.smoother '{spec.filter.smoother}'")
@@ -249,6 +259,7 @@ def run(
         filter_runtime_s,
         smoothed,
         smoother_runtime_s,
+        None if selection is None else selection.info(),
     )
     if scene.truth_m is not None:
         require_finite_metrics(result.run_summary)
@@ -344,8 +355,10 @@ def assemble_result(
     filter_runtime_s: float,
     smoothed: SmoothedOutput | None = None,
     smoother_runtime_s: float | None = None,
+    motion_selection: dict[str, Any] | None = None,
 ) -> RunResult:
-    """Metrics and arrays of a finished run (filtered, and smoothed when a smoother ran)."""
+    """Metrics and arrays of a finished run (filtered, and smoothed when a smoother ran;
+    ``motion_selection``: ``MotionSelection.info()`` when the data chose the motion model)."""
     frames, markers = scene.frames, scene.markers
     d = scene.dimension
     truth = scene.truth_m if scene.truth_m is not None else np.full((frames, markers, d), np.nan)
@@ -433,6 +446,7 @@ def assemble_result(
         "smoother_runtime_s": smoother_runtime_s,
         **consistency.summary(),
         "rigid": getattr(output, "rigid", None),
+        "motion_selection": motion_selection,
     })
     arrays: dict[str, np.ndarray] = {
         "truth_m": truth,

@@ -994,12 +994,12 @@ class FilterSpec(_Spec):
     )
     motion_model: MotionModelName = Field(
         "random_walk", description="The motion model (engine.motion_models.MOTION_MODELS). "
-        "3D scenes' per-marker methods: 'random_walk' unless accel_noise_m_s2 alone is set "
-        "(then 'constant_velocity')."
+        "3D scenes' particle methods: 'random_walk' unless accel_noise_m_s2 alone is set "
+        "(then 'constant_velocity'); their Kalman family: chosen by the data (motion_noise)."
     )
     process_noise_m: Length = Field(0.1, description="Random-walk step std per frame (3D "
-                                    "scenes' per-marker methods: 2 m/s x frame_period_s, "
-                                    "20 mm at 100 Hz).")
+                                    "scenes' per-marker methods with motion_noise 'fixed': "
+                                    "2 m/s x frame_period_s, 20 mm at 100 Hz).")
     prior_std_m: Length = 0.05
     prior_offset_m: AnyPoint = Field(
         (0.0, 0.0), description="Offset of the prior mean from the truth at frame 0 (D "
@@ -1012,11 +1012,22 @@ class FilterSpec(_Spec):
     accel_noise_m_s2: PositiveFloat = Field(
         150.0, le=MAX_ACCELERATION_M_S2,
         description="Constant-velocity models: white-noise acceleration std (3D scenes' "
-        "per-marker methods: 30 m/s^2; the rigid filter's body: 150).",
+        "per-marker methods with motion_noise 'fixed': 30 m/s^2; the rigid filter's body: "
+        "150).",
     )
     prior_velocity_std_m_s: PositiveFloat = Field(
         10.0, le=MAX_SPEED_M_S,
         description="Constant-velocity models: prior std of each velocity component.",
+    )
+    motion_noise: Literal["fixed", "selected"] = Field(
+        "fixed", description="Per-marker methods: 'fixed' runs the motion model and noise "
+        "level of motion_model, process_noise_m and accel_noise_m_s2; 'selected' lets the "
+        "data choose them: the run first picks, among random walks and constant-velocity "
+        "models on log grids of their noise level, the one of greatest marginal likelihood of "
+        "the measurements (empirical Bayes, engine.motion_selection; summary.motion_selection "
+        "reports it), then runs the method with it; those three fields are then not given. "
+        "Default 'fixed', except for kf, ekf, iekf and ukf in a 3D scene where the client "
+        "set none of those three fields: 'selected'."
     )
     angular_accel_noise_rad_s2: PositiveFloat = Field(
         20.0, le=MAX_ANGULAR_ACCELERATION_RAD_S2,
@@ -1137,10 +1148,25 @@ class FilterSpec(_Spec):
 
     @model_serializer(mode="wrap")
     def _method_fields(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
-        """The method's fields only: what its model accepts back."""
+        """The method's fields only: what its model accepts back (with ``motion_noise``
+        'selected', not the fields it selects)."""
         dumped: dict[str, Any] = handler(self)
         taken = METHOD_FIELDS[self.method]
+        if self.motion_noise == "selected":
+            taken = taken - frozenset(SELECTED_MOTION_FIELDS)
         return {key: value for key, value in dumped.items() if key in taken}
+
+    @model_validator(mode="after")
+    def _selected_or_given(self) -> FilterSpec:
+        """``motion_noise`` 'selected' chooses the motion fields: none may be given."""
+        if self.motion_noise == "selected":
+            for name in SELECTED_MOTION_FIELDS:
+                if name in self.model_fields_set:
+                    raise SpecError(f"filter.{name}", "motion_noise 'selected' chooses the "
+                                    "motion model and its noise level: leave out "
+                                    "motion_model, process_noise_m and accel_noise_m_s2, or "
+                                    "set motion_noise 'fixed'")
+        return self
 
     @classmethod
     def __get_pydantic_json_schema__(
@@ -1199,6 +1225,8 @@ def _line_error(error: Any) -> Any:
 
 
 _COMMON = ("method", "prior_std_m", "prior_offset_m", "prior_mean_m", "smoother")
+SELECTED_MOTION_FIELDS = ("motion_model", "process_noise_m", "accel_noise_m_s2")
+"""The fields ``motion_noise`` 'selected' chooses (engine.motion_selection)."""
 _MOTION = ("motion_model", "process_noise_m", "accel_noise_m_s2", "prior_velocity_std_m_s")
 _PARTICLE = ("particles", "resampling", "smoother_trajectories", "smoother_lag_frames",
              "ffbsi_algorithm", "ffbsi_tries")
@@ -1221,6 +1249,9 @@ METHOD_FIELDS: dict[str, frozenset[str]] = {
         + (_MOTION if capabilities.kind not in ("grid", "direct") else ())
         + _BY_KIND[capabilities.kind]
         + _OWN_FIELDS.get(method, ())
+        # The per-marker methods (not rigid: its body noise is its own) take motion_noise.
+        + (("motion_noise",) if capabilities.kind in ("particle", "gaussian")
+           and method != "rigid" else ())
     )
     for method, capabilities in CAPABILITIES.items()
 }
@@ -1305,6 +1336,9 @@ ACCEL_NOISE_3D_M_S2 = 30.0
 without setting ``accel_noise_m_s2`` (at 0.3 px the issue's prototype and the linearised
 proposal reach the PCRB at 30 m/s^2 on lab-8-cams)."""
 _PER_MARKER_KINDS = ("particle", "gaussian")
+SELECTED_3D_KINDS = ("gaussian",)
+"""The method kinds whose 3D default is ``motion_noise`` 'selected' (the particle methods keep
+the random walk: their speed targets are set at it)."""
 
 
 class RunSpec(_Spec):
@@ -1363,10 +1397,18 @@ def _motion_defaults_3d(spec: FilterSpec, frame_period_s: float) -> dict[str, An
     means ``constant_velocity``), ``process_noise_m = RANDOM_WALK_SPEED_3D_M_S *
     frame_period_s``, ``accel_noise_m_s2 = ACCEL_NOISE_3D_M_S2``. Only the methods that
     track marker by marker (particle and Gaussian kinds; not ``rigid``, whose body noise is
-    its own, nor ``grid`` / ``triangulate``)."""
+    its own, nor ``grid`` / ``triangulate``). The Kalman family (``SELECTED_3D_KINDS``)
+    given none of ``SELECTED_MOTION_FIELDS`` nor ``motion_noise``: ``motion_noise``
+    'selected' instead (the data choose the model and level, ``engine.motion_selection``);
+    'selected' given: nothing to fill."""
     if spec.method == "rigid" or CAPABILITIES[spec.method].kind not in _PER_MARKER_KINDS:
         return {}
     given = spec.model_fields_set
+    if spec.motion_noise == "selected":
+        return {}
+    if (CAPABILITIES[spec.method].kind in SELECTED_3D_KINDS and "motion_noise" not in given
+            and not given & set(SELECTED_MOTION_FIELDS)):
+        return {"motion_noise": "selected"}
     motion: dict[str, Any] = {}
     if "motion_model" not in given:
         chosen = ("constant_velocity" if "accel_noise_m_s2" in given

@@ -270,6 +270,35 @@ class RigidInfo(SummaryModel):
     )
 
 
+class MotionCandidate(SummaryModel):
+    """One candidate motion model of the selection and its marginal log-likelihood."""
+
+    motion_model: str
+    level: float = Field(description="Its noise level, in the selection's level_unit for "
+                         "its model (random walk: process_noise_m, m per frame; constant "
+                         "velocity: accel_noise_m_s2, m/s^2).")
+    log_likelihood: float | None = Field(description="log p(measurements | model), nats, "
+                                         "summed over markers (the evaluator's prediction "
+                                         "errors); null if not finite.")
+
+
+class MotionSelectionInfo(SummaryModel):
+    """``filter.motion_noise`` 'selected': the motion model and noise level the data chose
+    (maximum marginal likelihood, ``engine.motion_selection``)."""
+
+    evaluator: str = Field(description="The filter whose prediction errors gave the "
+                           "likelihoods (engine.motion_selection.EVALUATORS).")
+    pooling: str = Field(description="How markers were combined: one model for all.")
+    motion_model: str = Field(description="The chosen model (the run's).")
+    level: float = Field(description="The chosen noise level, in level_unit.")
+    level_field: str = Field(description="The FilterSpec field the level sets.")
+    level_unit: str
+    at_grid_edge: bool = Field(description="The chosen level is the smallest or largest "
+                               "candidate of its model: the maximum may lie beyond the grid.")
+    runtime_s: float = Field(description="The selection's time (part of filter_runtime_s).")
+    candidates: list[MotionCandidate]
+
+
 class RunSummary(SummaryModel):
     """A finished run's summary: per-marker metrics, the checks, runtimes. Fields added after
     the first stored results default to null (``observable_holds``, ``consistency``, ...)."""
@@ -329,6 +358,10 @@ class RunSummary(SummaryModel):
         None, description="Rigid filter: rigid_noise and the noise levels its posterior used "
         "(median, max), rigid_layout and the layout (per marker: offset_m, std_mm, samples), "
         "reinitialised_frames."
+    )
+    motion_selection: MotionSelectionInfo | None = Field(
+        None, description="filter.motion_noise 'selected': the chosen motion model and level "
+        "and every candidate's log-likelihood (null otherwise)."
     )
 
     @property

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
+from engine.methods import CAPABILITIES
 from engine.spec import (
     ACCEL_NOISE_3D_M_S2,
     METHOD_FIELDS,
@@ -326,12 +327,15 @@ def test_uploaded_centroids_run_like_the_simulated_capture():
 
 PER_MARKER_METHODS = [m for m in METHOD_FIELDS if "motion_model" in METHOD_FIELDS[m]
                       and m != "rigid" and m != "grid"]
+PARTICLE_METHODS = [m for m in PER_MARKER_METHODS if CAPABILITIES[m].kind == "particle"]
+KALMAN_METHODS = [m for m in PER_MARKER_METHODS if CAPABILITIES[m].kind == "gaussian"]
 
 
-@pytest.mark.parametrize("method", PER_MARKER_METHODS)
-def test_3d_per_marker_methods_default_to_a_random_walk_of_their_frame_period(method):
+@pytest.mark.parametrize("method", PARTICLE_METHODS)
+def test_3d_particle_methods_default_to_a_random_walk_of_their_frame_period(method):
     spec = RunSpec.model_validate({"scene": _scene(frame_period_s=0.02),
                                    "filter": {"method": method}})
+    assert spec.filter.motion_noise == "fixed"
     assert spec.filter.motion_model == MOTION_MODEL_3D == "random_walk"
     assert spec.filter.process_noise_m == pytest.approx(RANDOM_WALK_SPEED_3D_M_S * 0.02)
     assert spec.filter.accel_noise_m_s2 == ACCEL_NOISE_3D_M_S2
@@ -340,6 +344,30 @@ def test_3d_per_marker_methods_default_to_a_random_walk_of_their_frame_period(me
     planar = RunSpec.model_validate({"scene": {"preset": "seed-cube"},
                                      "filter": {"method": method}})
     assert planar.filter == FilterSpec.model_validate({"method": method})
+
+
+@pytest.mark.parametrize("method", KALMAN_METHODS)
+def test_3d_kalman_methods_default_to_the_selected_motion_noise(method):
+    spec = RunSpec.model_validate({"scene": _scene(frame_period_s=0.02),
+                                   "filter": {"method": method}})
+    assert spec.filter.motion_noise == "selected"
+    dumped = spec.model_dump(mode="json")["filter"]
+    assert not set(dumped) & {"motion_model", "process_noise_m", "accel_noise_m_s2"}
+    assert RunSpec.model_validate(spec.model_dump(mode="json")) == spec
+    # Any motion field the client sets means fixed, as before; so does 'fixed' itself.
+    for given in ({"process_noise_m": 0.01}, {"motion_model": "random_walk"},
+                  {"accel_noise_m_s2": 10.0}, {"motion_noise": "fixed"}):
+        fixed = RunSpec.model_validate({"scene": _scene(frame_period_s=0.02),
+                                        "filter": {"method": method, **given}}).filter
+        assert fixed.motion_noise == "fixed"
+    fixed = RunSpec.model_validate({"scene": _scene(frame_period_s=0.02),
+                                    "filter": {"method": method, "motion_noise": "fixed"}})
+    assert fixed.filter.process_noise_m == pytest.approx(RANDOM_WALK_SPEED_3D_M_S * 0.02)
+    # A planar scene keeps FilterSpec's defaults (fixed), field for field.
+    planar = RunSpec.model_validate({"scene": {"preset": "seed-cube"},
+                                     "filter": {"method": method}})
+    assert planar.filter == FilterSpec.model_validate({"method": method})
+    assert planar.filter.motion_noise == "fixed"
 
 
 def test_3d_motion_fields_the_client_set_win():
