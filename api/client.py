@@ -12,6 +12,10 @@ then prints the per-marker table and the hypothesis checks that ``python -m engi
 prints (``--json``: the raw result). A job that did not succeed exits 1; every error (a bad
 argument, an unreadable file, a problem answer, an unreachable server) exits 2 with one line
 on stderr; a closed stdout (``| head``) ends the output quietly, as ``cat`` does.
+
+The client is an HTTP client: it imports httpx, tqdm and the standard library only. The
+engine (numba, scipy, ezc3d: seconds of imports) is imported when ``submit --wait`` prints
+the engine's table (``engine.cli.print_run_summary``), and only then.
 """
 
 from __future__ import annotations
@@ -22,15 +26,40 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import httpx
 from tqdm import tqdm
 
-from api.schemas import ResultOut
-from engine.cli import OneLineParser, closed_pipe, interrupted, one_line, print_run_summary
-
 TERMINAL = ("succeeded", "failed", "cancelled")
+
+
+# engine.cli's command-line conventions (one-line errors, 141 on a closed pipe, 130 on
+# Ctrl-C), repeated here because importing anything from the engine package loads the engine.
+def one_line(text: str) -> str:
+    """``text`` with its line breaks folded into '; ' (as ``engine.cli.one_line``)."""
+    return "; ".join(part.strip() for part in str(text).splitlines() if part.strip())
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse reporting a bad argument as one line, exit status 2 (as
+    ``engine.cli.OneLineParser``); ``--help`` still prints the full usage."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {one_line(message)}\n")
+
+
+def closed_pipe() -> int:
+    """stdout was closed early (`| head`): stop quietly, as cat does (141 = 128 + SIGPIPE);
+    stdout goes to /dev/null so that the interpreter's final flush cannot complain."""
+    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 141
+
+
+def interrupted() -> int:
+    """Ctrl-C: one line, the shell's 130 (128 + SIGINT)."""
+    print("interrupted", file=sys.stderr)
+    return 130
 
 
 class ClientError(Exception):
@@ -102,6 +131,19 @@ def _print(data: Any) -> None:
         sys.stdout.write("\n")
 
 
+def print_summary(job_id: int, result: dict[str, Any], dimension: int) -> None:
+    """A finished job's result as ``python -m engine run`` prints it, after 'job ID (DD):'.
+    ``dimension``: the scene's D (``GET /jobs/{id}/scene``); the header names what the method
+    is there (``engine.cli.method_header``): a particle method with its resampling and
+    particle count, a Kalman-family, rigid-in-3D or triangulation method by its kind, with
+    no particle count."""
+    from api.schemas import ResultOut  # the engine: loaded only to print its table
+    from engine.cli import print_run_summary
+
+    print(f"job {job_id} ({dimension}D): ", end="")
+    print_run_summary(ResultOut.model_validate(result), dimension)
+
+
 def run(args: argparse.Namespace) -> int:
     """Carry out one command."""
     headers = {"Authorization": f"Bearer {args.token}"} if args.token else {}
@@ -122,8 +164,8 @@ def run(args: argparse.Namespace) -> int:
             if args.json:
                 _print(result)
             else:
-                print(f"job {job['id']}: ", end="")
-                print_run_summary(ResultOut.model_validate(result))
+                scene = _check(client.get(f"/jobs/{job['id']}/scene")).json()
+                print_summary(job["id"], result, int(scene["dimension"]))
             return 0
         if args.command == "batch":
             accepted = _check(client.post("/batches", json=_load(args.sweep))).json()

@@ -224,7 +224,7 @@ def session_procs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Processe
 
 @pytest.fixture(scope="session")
 def api_urls(session_procs: Processes) -> dict[str, str]:
-    """One shared API server per backend, started on first use."""
+    """One shared API server per backend database (keyed by its URL), started on first use."""
     return {}
 
 
@@ -233,9 +233,9 @@ def api(
     clean: Backend, session_procs: Processes, api_urls: dict[str, str]
 ) -> Iterator[httpx.Client]:
     """An httpx client on a real uvicorn server over a clean backend."""
-    if clean.name not in api_urls:
-        api_urls[clean.name] = session_procs.server(clean)
-    with httpx.Client(base_url=api_urls[clean.name], timeout=30) as client:
+    if clean.url not in api_urls:  # by URL: a backend set up again is a new database
+        api_urls[clean.url] = session_procs.server(clean)
+    with httpx.Client(base_url=api_urls[clean.url], timeout=30) as client:
         yield client
 
 
