@@ -111,27 +111,32 @@ def _cholesky_logdet(M: FloatArray) -> tuple[FloatArray, FloatArray]:
 def information_update(
     x: FloatArray, P: FloatArray, H: FloatArray, v: FloatArray, weight: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """The Kalman update in information form, with its innovation log-density: stacked
-    predictions x̄ ``(n, D)``, P̄ ``(n, D, D)``, Jacobians H ``(n, R, D)``, innovations v
-    ``(n, R)`` and inverse noise variances ``weight`` ``(n, R)`` (0 on a masked row, whose H
-    and v are 0)::
+    """The Kalman update with its innovation log-density, in D x D work instead of R x R:
+    stacked predictions x̄ ``(n, D)``, P̄ = L Lᵀ ``(n, D, D)``, Jacobians H ``(n, R, D)``,
+    innovations v ``(n, R)`` and inverse noise variances ``weight`` = diag W ``(n, R)`` (0 on a
+    masked row, whose H and v are 0). With M = I + Lᵀ Hᵀ W H L (>= I) and b = Hᵀ W v::
 
-        Λ = P̄⁻¹ + Hᵀ W H,  P = Λ⁻¹,  x = x̄ + P Hᵀ W v
-        log N(v; 0, S) = -(vᵀ W v - bᵀ P b + log det R + log det P̄ + log det Λ + r log 2 pi) / 2
+        P = L M⁻¹ Lᵀ,  x = x̄ + P b
+        log det S = log det R + log det M,  vᵀ S⁻¹ v = vᵀ W v - bᵀ P b  (S = H P̄ Hᵀ + R)
+        log N(v; 0, S) = -(vᵀ S⁻¹ v + log det S + r log 2 pi) / 2
 
-    with S = H P̄ Hᵀ + R, b = Hᵀ W v, r the used rows (the matrix determinant and inversion
-    lemmas: D x D work instead of R x R). A marker with no used row keeps its prediction and
-    has log-density 0."""
+    (the matrix determinant and inversion lemmas; r the used rows; no inverse of P̄, and
+    log det S >= log det R however P̄ is conditioned). A marker with no used row keeps its
+    prediction and has log-density 0."""
     used = weight > 0.0
     seen = np.asarray(used.any(axis=-1))
+    L, _ = safe_cholesky(P)
     HtW = np.swapaxes(H, -1, -2) * weight[:, None, :]
     b = np.einsum("ndr,nr->nd", HtW, v)
-    P_inv, logdet_P = _cholesky_logdet(P)
-    P_new, logdet_info = _cholesky_logdet(P_inv + HtW @ H)  # Λ⁻¹ and log det Λ
+    Lt = np.swapaxes(L, -1, -2)
+    M = symmetrise(np.eye(P.shape[-1]) + Lt @ (HtW @ H) @ L)
+    M_inv, logdet_M = _cholesky_logdet(M)
+    P_new = symmetrise(L @ M_inv @ Lt)
     x_new = x + np.einsum("nij,nj->ni", P_new, b)
-    quad = np.einsum("nr,nr->n", weight * v, v) - np.einsum("ni,nij,nj->n", b, P_new, b)
+    quad = np.maximum(np.einsum("nr,nr->n", weight * v, v)
+                      - np.einsum("ni,nij,nj->n", b, P_new, b), 0.0)
     logdet_R = -np.log(np.where(used, weight, 1.0)).sum(axis=-1)
-    value = -0.5 * (quad + logdet_R + logdet_P + logdet_info) - HALF_LOG_2PI * used.sum(axis=-1)
+    value = -0.5 * (quad + logdet_R + logdet_M) - HALF_LOG_2PI * used.sum(axis=-1)
     return (np.where(seen[:, None], x_new, x), np.where(seen[:, None, None], P_new, P),
             np.where(seen, value, 0.0))
 
