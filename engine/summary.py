@@ -268,6 +268,10 @@ class RigidInfo(SummaryModel):
     reinitialised_frames: list[int] = Field(
         default_factory=list, description="Frames re-initialised from triangulation."
     )
+    note: str | None = Field(
+        None, description="3D: set when the body failed the consistency test in most frames "
+        "(not one rigid body under the model)."
+    )
 
 
 class MotionCandidate(SummaryModel):

@@ -79,8 +79,12 @@ G_k = P_k F_{k+1}^T Pbar_{k+1}^-1, delta_k = G_k (x^s_{k+1} [-] xbar_{k+1}) (the
 Log(R^s_{k+1} Rbar_{k+1}^T)), x^s_k = x_k [+] delta_k, P^s_k = P_k + G_k (P^s_{k+1} -
 Pbar_{k+1}) G_k^T; a re-initialisation cuts the smoother at itself and at the first of the
 inconsistent frames that led to it, which keep their filtered estimates (no motion model
-explains them: smoothed through, they would drag the frames before them along). Marker
-covariances are the linearised J P J^T of the pose and offset.
+explains them: smoothed through, they would drag the frames before them along). The run that
+led to it starts after the last frame whose re-initialisation was refused because the
+prediction still met the triangulated markers: a body inconsistent in every frame but tracked
+(not rigid, e.g. gait-lab's 26 markers as one body) is smoothed, not left filtered, and the
+summary says it is not rigid (``rigidity_note``). Marker covariances are the linearised
+J P J^T of the pose and offset.
 """
 
 from __future__ import annotations
@@ -131,6 +135,9 @@ NOISE_LEVELS: FloatArray = 2.0 ** np.arange(-6.0, 3.0)
 """Self-tuning multipliers of each noise std (1/64 to 4 times the spec's level)."""
 NOISE_SWITCH = 0.02
 """Per-frame probability of leaving a noise level (spread uniformly over the levels)."""
+NOT_RIGID_FRACTION = 0.5
+"""Above this fraction of inconsistent frames the summary says the body is not one rigid body
+(the test's false-alarm rate is ``CONSISTENCY_ALPHA``, 1e-3)."""
 
 
 def skew(v: FloatArray) -> FloatArray:
@@ -206,7 +213,10 @@ class Linearisation:
 class ErrorStateTrack:
     """What the smoother needs, per frame: filtered nominal x ``(T, n)`` (angle slots 0), R
     ``(T, 3, 3)``, P ``(T, n, n)``; predicted xbar, Rbar, Pbar and F (from frame k - 1; frame 0's
-    unused), and the frames where the filter restarted (re-initialisation)."""
+    unused); ``restart``: the frames where the filter re-initialised (``reinitialised_frames``);
+    ``cut``: the frames k whose smoothed state the smoother does not carry back to k - 1 (a
+    restart and the lost run that led to it, module docstring), so frame k - 1 keeps its
+    filtered estimate."""
 
     x: FloatArray
     rotation: FloatArray
@@ -216,6 +226,7 @@ class ErrorStateTrack:
     p_pred: FloatArray
     f: FloatArray
     restart: BoolArray
+    cut: BoolArray
 
     @classmethod
     def allocate(cls, frames: int, n: int) -> ErrorStateTrack:
@@ -223,6 +234,7 @@ class ErrorStateTrack:
             np.zeros((frames, n)), np.tile(np.eye(3), (frames, 1, 1)), np.zeros((frames, n, n)),
             np.zeros((frames, n)), np.tile(np.eye(3), (frames, 1, 1)),
             np.zeros((frames, n, n)), np.zeros((frames, n, n)), np.zeros(frames, dtype=bool),
+            np.zeros(frames, dtype=bool),
         )
 
 
@@ -307,6 +319,7 @@ class RigidBody3D:
         self.degenerate = np.zeros((self.frames, self.m), dtype=bool)
         self.lost_frames = 0
         self.reinitialised_frames: list[int] = []
+        self.on_target_frame = 0  # the last lost frame whose prediction met its markers
         self._triangulated: tuple[FloatArray, FloatArray] | None = None
         self.initialised_at_zero = np.zeros(self.m, dtype=bool)
 
@@ -619,6 +632,7 @@ class RigidBody3D:
         miss_m = float(np.sqrt(np.mean(np.sum((predicted - points[ok]) ** 2, axis=1))))
         spec = self.spec
         if miss_m <= REINIT_MISS_FACTOR * max(residual_m, spec.prior_std_m):
+            self.on_target_frame = frame  # inconsistent, but on its markers: no restart
             return None
         x = x.copy()
         x[P_] = centre
@@ -662,12 +676,16 @@ class RigidBody3D:
                 inconsistent = self.dof[k] > 0 and self.nis[k] > _nis_threshold(int(self.dof[k]))
                 self.lost_frames = self.lost_frames + 1 if inconsistent else 0
                 if self.reinitialise_when_lost and self.lost_frames >= LOST_AFTER_FRAMES:
-                    first_lost = max(1, k - self.lost_frames + 1)
+                    lost_run = self.lost_frames
                     restarted = self.reinitialise(k, x_pred, r_pred, p_pred)
                     if restarted is not None:
                         x_pred, r_pred, p_pred = restarted
+                        # the run that led here: the inconsistent frames since the last one
+                        # whose prediction still met its triangulated markers
+                        first_lost = max(1, k - lost_run + 1, self.on_target_frame + 1)
                         if store:  # the smoother stops at the lost run and the restart
-                            track.restart[first_lost : k + 1] = True
+                            track.restart[k] = True
+                            track.cut[first_lost : k + 1] = True
                         lin = self.linearise(k, x_pred, r_pred)
                         info = _inv(p_pred)
                 x, rotation, p = self.update(k, x_pred, r_pred, p_pred, info, lin)
@@ -701,8 +719,8 @@ class RigidBody3D:
         t = self.track
         xs, rs, ps = t.x.copy(), t.rotation.copy(), t.p.copy()
         for k in range(self.frames - 2, -1, -1):
-            if t.restart[k + 1]:
-                continue  # the filter restarted at k + 1: frames up to k keep their own pass
+            if t.cut[k + 1]:
+                continue  # a restart or its lost run at k + 1: frame k keeps its own pass
             p_pred = t.p_pred[k + 1]
             gain = np.linalg.solve(p_pred, t.f[k + 1] @ t.p[k]).T  # P F^T Pbar^-1
             diff = xs[k + 1] - t.x_pred[k + 1]
@@ -771,7 +789,22 @@ class RigidBody3D:
             "rigid_layout": "learned" if self.learned else "fixed",
             "layout": rows,
             "reinitialised_frames": list(self.reinitialised_frames),
+            "note": self.rigidity_note(),
         }
+
+    def rigidity_note(self) -> str | None:
+        """A sentence when the body failed the consistency test in more than
+        ``NOT_RIGID_FRACTION`` of its frames, else None."""
+        inconsistent = int(self.consistency().inconsistent.sum())
+        if inconsistent <= NOT_RIGID_FRACTION * self.frames:
+            return None
+        restarts = len(self.reinitialised_frames)
+        return (
+            f"the body failed the consistency test in {inconsistent} of {self.frames} frames "
+            f"(re-initialised in {restarts}): its markers do not move as one rigid body under "
+            "this motion model (markers on several segments, or skin motion?); "
+            "filter.rigid_markers takes one rigid subset, the other markers tracked one by one"
+        )
 
 
 def _inv(a: FloatArray) -> FloatArray:
@@ -881,8 +914,19 @@ def rigid3d_filter(
 
 def smooth_pass(result: Rigid3DRun) -> tuple[FloatArray, FloatArray, dict[str, object]]:
     """RTS of a finished pass (module docstring): smoothed means ``(T, M, 3)``, covariances
-    ``(T, M, 3, 3)`` and the smoother's info (with the layout). Markers outside the body keep
-    their filtered estimates."""
+    ``(T, M, 3, 3)`` and the smoother's info: the layout, the frames it left filtered
+    (``kept_filtered_frames``: a restart's lost run, ``ErrorStateTrack.cut``) and a ``note``
+    when those are most frames or the body is not rigid (``rigidity_note``), else None.
+    Markers outside the body keep their filtered estimates.
+
+    The layout is the smoothed state's at the last frame, where every triangulated offset is
+    defined (at frame 0 a marker first seen later is still its placeholder, 0 +- 1 m). With
+    static offsets (``layout_jitter_m`` 0) the smoothed offsets are the same at every frame
+    from the marker's first triangulation on, and equal the last filtered ones: F is the
+    identity on the offsets with no process noise there, so Pbar_{k+1}[b, :] = P_k[b, :] F^T,
+    the offset rows of the gain G_k = P_k F^T Pbar_{k+1}^-1 are [0 .. I .. 0], and b^s_k =
+    b_k + (b^s_{k+1} - bbar_{k+1}) = b^s_{k+1} (bbar_{k+1} = b_k), P^s_k[b, b] =
+    P^s_{k+1}[b, b]; the RTS starts from the filtered last frame."""
     body = result.body
     if not body.record:
         raise ValueError("the pass did not record its states (rigid3d_pass(record=True))")
@@ -891,10 +935,21 @@ def smooth_pass(result: Rigid3DRun) -> tuple[FloatArray, FloatArray, dict[str, o
     estimates = np.array(result.output.estimates_m)
     covariances = np.array(result.output.covariances_m2)
     estimates[:, body.markers], covariances[:, body.markers] = means, covs
+    kept = [int(k) - 1 for k in np.flatnonzero(body.track.cut)]
+    notes = []
+    if len(kept) > NOT_RIGID_FRACTION * body.frames:
+        notes.append(f"the smoother left {len(kept)} of {body.frames} frames filtered (the lost "
+                     "runs before re-initialisations)")
+    rigidity = body.rigidity_note()
+    if rigidity is not None:
+        notes.append(f"{rigidity}; the smoother assumes that model: its estimates are no "
+                     "better founded than the filter's")
     info: dict[str, object] = {
         "smoother": "rts",
         "memory_bytes": int(body.track.p.nbytes * 3),
-        "layout": body.summary(xs[0], ps[0])["layout"],
+        "layout": body.summary(xs[-1], ps[-1])["layout"],
+        "kept_filtered_frames": kept,
+        "note": "; ".join(notes) if notes else None,
     }
     return estimates, covariances, info
 

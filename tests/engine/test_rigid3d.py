@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from engine.consistency import LOST_AFTER_FRAMES
 from engine.errors import Cancelled, SpecError
 from engine.filters import FILTERS, FilterHooks, TrackingProblem
 from engine.filters.rigid import RigidOutput, rigid
@@ -18,7 +19,9 @@ from engine.filters.rigid3d import (
     RigidBody3D,
     fit_pose_3d,
     left_jacobian,
+    rigid3d_pass,
     rigid3d_smooth,
+    smooth_pass,
     so3_exp,
     so3_log,
 )
@@ -328,3 +331,87 @@ def test_sparse_covariance_propagation_is_f_p_ft() -> None:
     f = body.transition_matrix(step, spin)
     np.testing.assert_allclose(body.propagate(p, step, spin), f @ p @ f.T, rtol=1e-12,
                                atol=1e-12)
+
+
+def test_the_smoothed_layout_of_a_marker_first_seen_late_is_its_learnt_offset() -> None:
+    """Markers 1 and 5 unseen for the first 25 frames (gait-lab's markers first seen after
+    frame 0): ``smoother_info.layout`` is the smoothed state's at a frame where every offset is
+    defined, and with static offsets the smoothed offsets are the same at every frame from the
+    marker's first triangulation on and equal the last filtered ones (``smooth_pass``)."""
+    sensor = lab()
+    rng = np.random.default_rng(17)
+    truth = model_motion(70, rng, 4.0, 8.0)
+    measured = capture(sensor, truth, rng)
+    measured[:25, [0, 4]] = np.nan
+    problem = problem_of(sensor, measured, truth)
+    spec = spec_of(rigid_layout="learned", accel_noise_m_s2=4.0, angular_accel_noise_rad_s2=8.0)
+    result = rigid3d_pass(problem, spec, rng, FilterHooks())
+    _, _, info = smooth_pass(result)
+    assert result.output.rigid is not None
+    filtered: Any = result.output.rigid["layout"]
+    smoothed: Any = info["layout"]
+    assert [r["marker"] for r in smoothed] == list(range(1, 9))
+    for got, want in zip(smoothed, filtered, strict=True):
+        np.testing.assert_allclose(got["offset_m"], want["offset_m"], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(got["std_mm"], want["std_mm"], rtol=1e-6)
+    # the late markers' offsets are learnt (not the 0 +- 1 m placeholder of frame 0)
+    learnt = np.array([r["offset_m"] for r in smoothed])
+    centre, rot, _ = fit_pose_3d(learnt, BOX)
+    aligned = centre + learnt @ rot.T
+    assert 1000 * np.abs(aligned - BOX).max() < 2.0
+    assert max(smoothed[i]["std_mm"] for i in (0, 4)) < 2.0
+    assert info["kept_filtered_frames"] == [] and info["note"] is None
+    # the maths: static offsets smooth to the final filtered ones at every later frame
+    xs, _, ps = result.body.smooth()
+    offsets = xs[:, 12:].reshape(70, 8, 3)
+    added = 25  # first triangulated at frame 25: the offset is in the state from there
+    np.testing.assert_allclose(offsets[added:], np.broadcast_to(offsets[-1], offsets[added:].shape),
+                               rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ps[added:, 12:, 12:], np.broadcast_to(ps[-1, 12:, 12:],
+                               ps[added:, 12:, 12:].shape), rtol=0, atol=1e-12)
+
+
+def test_a_body_that_is_not_rigid_is_said_so_and_still_smoothed() -> None:
+    """Markers 5-8 swing 5 cm against markers 1-4 (two segments as one body), marker 1 is
+    first seen at frame 25, and at frame 80 the body jumps: the test fails in nearly every
+    frame (the summary and smoother_info say the body is not rigid), the filter re-initialises
+    once, ``track.restart`` is exactly the re-initialised frames, and the smoother leaves only
+    the frames of the lost run before the restart filtered (not every frame since the first
+    inconsistent one): smoothed differs from filtered everywhere else but the last frame. The
+    smoothed layout is the learnt one, marker 1 included (not frame 0's placeholder)."""
+    sensor = lab()
+    rng = np.random.default_rng(14)
+    frames = 120
+    truth = model_motion(frames, rng, 4.0, 8.0)
+    swing = 0.05 * np.sin(2 * np.pi * 2.0 * DT * np.arange(frames))
+    truth[:, 4:, 0] += swing[:, None]
+    truth[80:] += [0.3, -0.2, 0.0]
+    measured = capture(sensor, truth, rng)
+    measured[:25, 0] = np.nan
+    problem = problem_of(sensor, measured, truth)
+    spec = spec_of(rigid_layout="learned", accel_noise_m_s2=4.0, angular_accel_noise_rad_s2=8.0)
+    result = rigid3d_pass(problem, spec, rng, FilterHooks())
+    out, body = result.output, result.body
+    assert isinstance(out, RigidOutput) and out.consistency is not None and out.rigid is not None
+    assert out.consistency.inconsistent.sum() > 0.9 * frames
+    reinit = out.consistency.reinitialised_frames
+    assert reinit and reinit[0] >= 80 and out.rigid["reinitialised_frames"] == reinit
+    assert np.flatnonzero(body.track.restart).tolist() == reinit
+    note = out.rigid["note"]
+    assert isinstance(note, str) and "rigid body" in note
+    smoothed, _, info = smooth_pass(result)
+    kept = info["kept_filtered_frames"]
+    assert isinstance(kept, list) and 0 < len(kept) <= LOST_AFTER_FRAMES
+    assert max(kept) == reinit[0] - 1
+    same = np.all(smoothed == out.estimates_m, axis=(1, 2))
+    assert np.flatnonzero(same).tolist() == [*kept, frames - 1]
+    assert isinstance(info["note"], str) and "rigid body" in info["note"]
+    assert info["layout"] == out.rigid["layout"]
+    layout: Any = info["layout"]
+    assert 1000 * np.linalg.norm(layout[0]["offset_m"]) > 100 and layout[0]["std_mm"] < 100
+    # a rigid body on its own model: no note
+    rigid_truth = model_motion(60, np.random.default_rng(3), 4.0, 8.0)
+    fine = rigid3d_pass(problem_of(sensor, capture(sensor, rigid_truth, rng), rigid_truth), spec,
+                        rng, FilterHooks())
+    assert fine.output.rigid is not None and fine.output.rigid["note"] is None
+    assert smooth_pass(fine)[2]["note"] is None
