@@ -10,7 +10,10 @@ filter wall s), ``occluded`` (lab-8-cams-occluded: worst-marker RMSE over the ru
 frames where a marker is seen by exactly one camera, pooled over markers and worst marker),
 ``gait`` (gait-lab: ERM, RMSE, P(<= 5 mm), P(<= 20 mm), max, markers pooled; worst marker's
 RMSE) and ``random`` (the default on seeded random scenes of the lab with and without the
-panels: figure-eights, lines and random walks at 0.5 - 3 m/s). Default: all.
+panels: figure-eights, lines and random walks at 0.5 - 3 m/s; the Kalman family's selected
+model) and ``evaluators`` (the motion selection by its two evaluators, ``kf`` and ``ekf``: the
+level each chooses and its cost). Default: all. ``--rows REGEX``: only the lab / occluded /
+gait rows whose label matches.
 
 Wall times are the filter's (and smoother's) ``*_runtime_s`` of one run in a process that ran
 the configuration once before (compilation excluded). RMSE / PCRB: each marker's RMSE over
@@ -305,7 +308,44 @@ def random_section() -> None:
               f"{unseen:.3f}", flush=True)
 
 
-SECTIONS = {"random": random_section, "lab": lab, "occluded": occluded, "gait": gait}
+def evaluators_section() -> None:
+    """The motion selection's two evaluators on the presets and the random scenes: the model
+    and level each chooses and its cost against one EKF run at that model (seed 0)."""
+    import time
+
+    from engine.filters import FILTERS, FilterHooks
+    from engine.measurement import simulate_capture
+    from engine.motion_selection import select_motion
+    from engine.run import build_problem, random_streams
+    from engine.scene import build_scene
+
+    print("-- motion selection: kf (position fixes, default) against ekf (centroids)")
+    print("scene | kf choice | kf s | ekf choice | ekf s | one ekf run s")
+    items = [{"label": name, "scene": {"preset": name}}
+             for name in ("lab-8-cams", "lab-8-cams-occluded", "gait-lab")] + random_scenes()
+    for item in items:
+        spec = RunSpec.model_validate({"scene": item["scene"], "filter": {"method": "ekf"}})
+        scene = build_scene(spec.scene)
+        capture = simulate_capture(scene, random_streams(0)[0])
+        problem = build_problem(scene, capture, spec.filter)
+        cells = []
+        chosen = None
+        for evaluator in ("kf", "ekf"):
+            selection = select_motion(problem, spec.filter, evaluator=evaluator)
+            chosen = chosen or selection
+            c = selection.candidates[selection.chosen]
+            level = (f"rw {1000 * c.level:.3g} mm" if c.motion_model == "random_walk"
+                     else f"cv {c.level:.3g}")
+            cells += [level, f"{selection.runtime_s:.2f}"]
+        assert chosen is not None
+        started = time.perf_counter()
+        FILTERS["ekf"](problem, chosen.spec, np.random.default_rng(0), FilterHooks())
+        cells.append(f"{time.perf_counter() - started:.2f}")
+        print(f"{item['label']} | " + " | ".join(cells), flush=True)
+
+
+SECTIONS = {"random": random_section, "lab": lab, "occluded": occluded, "gait": gait,
+            "evaluators": evaluators_section}
 
 
 def main() -> None:
