@@ -1,15 +1,38 @@
-"""Pinhole triangulation against independent oracles: OpenCV's triangulatePoints on camera
+"""Pinhole triangulation against independent oracles: aniposelib's ``CameraGroup`` (its DLT
+``triangulate`` over every camera, and ``triangulate_optim`` refining the points on the
+reprojection error, against our DLT and Gauss-Newton), OpenCV's triangulatePoints on camera
 pairs (noise-free), a scipy least-squares fit of the reprojection error through
 cv2.projectPoints (noisy, many cameras), the inverse Fisher information and a Monte Carlo of
-the estimator's spread (the covariance)."""
+the estimator's spread (the covariance).
+
+aniposelib (installed by ``make setup`` with ``--no-deps``: ``import aniposelib`` works) does
+not pull jax in at import, but ``CameraGroup.triangulate`` (0.8) imports it inside the call:
+its DLT, ``triangulate_simple``, is written in ``jax.numpy`` and mapped over the points with
+``jax.vmap(jax.jit(...))``. jax is left out of the setup (600 MB), so where it is missing the
+aniposelib tests put a stand-in in ``sys.modules`` for the call (``jax_stand_in``): numpy as
+``jax.numpy`` (the calls aniposelib makes, expand_dims / where / reshape / linalg.svd, have
+numpy's semantics), ``jit`` the identity, ``vmap`` a loop over the mapped axis. aniposelib's
+own code then runs unchanged: its OpenCV undistortion, its extrinsics (``cv2.Rodrigues``) and
+its homogeneous SVD DLT. ``bundle_adjust`` also moves the cameras (ours are given), so it is
+not an oracle here; ``triangulate_optim`` with its temporal term off (``scale_smooth`` 0) and
+a linear loss is the points-only bundle: unweighted pixel reprojection error through
+``cv2.projectPoints``, ours with one noise std for every camera."""
 
 from __future__ import annotations
+
+import sys
+import types
+import warnings
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
+from engine.sensors import pinhole
 from engine.sensors.pinhole import PinholeCamera, look_at_rotation
+from engine.sensors.pinhole_kernel import triangulate_points
 
 cv2 = pytest.importorskip("cv2")
 
@@ -192,3 +215,139 @@ def test_position_fixes_are_the_generic_triangulation_fixes() -> None:
     np.testing.assert_array_equal(fixes.points_m, generic.points_m)
     np.testing.assert_allclose(fixes.covariances_m2, generic.covariances_m2, rtol=1e-8,
                                atol=1e-18)
+
+
+def jax_stand_in() -> types.ModuleType:
+    """The part of jax aniposelib's ``CameraGroup.triangulate`` calls (module docstring)."""
+    jax = types.ModuleType("jax")
+
+    def vmap(f: Callable[..., Any], in_axes: Any = 0) -> Callable[..., Any]:
+        def mapped(*args: Any) -> np.ndarray:
+            axes = in_axes if isinstance(in_axes, tuple) else (in_axes,) * len(args)
+            n = next(np.shape(a)[ax] for a, ax in zip(args, axes, strict=True) if ax is not None)
+            return np.stack([
+                f(*[a if ax is None else np.take(a, i, axis=ax)
+                    for a, ax in zip(args, axes, strict=True)])
+                for i in range(n)
+            ])
+
+        return mapped
+
+    jax.numpy = np  # type: ignore[attr-defined]
+    jax.jit = lambda f: f  # type: ignore[attr-defined]
+    jax.vmap = vmap  # type: ignore[attr-defined]
+    jax.config = types.SimpleNamespace(update=lambda *args: None)  # type: ignore[attr-defined]
+    return jax
+
+
+@pytest.fixture
+def anipose(monkeypatch: pytest.MonkeyPatch) -> Iterator[Any]:
+    """``aniposelib.cameras``, with the jax stand-in where jax is not installed."""
+    cameras = pytest.importorskip(
+        "aniposelib.cameras", reason="aniposelib (installed by `make setup` without its deps)"
+    )
+    try:
+        import jax  # noqa: F401
+    except ImportError:
+        stand_in = jax_stand_in()
+        monkeypatch.setitem(sys.modules, "jax", stand_in)
+        monkeypatch.setitem(sys.modules, "jax.numpy", np)
+    with warnings.catch_warnings():  # numba's object-mode notes on aniposelib's cost function
+        warnings.simplefilter("ignore")
+        yield cameras
+
+
+def camera_group(anipose: Any, camera: PinholeCamera) -> Any:
+    """The same intrinsics, distortion and extrinsics as an aniposelib ``CameraGroup``."""
+    return anipose.CameraGroup([
+        anipose.Camera(matrix=intrinsic_matrix(camera, c), dist=camera.distortion[c],
+                       rvec=cv2.Rodrigues(camera.rotation[c])[0].ravel(),
+                       tvec=camera.translation_m[c])
+        for c in range(camera.cameras)
+    ])
+
+
+def dlt_only(camera: PinholeCamera, measured: np.ndarray) -> np.ndarray:
+    """Our triangulation's DLT stage ``(P, 3)`` of centroids ``(P, C, 2)``: the compiled
+    kernel with no Gauss-Newton step."""
+    points, covariance = np.empty((len(measured), 3)), np.empty((len(measured), 3, 3))
+    triangulate_points(
+        np.ascontiguousarray(measured), camera._table, 1.0 / camera.noise_std_px,
+        pinhole.TRIANGULATION_UNDISTORT_ITERATIONS, 0, pinhole.GAUSS_NEWTON_TOLERANCE_M,
+        pinhole.SINGULAR_RELATIVE, points, covariance,
+    )
+    return points
+
+
+def variant(
+    camera: PinholeCamera, *, distortion: bool = True, noise_px: float | None = None
+) -> PinholeCamera:
+    """The camera with its lenses' distortion removed and/or one noise std for all."""
+    return PinholeCamera(
+        rotation=camera.rotation, translation_m=camera.translation_m, focal_px=camera.focal_px,
+        principal_point_px=camera.principal_point_px, image_size_px=camera.image_size_px,
+        distortion=camera.distortion if distortion else np.zeros_like(camera.distortion),
+        noise_std_px=camera.noise_std_px if noise_px is None else np.full(camera.cameras,
+                                                                          noise_px),
+    )
+
+
+def test_dlt_is_aniposelibs_camera_group_triangulate(anipose: Any) -> None:
+    """Noise-free centroids through distorted lenses: aniposelib's DLT over every camera that
+    sees a point (OpenCV's undistortion, 5 iterations) and ours both give the truth. Noisy,
+    undistorted centroids (the same rays for both): our DLT stage (inhomogeneous least
+    squares, X~ = (x, 1)) and aniposelib's (homogeneous, the smallest singular vector) minimise
+    slightly different algebraic errors; they agree to micrometres, a thousandth of the
+    Gauss-Newton step that our ``triangulate`` then takes on the reprojection error."""
+    rng = np.random.default_rng(30)
+    camera = ring_of_cameras(rng)
+    group = camera_group(anipose, camera)
+    truth = points_in_the_volume(rng, 60)
+    pixels = camera.project(truth)  # (M, C, 2)
+    hidden = rng.random(pixels.shape[:2]) < 0.4
+    hidden[:, :2] = False
+    pixels[hidden] = np.nan
+    theirs = group.triangulate(np.transpose(pixels, (1, 0, 2)))
+    np.testing.assert_allclose(theirs, truth, atol=1e-8)
+    np.testing.assert_allclose(camera.triangulate(pixels[None])[0], truth, atol=1e-9)
+    # noisy, undistorted
+    plain = variant(camera, distortion=False)
+    group = camera_group(anipose, plain)
+    measured = plain.project(truth) + rng.normal(size=pixels.shape) * plain.noise_std_px[:, None]
+    measured[hidden] = np.nan
+    theirs = group.triangulate(np.transpose(measured, (1, 0, 2)))
+    ours_dlt = dlt_only(plain, measured)
+    ours = plain.triangulate(measured[None])[0]
+    refinement = np.abs(ours - ours_dlt).max()
+    assert 1e-4 < refinement < 5e-3  # the Gauss-Newton step: about a millimetre
+    assert np.abs(ours_dlt - theirs).max() < min(2e-5, 1e-2 * refinement)
+    # fewer than two cameras: both give no point
+    measured[0, 1:] = np.nan
+    assert np.isnan(group.triangulate(np.transpose(measured, (1, 0, 2)))[0]).all()
+    assert np.isnan(plain.triangulate(measured[None])[0, 0]).all()
+
+
+def test_gauss_newton_is_aniposelibs_points_only_bundle(anipose: Any) -> None:
+    """Noisy centroids through distorted lenses, one noise std for every camera: aniposelib's
+    ``triangulate_optim`` (its DLT, then scipy's trust-region least squares of the pixel
+    reprojection error through cv2.projectPoints; temporal term off, linear loss) and our
+    Gauss-Newton reach the same point. aniposelib stops at its fixed ftol 1e-3, so they agree
+    to a micrometre, against the ~1 mm both moved from the DLT."""
+    rng = np.random.default_rng(31)
+    camera = variant(ring_of_cameras(rng), noise_px=0.3)
+    assert np.abs(camera.distortion).max() > 0.01
+    group = camera_group(anipose, camera)
+    truth = points_in_the_volume(rng, 40)
+    measured = camera.project(truth) + rng.normal(size=(40, 8, 2)) * 0.3
+    hidden = rng.random((40, 8)) < 0.4
+    hidden[:, :2] = False
+    measured[hidden] = np.nan
+    points_2d = np.transpose(measured, (1, 0, 2))[:, :, None, :]  # (C, N frames, 1 joint, 2)
+    theirs = group.triangulate_optim(points_2d, scale_smooth=0.0, reproj_loss="linear")[:, 0]
+    their_dlt = group.triangulate(np.transpose(measured, (1, 0, 2)))
+    ours = camera.triangulate(measured[None])[0]
+    moved = np.abs(theirs - their_dlt).max()
+    assert moved > 1e-4  # the refinement did something
+    assert np.abs(ours - theirs).max() < min(1e-6, 1e-3 * moved)
+    error_mm = 1e3 * np.linalg.norm(ours - truth, axis=-1)
+    assert error_mm.max() < 5.0
