@@ -115,8 +115,6 @@ def check_smoother_spec(spec: RunSpec) -> None:
     check_smoother(filt, spec.scene.dimension)
     if FILTERS[filt.method].clouds is not None:  # a particle method records its clouds
         frames, markers = scene_size(spec)
-        if filt.motion_noise == "selected":  # it may select the larger state
-            filt = filt.model_copy(update={"motion_model": "constant_velocity"})
         needed = history_bytes(
             filt, frames, markers, spec.scene.frame_period_s, spec.scene.dimension
         )

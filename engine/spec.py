@@ -1020,14 +1020,14 @@ class FilterSpec(_Spec):
         description="Constant-velocity models: prior std of each velocity component.",
     )
     motion_noise: Literal["fixed", "selected"] = Field(
-        "fixed", description="Per-marker methods: 'fixed' runs the motion model and noise "
-        "level of motion_model, process_noise_m and accel_noise_m_s2; 'selected' lets the "
-        "data choose them: the run first picks, among random walks and constant-velocity "
-        "models on log grids of their noise level, the one of greatest marginal likelihood of "
-        "the measurements (empirical Bayes, engine.motion_selection; summary.motion_selection "
-        "reports it), then runs the method with it; those three fields are then not given. "
-        "Default 'fixed', except for kf, ekf, iekf and ukf in a 3D scene where the client "
-        "set none of those three fields: 'selected'."
+        "fixed", description="Kalman family (kf, ekf, iekf, ukf): 'fixed' runs the motion "
+        "model and noise level of motion_model, process_noise_m and accel_noise_m_s2; "
+        "'selected' lets the data choose them: the run first picks, among random walks and "
+        "constant-velocity models on log grids of their noise level, the one of greatest "
+        "marginal likelihood of the measurements (empirical Bayes, engine.motion_selection; "
+        "summary.motion_selection reports it), then runs the method with it; those three "
+        "fields are then not given. Default 'fixed', but 'selected' in a 3D scene where the "
+        "client set none of those three fields."
     )
     angular_accel_noise_rad_s2: PositiveFloat = Field(
         20.0, le=MAX_ANGULAR_ACCELERATION_RAD_S2,
@@ -1249,9 +1249,9 @@ METHOD_FIELDS: dict[str, frozenset[str]] = {
         + (_MOTION if capabilities.kind not in ("grid", "direct") else ())
         + _BY_KIND[capabilities.kind]
         + _OWN_FIELDS.get(method, ())
-        # The per-marker methods (not rigid: its body noise is its own) take motion_noise.
-        + (("motion_noise",) if capabilities.kind in ("particle", "gaussian")
-           and method != "rigid" else ())
+        # The Kalman family takes motion_noise: a particle filter at the low constant-velocity
+        # noise the data choose loses its velocity (README, 3D capture), rigid has its own.
+        + (("motion_noise",) if capabilities.kind == "gaussian" else ())
     )
     for method, capabilities in CAPABILITIES.items()
 }

@@ -220,13 +220,16 @@ def test_motion_noise_values_and_methods():
     assert error["loc"][-1] == "motion_noise" and error["type"] == "literal_error"
     (error,) = _errors({"method": "rigid", "motion_noise": "selected"})
     assert error["type"] == "not_used_by_method" and error["loc"][-1] == "motion_noise"
-    (error,) = _errors({"method": "triangulate", "motion_noise": "fixed"})
-    assert error["type"] == "not_used_by_method"
-    # The particle methods take it (selected by the likelihood as well) but default to fixed.
+    # The particle methods and triangulate do not take it (the particle filters keep the
+    # random walk: at the low noise the data choose they lose the velocity).
+    for method in ("triangulate", "bootstrap", "sis", "regularized"):
+        (error,) = _errors({"method": method, "motion_noise": "selected"})
+        assert error["type"] == "not_used_by_method" and error["loc"][-1] == "motion_noise"
     spec = RunSpec.model_validate({"scene": SCENE_3D, "filter": {"method": "bootstrap"}})
-    assert spec.filter.motion_noise == "fixed"
+    assert spec.filter.motion_noise == "fixed" and spec.filter.motion_model == "random_walk"
+    assert "motion_noise" not in spec.model_dump(mode="json")["filter"]
     chosen = RunSpec.model_validate({"scene": SCENE_3D, "filter": {
-        "method": "bootstrap", "motion_noise": "selected"}})
+        "method": "iekf", "motion_noise": "selected", "prior_velocity_std_m_s": 2.0}})
     assert RunSpec.model_validate(chosen.model_dump(mode="json")) == chosen
 
 
