@@ -11,6 +11,11 @@ and std over repeats of:
   in the ERM, never as an exception),
 - ``degenerate_frames`` (flagged updates) and ``filter_runtime_s`` (the filter's wall time;
   identical across the rows of one run).
+
+On a 3D preset the first rows are the reference ``REFERENCE_3D``, ``triangulate`` with
+``gap_fill`` "spline" (the commercial systems' per-frame reconstruction and default gap fill:
+issue 13, "triangulate + spline is a row in every comparison"); planar presets have no
+triangulation and compare ``COMPARE_METHODS`` only (``compare_rows``).
 """
 
 from __future__ import annotations
@@ -26,6 +31,10 @@ from engine.sweeps import mean_std
 
 COMPARE_PRESETS = ("seed-cube", "corridor-5-cams", "corridor-7-cams")
 COMPARE_METHODS = ("ekf", "ukf", "bootstrap")
+REFERENCE_3D: tuple[str, dict[str, Any]] = (
+    "triangulate + spline", {"method": "triangulate", "gap_fill": "spline"}
+)
+"""The reference row of a comparison on a 3D preset: (label, filter fields)."""
 LOST_MM = 1000.0
 COMPARE_POINTS: list[tuple[str, dict[str, Any]]] = [
     (f"{preset} {method}", {"scene": {"preset": preset}, "filter.method": method})
@@ -35,6 +44,20 @@ COMPARE_POINTS: list[tuple[str, dict[str, Any]]] = [
 """The same comparison as sweep points ('seed-cube ekf', overrides) for ``engine.studies``."""
 _MEASURES = ("mean_error_mm", "max_error_mm", "p_within_100mm", "lost_frames",
              "degenerate_frames", "filter_runtime_s")
+
+
+def preset_dimension(preset: str) -> int:
+    """2 or 3: the dimension of ``preset``'s scene."""
+    return RunSpec.model_validate({"scene": {"preset": preset}}).scene.dimension
+
+
+def compare_rows(
+    preset: str, methods: tuple[str, ...] = COMPARE_METHODS
+) -> list[tuple[str, dict[str, Any]]]:
+    """(label, filter fields) of the comparison's rows on ``preset``: ``REFERENCE_3D`` first on
+    a 3D preset, then each of ``methods`` (label = method)."""
+    rows = [(method, {"method": method}) for method in methods]
+    return [REFERENCE_3D, *rows] if preset_dimension(preset) == 3 else rows
 
 
 def _run_measures(spec: RunSpec) -> dict[str, np.ndarray]:
@@ -70,22 +93,26 @@ def compare_study(
     """The comparison table (list of row dicts); ``frames`` shortens the presets (tests),
     ``filter_overrides`` are extra FilterSpec fields for every method (e.g. a prior offset;
     each method gets those it takes, and ``particles`` only where it takes it),
-    ``progress(runs_done, runs)`` is called after every run."""
+    ``progress(runs_done, runs)`` is called after every run. The rows of a preset are
+    ``compare_rows``: on a 3D preset the reference ``triangulate + spline`` first (its
+    ``method`` column is that label)."""
     if repeats < 1:
         raise ValueError("repeats must be >= 1")
     table: list[dict[str, Any]] = []
-    total, done = len(presets) * len(methods) * repeats, 0
-    for preset in presets:
+    plan = [(preset, compare_rows(preset, methods)) for preset in presets]
+    total, done = sum(len(rows) for _, rows in plan) * repeats, 0
+    for preset, rows in plan:
         scene: dict[str, Any] = {"preset": preset}
         if frames is not None:
             scene["frames"] = frames
-        for method in methods:
+        dimension = preset_dimension(preset)
+        for method, fields in rows:
             runs = []
             for r in range(repeats):
                 spec = RunSpec.model_validate({
                     "scene": scene,
-                    "filter": method_fields({**(filter_overrides or {}), "method": method,
-                                             "particles": particles}),
+                    "filter": method_fields({**(filter_overrides or {}), **fields,
+                                             "particles": particles}, dimension),
                     "seed": seed + r,
                 })
                 runs.append(_run_measures(spec))
@@ -110,7 +137,8 @@ def compare_study(
 
 def format_comparison(table: list[dict[str, Any]]) -> str:
     """The rows averaged over markers (``marker == "all"``) as text."""
-    lines = [f"{'preset':<16} {'method':<10} {'ERM mm':>16} {'P(<=100mm)':>14} "
+    width = max([10, *(len(row["method"]) for row in table)])  # planar: 10
+    lines = [f"{'preset':<16} {'method':<{width}} {'ERM mm':>16} {'P(<=100mm)':>14} "
              f"{'max mm':>10} {'lost':>6} {'degen':>6} {'time s':>8}"]
     def std(row: dict[str, Any], name: str, spec: str) -> str:
         value = row[f"{name}_std"]  # None for a single repeat (no sample std)
@@ -120,7 +148,7 @@ def format_comparison(table: list[dict[str, Any]]) -> str:
         if row["marker"] != "all":
             continue
         lines.append(
-            f"{row['preset']:<16} {row['method']:<10} "
+            f"{row['preset']:<16} {row['method']:<{width}} "
             f"{row['mean_error_mm']:8.1f} ± {std(row, 'mean_error_mm', '<5.1f')} "
             f"{row['p_within_100mm']:7.3f} ± {std(row, 'p_within_100mm', '<4.3f')} "
             f"{row['max_error_mm']:10.1f} {row['lost_frames']:6.1f} "

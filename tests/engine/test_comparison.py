@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import pytest
 
-from engine.comparison import COMPARE_METHODS, COMPARE_POINTS, COMPARE_PRESETS, compare_study
+from engine.comparison import (
+    COMPARE_METHODS,
+    COMPARE_POINTS,
+    COMPARE_PRESETS,
+    compare_study,
+    format_comparison,
+)
 
 
 def _small(**kwargs: object) -> list[dict[str, object]]:
@@ -70,3 +76,35 @@ def test_registered_as_the_compare_study() -> None:
 
     assert STUDIES["compare"].points == COMPARE_POINTS
     assert STUDIES["compare"].parameter == "run"
+
+
+def test_3d_presets_compare_against_triangulate_and_spline_first() -> None:
+    """Issue 13: triangulate + spline is a row in every comparison on a 3D preset (first, the
+    reference); planar presets have no triangulation and keep their rows."""
+    from engine.comparison import REFERENCE_3D, compare_rows
+
+    for preset in COMPARE_PRESETS:
+        assert compare_rows(preset) == [(m, {"method": m}) for m in COMPARE_METHODS]
+    for preset in ("lab-8-cams", "lab-8-cams-occluded", "seed-cube-3d"):
+        rows = compare_rows(preset)
+        assert rows[0] == REFERENCE_3D == (
+            "triangulate + spline", {"method": "triangulate", "gap_fill": "spline"})
+        assert [label for label, _ in rows[1:]] == list(COMPARE_METHODS)
+    table = compare_study(repeats=1, particles=100, frames=15, presets=("lab-8-cams",))
+    overall = [r for r in table if r["marker"] == "all"]
+    assert [r["method"] for r in overall] == ["triangulate + spline", *COMPARE_METHODS]
+    assert [r["particles"] for r in overall] == [None, None, None, 100]
+    # the reference row is the triangulate + spline run itself
+    from engine.run import run
+    from engine.spec import RunSpec
+
+    direct = run(RunSpec.model_validate({
+        "scene": {"preset": "lab-8-cams", "frames": 15},
+        "filter": {"method": "triangulate", "gap_fill": "spline"}, "seed": 0,
+    })).summary["markers"]
+    reference = [r for r in table if r["method"] == "triangulate + spline" and r["marker"] != "all"]
+    assert [r["mean_error_mm"] for r in reference] == [m["mean_error_mm"] for m in direct]
+    assert 0 < overall[0]["mean_error_mm"] < 5.0  # sub-millimetre triangulation, 8 cameras
+    text = format_comparison(table)
+    assert "lab-8-cams       triangulate + spline" in text
+
