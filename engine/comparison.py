@@ -105,14 +105,13 @@ def compare_study(
         scene: dict[str, Any] = {"preset": preset}
         if frames is not None:
             scene["frames"] = frames
-        dimension = preset_dimension(preset)
         for method, fields in rows:
             runs = []
             for r in range(repeats):
                 spec = RunSpec.model_validate({
                     "scene": scene,
                     "filter": method_fields({**(filter_overrides or {}), **fields,
-                                             "particles": particles}, dimension),
+                                             "particles": particles}),
                     "seed": seed + r,
                 })
                 runs.append(_run_measures(spec))
