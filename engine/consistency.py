@@ -101,14 +101,15 @@ class ConsistencyTrace:
         p = nis_tail_probability(nis, dof)
         return cls(nis, dof, p, p < CONSISTENCY_ALPHA, list(reinitialised_frames or []))
 
-    def summary(self) -> dict[str, object]:
-        """The result's summary fields."""
+    def summary(self, measured: str = "bearings") -> dict[str, object]:
+        """The result's summary fields; ``measured``: what the cameras measure (``Sensor.
+        measurement_name`` without its unit: 'bearings', 'centroids')."""
         frames = [int(k) for k in np.flatnonzero(self.inconsistent)]
         return {
             "inconsistent_frames": frames,
             "inconsistent_frame_count": len(frames),
             "consistency": {
-                "statistic": "normalised innovation squared of the bearings (chi-square)",
+                "statistic": f"normalised innovation squared of the {measured} (chi-square)",
                 "alpha": CONSISTENCY_ALPHA,
                 "inconsistent_fraction": len(frames) / max(1, self.inconsistent.size),
                 "reinitialised_frames": self.reinitialised_frames,

@@ -333,9 +333,20 @@ async def job_figure(
 
 STUDY_METRICS = {
     "erm": ("mean_error_mm", "ERM (mm)"),
-    "p100": ("p_within_100mm", "P(error <= 100 mm)"),
     "runtime": ("runtime_s", "run time (s)"),
 }
+"""The study figure's metrics besides P(error <= r): ``p{r}`` (p5, p20, p100) for each radius
+of the batch's runs (``study_metric``)."""
+STUDY_METRIC_PATTERN = r"^(erm|runtime|p[0-9]+(\.[0-9]+)?)$"
+
+
+def study_metric(metric: str) -> tuple[str, str]:
+    """(table field, label) of a study metric: ``STUDY_METRICS``, or ``p{r}`` ->
+    ('p_within_{r}mm', 'P(error <= r mm)')."""
+    if metric in STUDY_METRICS:
+        return STUDY_METRICS[metric]
+    radius = metric[1:]
+    return f"p_within_{radius}mm", f"P(error <= {radius} mm)"
 
 
 @router.get(
@@ -348,7 +359,10 @@ async def batch_figure(
     batch_id: BatchId,
     fmt: FigureFormat,
     db: DbDep,
-    metric: Annotated[Literal["erm", "p100", "runtime"], Query()] = "erm",
+    metric: Annotated[str, Query(
+        pattern=STUDY_METRIC_PATTERN, description="erm, runtime, or p{r}: P(error <= r mm) "
+        "for a radius r of the batch's runs (p100; 3D runs: p5, p20, p100)."
+    )] = "erm",
 ) -> Response:
     """The study curve: a metric (mean +- std over repeats) against the first swept parameter."""
 
@@ -363,7 +377,13 @@ async def batch_figure(
             )
         parameter = next(iter(batch.sweep), "point")
         values = [row["params"].get(parameter, row["point"]) for row in table]
-        field, label = STUDY_METRICS[metric]
+        field, label = study_metric(metric)
+        if field.startswith("p_within_") and not any(
+            f"{field}_mean" in m for r in table for m in r["markers"]
+        ):
+            raise ProblemError(422, f"metric {metric}: the batch's runs have no {field} (their "
+                               "radii_mm)", type_="/problems/invalid-request",
+                               title="Invalid request")
         if field == "runtime_s":
             lines = {
                 "run time": (

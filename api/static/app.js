@@ -348,7 +348,7 @@ function showJob(id) {
     if (job.name) root.querySelector(".job-title").textContent = `Job ${id}: ${job.name}`;
     const runBody = root.querySelector(".run-table tbody");  // filled once per job page
     if (!runBody.dataset.filled) { runBody.dataset.filled = "1"; await runTable(root, job.spec); }
-    if (job.status === "succeeded") await drawResult(id, root, shown);
+    if (job.status === "succeeded") await drawResult(id, root, shown, job.spec);
     else if (!TERMINAL.has(job.status)) later(poll, 800);
   }
   poll();
@@ -360,27 +360,23 @@ async function runTable(root, spec) {
   const tbody = root.querySelector(".run-table tbody");
   if (!spec) return;
   const f = spec.filter, scene = spec.scene;
+  const planar = scene.noise_std_px === undefined;  // a 3D (pinhole) scene has pixel noise
   const rows = [["method", f.method]];
   const taken = await methodFields({ method: f.method, particles: f.particles,
                                      resampling: f.resampling });
   if ("particles" in taken && f.particles !== undefined) {
     rows.push(["particles", f.particles], ["resampling", f.resampling]);
   }
-  rows.push(["motion model", f.motion_model === "random_walk"
-    ? `random_walk (step ${f.process_noise_m} m)` : `${f.motion_model} (accel ${f.accel_noise_m_s2} m/s²)`]);
+  rows.push(["motion model", motionText(f, planar)]);
+  if (f.gap_fill !== undefined) rows.push(["gap fill", f.gap_fill]);
   let smoother = f.smoother || "none";
   if (smoother === "ffbsi" && f.smoother_trajectories) smoother += ` (${f.smoother_trajectories} trajectories)`;
   if (smoother === "fixed_lag") smoother += ` (lag ${f.smoother_lag_frames} frames)`;
   rows.push(["smoother", smoother], ["seed", spec.seed]);
-  const planar = scene.noise_std_px === undefined;  // a 3D (pinhole) scene has pixel noise
   const own = scene.cameras.filter((c) => (c.noise_std_rad ?? c.noise_std_px ?? null) !== null);
   rows.push(["noise", (planar ? angleText(scene.noise_std_rad) : `${scene.noise_std_px} px`) +
     (own.length ? ` (${own.length} camera(s) have their own)` : "")]);
-  const markers = scene.recording ? (scene.recording.bearings_rad || scene.recording.centroids_px)[0].length
-    : scene.body && scene.body.kind === "markers" ? scene.body.offsets_m.length : 8;
-  const blocking = planar ? `${scene.obstacles.length} obstacles` : `${(scene.occluders || []).length} occluders`;
-  rows.push(["scene", `${scene.cameras.length} cameras, ${blocking}, ` +
-    `${scene.recording ? "a recording" : `${markers} markers`}, ${scene.frames} frames`]);
+  rows.push(["scene", sceneText(scene, planar, specMarkers(scene))]);
   if (spec.min_crossing_angle_deg !== undefined) {
     rows.push(["min crossing angle", `${spec.min_crossing_angle_deg}°`]);
   }
@@ -391,12 +387,60 @@ async function runTable(root, spec) {
   }
 }
 
-async function drawResult(id, root, shown) {
+/* The motion model a run's filter used, from its spec (the fields its method takes there):
+   none for a per-frame triangulation, the body's noise for the rigid filter, the data's choice
+   for motion_noise "selected" (the result's summary.motion_selection names it: motionChosen). */
+function motionText(f, planar) {
+  const perMarker = f.motion_model === undefined ? null : f.motion_model === "random_walk"
+    ? `random_walk (step ${f.process_noise_m} m)` : `${f.motion_model} (accel ${f.accel_noise_m_s2} m/s²)`;
+  if (f.method === "triangulate") return "none (per-frame triangulation)";
+  if (f.method === "rigid") {
+    const body = `rigid body, constant velocity (accel ${f.accel_noise_m_s2} m/s², angular ` +
+      `${f.angular_accel_noise_rad_s2} rad/s², ${f.rigid_noise} noise)`;
+    return f.rigid_markers && perMarker ? `${body}; the other markers: ${perMarker}` : body;
+  }
+  if (f.motion_noise === "selected") return "chosen by the data (motion_noise selected)";
+  return perMarker ?? "none";
+}
+
+function motionChosen(root, result) {
+  const chosen = result.motion_selection;
+  const row = root.querySelector('.run-table tr[data-field="motion model"] td:nth-child(2)');
+  if (!chosen || !row) return;
+  const level = `${chosen.level_field} ${Number(chosen.level.toPrecision(3))} ${chosen.level_unit}`;
+  row.textContent = `${chosen.motion_model} (${level}), chosen by the data (motion_noise selected)`;
+}
+
+/* The markers a spec names (null where only the result knows: sceneMarkers fills it in). */
+function specMarkers(scene) {
+  if (scene.recording) return (scene.recording.bearings_rad || scene.recording.centroids_px)[0].length;
+  if (scene.motion && scene.motion.kind === "explicit") return scene.motion.positions_m[0].length;
+  if (scene.body && scene.body.kind === "markers") return scene.body.offsets_m.length;
+  return null;
+}
+
+function sceneText(scene, planar, markers) {
+  const blocking = planar ? `${scene.obstacles.length} obstacles` : `${(scene.occluders || []).length} occluders`;
+  const count = markers === null ? "markers" : `${markers} markers`;
+  return `${scene.cameras.length} cameras, ${blocking}, ` +
+    `${scene.recording ? `a recording (${count})` : count}, ${scene.frames} frames`;
+}
+
+/* The run table's scene row with the result's marker count (the one definition). */
+function sceneMarkers(root, spec, result) {
+  const row = root.querySelector('.run-table tr[data-field="scene"] td:nth-child(2)');
+  if (!row || !spec || result.marker_count === undefined || result.marker_count === null) return;
+  row.textContent = sceneText(spec.scene, spec.scene.noise_std_px === undefined, result.marker_count);
+}
+
+async function drawResult(id, root, shown, spec) {
   // One downsampled response (at most MAX_POINTS frame bins) keeps big jobs responsive.
   const ov = await api(`/jobs/${id}/overview?max_frames=${MAX_POINTS}`);
   if (!shown()) return;  // the job's page was left while the answer was on its way
   const result = ov.summary;
   root.querySelector(".result").hidden = false;
+  sceneMarkers(root, spec, result);
+  motionChosen(root, result);
   summaryTable(root, result);
   checks(root, result);
   downloads(root, id);
@@ -410,10 +454,25 @@ async function drawResult(id, root, shown) {
   errorPlot(root, ov, result);
   chronogram(root.querySelector("#chronogram-canvas"), ov, result.hypothesis_violations || [],
     result.observability_violations || [], result.inconsistent_frames || []);
-  seriesPlot(root.querySelector("#ess-plot"), ov.frames, ov.ess, "ESS", { log: true });
+  const essPlot = root.querySelector("#ess-plot");
+  if (result.markers.some((m) => m.mean_ess !== null && m.mean_ess !== undefined)) {
+    seriesPlot(essPlot, ov.frames, ov.ess, "ESS", { log: true });
+  } else {  // a Kalman filter or a triangulation: no particles, no ESS (mean_ess null)
+    essPlot.replaceChildren();
+    essPlot.textContent = `No effective sample size: ${result.method} ran no particles here.`;
+    essPlot.dataset.ess = "none";
+  }
 }
 
 function smootherRan(result) { return Boolean(result.smoother) && result.smoother !== "none"; }
+
+/* [key, "5 mm"] for each p_within_{r}mm of the result's markers, in the run's radii_mm order:
+   the typed result (engine.summary.MarkerStats) names them, one per radius. */
+function withinKeys(result) {
+  const first = result.markers[0] || {};
+  return Object.keys(first).filter((key) => /^p_within_.+mm$/.test(key))
+    .map((key) => [key, `${key.slice("p_within_".length, -2)} mm`]);
+}
 
 function summaryTable(root, result) {
   const smoothed = smootherRan(result);
@@ -421,8 +480,11 @@ function summaryTable(root, result) {
   const observability = result.markers.some((m) => m.unobservable_frames !== undefined);
   const columns = [["marker", (m) => `M${m.marker}`], ["ERM (mm)", (m) => fmt(m.mean_error_mm)]];
   if (smoothed) columns.push(["ERM smoothed (mm)", (m) => fmt(m.smoothed?.mean_error_mm)]);
-  columns.push(["std (mm)", (m) => fmt(m.std_error_mm)], ["P(≤100 mm)", (m) => pct(m.p_within_100mm)]);
-  if (smoothed) columns.push(["P smoothed", (m) => pct(m.smoothed?.p_within_100mm)]);
+  columns.push(["std (mm)", (m) => fmt(m.std_error_mm)]);
+  for (const [key, radius] of withinKeys(result)) {  // one column per radius of the run
+    columns.push([`P(≤${radius})`, (m) => pct(m[key])]);
+    if (smoothed) columns.push([`P(≤${radius}) smoothed`, (m) => pct(m.smoothed?.[key])]);
+  }
   if (bound) {
     columns.push(["RMSE (mm)", (m) => fmt(m.rmse_mm)], ["PCRB (mm)", (m) => fmt(m.pcrb_rmse_mm)]);
   }
@@ -842,7 +904,9 @@ function showBatch(id) {
     const counts = Object.entries(batch.counts).map(([s, n]) => `${n} ${s}`).join(", ");
     root.querySelector(".counts").textContent = `${batch.job_count} jobs: ${counts}`;
     if (batch.table && batch.table.length) {
-      last = batch; batchTable(root, batch); studyPlot(root, batch, metric.value, reference);
+      last = batch; batchTable(root, batch); studyMetrics(metric, batch);
+      png.href = `/batches/${id}/figures/study.png?metric=${metric.value}`;
+      studyPlot(root, batch, metric.value, reference);
     }
     if (!batch.done) later(poll, 1500);
   }
@@ -885,7 +949,26 @@ async function loadReference() {
   return thesisReference;
 }
 
-const STUDY_FIELDS = { erm: "mean_error_mm", p100: "p_within_100mm", runtime: "runtime_s" };
+const STUDY_FIELDS = { erm: "mean_error_mm", runtime: "runtime_s" };
+/* A study metric's table field: "p5" -> "p_within_5mm" (one per radius of the batch's runs). */
+function studyField(metric) {
+  return STUDY_FIELDS[metric] ?? `p_within_${metric.slice(1)}mm`;
+}
+
+/* The metric menu's P(error <= r) entries: one per radius of the batch table's markers
+   (p_within_{r}mm_mean, store.batches), smallest first; the choice is kept. */
+function studyMetrics(select, batch) {
+  const first = (batch.table[0].markers || [])[0] || {};
+  const radii = Object.keys(first).map((key) => key.match(/^p_within_(.+)mm_mean$/))
+    .filter(Boolean).map((match) => match[1]).sort((a, b) => Number(a) - Number(b));
+  const now = [...select.options].filter((o) => o.value.startsWith("p")).map((o) => o.value.slice(1));
+  if (!radii.length || radii.join() === now.join()) return;
+  const chosen = select.value;
+  for (const option of [...select.options]) if (option.value.startsWith("p")) option.remove();
+  const runtime = select.querySelector('option[value="runtime"]');
+  for (const radius of radii) select.insertBefore(new Option(`P(error ≤ ${radius} mm)`, `p${radius}`), runtime);
+  select.value = [...select.options].some((o) => o.value === chosen) ? chosen : "erm";
+}
 const LOG_AXIS_SPAN = 50;  // as figures.study_figure: values spanning decades get a log axis
 
 /* The thesis table for this sweep and metric, and its number(s) at each swept value. */
@@ -910,7 +993,7 @@ function studyPlot(root, batch, metric, reference) {
   const numeric = values.every((v) => typeof v === "number");
   const x = numeric ? values : values.map((_, i) => i);
   const order = x.map((_, i) => i).sort((a, b) => x[a] - x[b]);
-  const field = STUDY_FIELDS[metric];
+  const field = studyField(metric);
   const data = [order.map((i) => x[i])];
   const series = [{ label: parameter }];
   const bands = [];

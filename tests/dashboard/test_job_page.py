@@ -56,13 +56,15 @@ def test_job_page_says_what_ran_and_shows_the_smoother_and_the_bound(
     assert run["noise"] == "pi/540 (0.00582 rad)"
 
     headers = page.locator("#summary-table thead th").all_inner_texts()
-    assert "ERM smoothed (mm)" in headers and "P smoothed" in headers and "PCRB (mm)" in headers
+    assert "ERM smoothed (mm)" in headers and "P(≤100 mm) smoothed" in headers
+    assert "PCRB (mm)" in headers and [h for h in headers if h.startswith("P(")] == [
+        "P(≤100 mm)", "P(≤100 mm) smoothed"]  # a planar run: radii_mm [100]
     first = dict(zip(headers, page.locator("#summary-table tbody tr").nth(0)
                      .locator("td").all_inner_texts(), strict=True))
     marker = result["markers"][0]
     assert first["ERM (mm)"] == f"{marker['mean_error_mm']:.1f}"
     assert first["ERM smoothed (mm)"] == f"{marker['smoothed']['mean_error_mm']:.1f}"
-    assert first["P smoothed"] == f"{100 * marker['smoothed']['p_within_100mm']:.1f} %"
+    assert first["P(≤100 mm) smoothed"] == f"{100 * marker['smoothed']['p_within_100mm']:.1f} %"
     assert first["PCRB (mm)"] == f"{marker['pcrb_rmse_mm']:.1f}"
 
     # Error plot: filtered lines, the 100 mm line and the PCRB; the smoothed curves on demand.
