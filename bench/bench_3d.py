@@ -13,15 +13,21 @@ falls in (no occluders). The filters get the true frame-0 positions as their pri
 Per method and particle count it prints the worst marker's RMSE and RMSE / PCRB (the filtering
 bound of ``engine.pcrb.sensor_pcrb_series_mm`` under the filter's own motion model, the ratio
 of each marker's RMSE to its bound, worst marker), the median ESS / N over frames and markers,
-and the filter's wall and CPU time (warm process: each configuration runs once untimed first
-so that compilation is excluded; the best of ``--repeats`` timed runs).
+the filter's wall and CPU time (warm process: each configuration runs once untimed first
+so that compilation is excluded; the best of ``--repeats`` timed runs) and its peak memory (one
+more run under ``tracemalloc``: the numpy arrays the run allocates, the arrays compiled kernels
+allocate internally excluded, less than a tenth of it). Then, per method, each particle count's
+time over the smallest's and the peak memory per particle and marker (issue 13: 50 000
+particles within 10x the time of 5000, memory O(N M)).
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import sys
 import time
+import tracemalloc
 from pathlib import Path
 from typing import Any
 
@@ -143,11 +149,23 @@ def bound(problem: TrackingProblem, truth: np.ndarray, visible: np.ndarray,
     return np.asarray(rmse_bound_mm(filtered))
 
 
+def peak_memory_mib(problem: TrackingProblem, spec: FilterSpec, seed: int) -> float:
+    """The peak of the memory traced by ``tracemalloc`` during one run, MiB."""
+    tracemalloc.start()
+    try:
+        run_once(problem, spec, seed)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    return peak / 2**20
+
+
 def evaluate(problem: TrackingProblem, truth: np.ndarray, visible: np.ndarray, label: str,
              spec: FilterSpec, repeats: int, seed: int) -> dict[str, float]:
     run_once(problem, spec, seed)  # compile, warm caches
     timings = [run_once(problem, spec, seed + 1 + r) for r in range(repeats)]
     out, wall, cpu = min(timings, key=lambda item: item[1])
+    memory = peak_memory_mib(problem, spec, seed)
     error = np.linalg.norm(out.estimates_m - truth, axis=-1) * 1000.0
     rmse = np.sqrt(np.mean(error**2, axis=0))
     pcrb = bound(problem, truth, visible, spec)
@@ -155,18 +173,35 @@ def evaluate(problem: TrackingProblem, truth: np.ndarray, visible: np.ndarray, l
     n = spec.particles if FILTERS[spec.method].capabilities.kind == "particle" else None
     ess = float(np.median(out.ess) / n) if n else float("nan")
     row = {"rmse_mm": float(rmse.max()), "ratio": float(ratio.max()), "ess": ess,
-           "wall_s": wall, "cpu_s": cpu}
+           "wall_s": wall, "cpu_s": cpu, "memory_mib": memory}
     particles = f"{n:>6}" if n else f"{'-':>6}"
     print(f"{label:<28} {particles} {row['rmse_mm']:>9.3f} {row['ratio']:>8.2f} "
-          f"{ess:>8.3f} {wall:>8.3f} {cpu:>8.3f}", flush=True)
+          f"{ess:>8.3f} {wall:>8.3f} {cpu:>8.3f} {memory:>8.1f}", flush=True)
     return row
+
+
+def print_scaling(rows: dict[str, dict[int, dict[str, float]]], markers: int) -> None:
+    """Per method, each particle count's wall time over the smallest count's, and the peak
+    memory in bytes per particle and marker."""
+    for label, by_n in rows.items():
+        if len(by_n) < 2:
+            continue
+        counts = sorted(by_n)
+        base = counts[0]
+        parts = [
+            f"N={n}: {by_n[n]['wall_s'] / by_n[base]['wall_s']:.2f}x the time of N={base} "
+            f"({n / base:.0f}x the particles), "
+            f"{by_n[n]['memory_mib'] * 2**20 / (n * markers):.0f} B per particle-marker"
+            for n in counts[1:]
+        ]
+        print(f"scaling {label}: " + "; ".join(parts))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="100 frames, 1 repeat")
     parser.add_argument("--frames", type=int, default=400)
-    parser.add_argument("--particles", type=int, nargs="+", default=[500, 5000])
+    parser.add_argument("--particles", type=int, nargs="+", default=[500, 5000, 50000])
     parser.add_argument("--accel", type=float, nargs="*", default=[30.0],
                         help="white-noise acceleration std(s) of the constant-velocity model")
     parser.add_argument("--step", type=float, nargs="*", default=[],
@@ -182,6 +217,8 @@ def main() -> None:
     parser.add_argument("--no-bootstrap", action="store_true")
     args = parser.parse_args()
     frames, repeats = (100, 1) if args.quick else (args.frames, args.repeats)
+    if args.quick:
+        args.particles = [n for n in args.particles if n <= 5000]
     if args.preset:
         problem, truth, visible = preset_problem(args.preset, args.seed, frames)
     else:
@@ -197,7 +234,7 @@ def main() -> None:
           f"speed {speed:.2f} m/s, cameras per marker-frame {seen.min()}..{seen.max()} "
           f"(median {np.median(seen):.0f})")
     print(f"{'method':<28} {'N':>6} {'RMSE mm':>9} {'/PCRB':>8} {'ESS/N':>8} {'wall s':>8} "
-          f"{'CPU s':>8}   (worst marker; ESS/N median)")
+          f"{'CPU s':>8} {'peak MiB':>8}   (worst marker; ESS/N median)")
     motions = [("constant_velocity", a) for a in args.accel] + [
         ("random_walk", s) for s in args.step
     ]
@@ -207,18 +244,24 @@ def main() -> None:
                                     else f"step {motion[1]:g} m per frame"))
         evaluate(problem, truth, visible, "ekf", filter_spec("ekf", 0, motion), repeats,
                  args.seed)
+        rows: dict[str, dict[int, dict[str, float]]] = {}
         for n in args.particles:
             for linearization in args.linearization:
                 particle_filters.LINEARIZATION = linearization
                 spec = filter_spec("bootstrap", n, motion, proposal="linearized",
                                    resampling=args.resampling)
-                evaluate(problem, truth, visible, f"bootstrap/linearized ({linearization})",
-                         spec, repeats, args.seed)
+                label = f"bootstrap/linearized ({linearization})"
+                rows.setdefault(label, {})[n] = evaluate(problem, truth, visible, label, spec,
+                                                         repeats, args.seed)
             if not args.no_bootstrap:
                 spec = filter_spec("bootstrap", n, motion, proposal="bootstrap",
                                    resampling=args.resampling)
-                evaluate(problem, truth, visible, "bootstrap/bootstrap", spec, repeats,
-                         args.seed)
+                rows.setdefault("bootstrap/bootstrap", {})[n] = evaluate(
+                    problem, truth, visible, "bootstrap/bootstrap", spec, repeats, args.seed
+                )
+        print_scaling(rows, truth.shape[1])
+    rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"process peak resident memory {rss_mib:.0f} MiB (everything, compiled code included)")
     print("issue 13's targets (lab-8-cams, one core, warm process): the default particle "
           "method (the linearised proposal in 3D) within 1.5x the PCRB with median ESS/N >= 0.2 "
           "at 500 and 5000 particles, <= 0.3 s at 500 and <= 2 s at 5000, 50 000 <= 10x the "

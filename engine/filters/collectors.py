@@ -34,7 +34,10 @@ def weighted_moments(positions_m: FloatArray, weights: FloatArray) -> tuple[Floa
     """
     markers, d = positions_m.shape[1:]
     mean, cov = np.empty((markers, d)), np.empty((markers, d, d))
-    _weighted_moments(positions_m, weights, mean, cov)
+    if d == 3:
+        _weighted_moments_3d(positions_m, weights, mean, cov)
+    else:
+        _weighted_moments(positions_m, weights, mean, cov)
     return mean, cov
 
 
@@ -63,6 +66,53 @@ def _weighted_moments(
         for a in range(d):
             for b in range(a, d):
                 cov[m, a, b] = cov[m, b, a] = second[m, a, b] - first[m, a] * first[m, b]
+
+
+MOMENT_BLOCK = 256
+"""Particles per block of ``_weighted_moments_3d``: a block of every marker stays in cache while
+each marker's sums run over it."""
+
+
+@kernel
+def _weighted_moments_3d(
+    positions_m: FloatArray, weights: FloatArray, mean: FloatArray, cov: FloatArray
+) -> None:
+    """``_weighted_moments`` for D = 3: block of particles by block, marker by marker with the
+    nine sums in registers (the general loop keeps them in arrays and runs several times
+    slower). The same sums in the same order (particle by particle)."""
+    n, markers = weights.shape
+    sums = np.zeros((markers, 9))
+    for start in range(0, n, MOMENT_BLOCK):
+        stop = min(n, start + MOMENT_BLOCK)
+        for m in range(markers):
+            s0, s1, s2 = sums[m, 0], sums[m, 1], sums[m, 2]
+            s00, s01, s02 = sums[m, 3], sums[m, 4], sums[m, 5]
+            s11, s12, s22 = sums[m, 6], sums[m, 7], sums[m, 8]
+            for i in range(start, stop):
+                w = weights[i, m]
+                x, y, z = positions_m[i, m, 0], positions_m[i, m, 1], positions_m[i, m, 2]
+                wx, wy, wz = w * x, w * y, w * z
+                s0 += wx
+                s1 += wy
+                s2 += wz
+                s00 += wx * x
+                s01 += wx * y
+                s02 += wx * z
+                s11 += wy * y
+                s12 += wy * z
+                s22 += wz * z
+            sums[m, 0], sums[m, 1], sums[m, 2] = s0, s1, s2
+            sums[m, 3], sums[m, 4], sums[m, 5] = s00, s01, s02
+            sums[m, 6], sums[m, 7], sums[m, 8] = s11, s12, s22
+    for m in range(markers):
+        s0, s1, s2 = sums[m, 0], sums[m, 1], sums[m, 2]
+        mean[m, 0], mean[m, 1], mean[m, 2] = s0, s1, s2
+        cov[m, 0, 0] = sums[m, 3] - s0 * s0
+        cov[m, 0, 1] = cov[m, 1, 0] = sums[m, 4] - s0 * s1
+        cov[m, 0, 2] = cov[m, 2, 0] = sums[m, 5] - s0 * s2
+        cov[m, 1, 1] = sums[m, 6] - s1 * s1
+        cov[m, 1, 2] = cov[m, 2, 1] = sums[m, 7] - s1 * s2
+        cov[m, 2, 2] = sums[m, 8] - s2 * s2
 
 
 @dataclass

@@ -25,7 +25,7 @@ from engine.filters.base import Cloud as Cloud  # re-exported
 from engine.filters.base import FilterHooks, FilterOutput, TrackingProblem
 from engine.filters.collectors import NO_HISTORY, CloudHistory, HistoryCollector, OutputBuffers
 from engine.filters.collectors import weighted_moments as weighted_moments  # re-exported
-from engine.filters.proposals import Linearization, LinearizedProposal
+from engine.filters.proposals import Linearization, LinearizedProposal, standard_normal
 from engine.geometry import BoolArray, FloatArray
 from engine.motion_models import MotionModel, motion_model_of
 from engine.resampling import RESAMPLERS
@@ -50,9 +50,15 @@ def normalise_log_weights(log_weights: FloatArray) -> tuple[FloatArray, FloatArr
     must hold a finite maximum (the filters skip an update that would break that).
     """
     shifted = np.empty(log_weights.shape)
-    _subtract_column_max(log_weights, shifted)
-    weights = np.exp(shifted)  # numpy's exp is vectorised, a compiled loop's is not
-    _normalise_columns(weights, shifted)
+    arguments = np.empty(log_weights.shape)
+    _subtract_column_max(log_weights, shifted, arguments)
+    # numpy's exp is vectorised, a compiled loop's is not; but an argument whose exp underflows
+    # takes its slow path (17x slower: most of a 3D bootstrap's weights underflow). So the
+    # arguments at or below EXP_UNDERFLOW are replaced by 0 and their weights set to exactly 0
+    # afterwards, as exp would give; the others are exponentiated as they were (numpy's exp is
+    # elementwise: the same values).
+    weights = np.exp(arguments, out=arguments)
+    _zero_underflow_normalise_columns(weights, shifted)
     return shifted, weights
 
 
@@ -69,14 +75,34 @@ def column_max(values: FloatArray) -> FloatArray:
     return peak
 
 
+EXP_UNDERFLOW = -746.0
+"""exp(x) is exactly 0 in float64 for every x at or below this (exp(-745.14) is already below
+half the smallest subnormal)."""
+
+
 @kernel
-def _subtract_column_max(values: FloatArray, out: FloatArray) -> None:
-    """out[:, m] = values[:, m] - max(values[:, m])."""
+def _subtract_column_max(values: FloatArray, out: FloatArray, arguments: FloatArray) -> None:
+    """out[:, m] = values[:, m] - max(values[:, m]); ``arguments`` the same but 0 where ``out``
+    is at or below ``EXP_UNDERFLOW`` (exp of it is then fast and replaced by 0)."""
     n, markers = values.shape
     peak = column_max(values)
     for i in range(n):
         for m in range(markers):
-            out[i, m] = values[i, m] - peak[m]
+            shifted = values[i, m] - peak[m]
+            out[i, m] = shifted
+            arguments[i, m] = 0.0 if shifted <= EXP_UNDERFLOW else shifted
+
+
+@kernel
+def _zero_underflow_normalise_columns(weights: FloatArray, log_weights: FloatArray) -> None:
+    """weights <- 0 where log_weights is at or below ``EXP_UNDERFLOW`` (``_subtract_column_max``
+    exponentiated 0 there), then ``_normalise_columns``."""
+    n, markers = weights.shape
+    for i in range(n):
+        for m in range(markers):
+            if log_weights[i, m] <= EXP_UNDERFLOW:
+                weights[i, m] = 0.0
+    _normalise_columns(weights, log_weights)
 
 
 @kernel
@@ -139,6 +165,14 @@ def gather_rows(states: FloatArray, ancestors: NDArray[np.intp]) -> FloatArray:
 @kernel
 def _gather_rows(states: FloatArray, ancestors: NDArray[np.intp], out: FloatArray) -> None:
     n, markers, dim = states.shape
+    if dim == 3:  # written out: 3x faster than the loop over a dimension it does not know
+        for i in range(n):
+            for m in range(markers):
+                source = ancestors[i, m]
+                out[i, m, 0] = states[source, m, 0]
+                out[i, m, 1] = states[source, m, 1]
+                out[i, m, 2] = states[source, m, 2]
+        return
     for i in range(n):
         for m in range(markers):
             source = ancestors[i, m]
@@ -178,7 +212,7 @@ def regularise(
     cov += 1e-12 * np.eye(d)  # a collapsed cloud has a singular covariance
     factor = np.linalg.cholesky(cov)  # (M, D, D), lower triangular
     h = scale * kernel_bandwidth(n, d)
-    noise = rng.standard_normal(states.shape)
+    noise = standard_normal(rng, states.shape)  # rng.standard_normal's numbers, compiled
     out = resampled.copy()
     if shrink:
         a = math.sqrt(max(0.0, 1.0 - h * h))

@@ -107,6 +107,18 @@ def accumulate_log_likelihood(
                 ou, ov = row[14] - u, row[15] - v  # c_x - u, c_y - v
                 k1, k2, p1, p2, k3 = row[16], row[17], row[18], row[19], row[20]
                 k = scale[c]
+                if k1 == 0.0 and k2 == 0.0 and p1 == 0.0 and p2 == 0.0 and k3 == 0.0:
+                    # no distortion (the lab presets): (a', b') = (a, b), a third of the work
+                    for i in range(size):
+                        xc = r00 * x[i] + r01 * y[i] + r02 * z[i] + t0
+                        yc = r10 * x[i] + r11 * y[i] + r12 * z[i] + t1
+                        zc = r20 * x[i] + r21 * y[i] + r22 * z[i] + t2
+                        inv = 1.0 / zc
+                        du = fx * (xc * inv) + ou
+                        dv = fy * (yc * inv) + ov
+                        term = k * (du * du + dv * dv)
+                        total[i] += term if zc > clearance else -np.inf
+                    continue
                 for i in range(size):
                     xc = r00 * x[i] + r01 * y[i] + r02 * z[i] + t0
                     yc = r10 * x[i] + r11 * y[i] + r12 * z[i] + t1
@@ -119,6 +131,58 @@ def accumulate_log_likelihood(
                     total[i] += term if zc > clearance else -np.inf
             for i in range(size):
                 out[start + i, m] = total[i]
+
+
+@kernel
+def linearize_points(
+    points_m: FloatArray,
+    measured_px: FloatArray,
+    cameras: FloatArray,
+    jacobian: FloatArray,
+    residual: FloatArray,
+) -> None:
+    """The Jacobian dh_c/dx into ``jacobian`` ``(N, M, C, 2, 3)`` and the residual z - h_c(x)
+    into ``residual`` ``(N, M, C, 2)`` at points ``(N, M, 3)``, marker m's centroids
+    ``measured_px[m]`` ``(M, C, 2)`` (NaN: not seen; the residual is NaN there):
+    ``PinholeCamera.jacobian`` and ``project`` in one compiled pass (the linearised proposal
+    calls it every frame). Both NaN where the point is not in front of the camera
+    (z_cam <= CAMERA_CLEARANCE_M)."""
+    n, markers, _ = points_m.shape
+    ncam = cameras.shape[0]
+    clearance = CAMERA_CLEARANCE_M
+    for i in range(n):
+        for m in range(markers):
+            x, y, z = points_m[i, m, 0], points_m[i, m, 1], points_m[i, m, 2]
+            for c in range(ncam):
+                row = cameras[c]
+                xc = row[0] * x + row[1] * y + row[2] * z + row[9]
+                yc = row[3] * x + row[4] * y + row[5] * z + row[10]
+                zc = row[6] * x + row[7] * y + row[8] * z + row[11]
+                if not zc > clearance:
+                    for k in range(2):
+                        residual[i, m, c, k] = np.nan
+                        for j in range(3):
+                            jacobian[i, m, c, k, j] = np.nan
+                    continue
+                fx, fy, cx, cy = row[12], row[13], row[14], row[15]
+                k1, k2, p1, p2, k3 = row[16], row[17], row[18], row[19], row[20]
+                iz = 1.0 / zc
+                a, b = xc * iz, yc * iz
+                xd, yd = _distort(a, b, k1, k2, p1, p2, k3)
+                residual[i, m, c, 0] = measured_px[m, c, 0] - (fx * xd + cx)
+                residual[i, m, c, 1] = measured_px[m, c, 1] - (fy * yd + cy)
+                r2 = a * a + b * b
+                radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+                slope = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2))
+                dxa = radial + a * a * slope + 2.0 * p1 * b + 6.0 * p2 * a
+                dxb = a * b * slope + 2.0 * p1 * a + 2.0 * p2 * b
+                dyb = radial + b * b * slope + 6.0 * p1 * b + 2.0 * p2 * a
+                su, sv = fx * iz, fy * iz
+                e0, e1, e2 = su * dxa, su * dxb, -su * (dxa * a + dxb * b)
+                h0, h1, h2 = sv * dxb, sv * dyb, -sv * (dxb * a + dyb * b)
+                for j in range(3):
+                    jacobian[i, m, c, 0, j] = e0 * row[j] + e1 * row[3 + j] + e2 * row[6 + j]
+                    jacobian[i, m, c, 1, j] = h0 * row[j] + h1 * row[3 + j] + h2 * row[6 + j]
 
 
 @inline_kernel

@@ -1,0 +1,124 @@
+"""The particle filters' compiled fast paths (issue 13's speed targets) against the general code
+they stand in for: the same numbers (exactly where the arithmetic is the same, to rounding where
+it is reordered)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from engine.filters import collectors, particle, proposals
+from engine.filters.particle import EXP_UNDERFLOW, normalise_log_weights
+from engine.filters.proposals import linearize, pinhole_table, standard_normal
+from engine.sensors.pinhole import PinholeCamera, look_at_rotation
+
+
+def _cameras(distorted: bool) -> PinholeCamera:
+    positions = np.array([[4.0, 0.0, 2.6], [0.0, 4.0, 2.6], [-4.0, -1.0, 2.0]])
+    rotation = look_at_rotation(positions, np.broadcast_to([0.0, 0.0, 0.9], positions.shape))
+    distortion = np.zeros((3, 5))
+    if distorted:
+        distortion[:] = [-0.21, 0.05, 1e-3, -2e-3, -0.01]
+    return PinholeCamera(
+        rotation=rotation,
+        translation_m=-np.einsum("cij,cj->ci", rotation, positions),
+        focal_px=np.tile([1400.0, 1380.0], (3, 1)),
+        principal_point_px=np.tile([1024.0, 544.0], (3, 1)),
+        image_size_px=np.tile([2048.0, 1088.0], (3, 1)),
+        distortion=distortion,
+        noise_std_px=np.full(3, 0.3),
+    )
+
+
+def test_standard_normal_is_numpys_draw():
+    """The compiled draw gives ``Generator.standard_normal``'s numbers and leaves the Generator
+    where numpy would."""
+    expected_rng, rng = np.random.default_rng(11), np.random.default_rng(11)
+    expected = expected_rng.standard_normal((300, 4, 3))
+    np.testing.assert_array_equal(standard_normal(rng, (300, 4, 3)), expected)
+    assert rng.random() == expected_rng.random()
+
+
+@pytest.mark.parametrize("distorted", [False, True])
+def test_compiled_pinhole_linearisation_is_the_sensors(distorted):
+    """``linearize`` with the camera table (compiled) against the sensor's ``jacobian`` and
+    ``project`` (numpy): the same Jacobian and residual to rounding, NaN in the same places (a
+    point behind a camera, a camera that did not see the marker)."""
+    sensor = _cameras(distorted)
+    rng = np.random.default_rng(2)
+    points = rng.normal([0.0, 0.0, 0.9], 0.4, (6, 5, 3))
+    points[0, 0] = [6.0, 0.0, 2.6]  # behind camera 0 (beyond its centre on its axis)
+    measured = sensor.project(rng.normal([0.0, 0.0, 0.9], 0.4, (5, 3)))
+    measured += rng.normal(0.0, 0.3, measured.shape)
+    measured[1, 2] = np.nan
+    general = linearize(sensor, points, measured)
+    compiled = linearize(sensor, points, measured, pinhole_table(sensor))
+    for a, b in zip(general, compiled, strict=True):
+        assert a.shape == b.shape
+        np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+        finite = np.isfinite(a)
+        assert finite.sum() > 0.8 * a.size
+        scale = np.abs(a[finite]).max()
+        np.testing.assert_allclose(b[finite], a[finite], rtol=1e-12, atol=1e-12 * scale)
+    assert np.isnan(compiled[0][0, 0, :2]).all()  # camera 0's two rows behind it
+
+
+def test_position_only_draw_is_the_general_draw():
+    """``_shared_draw_3d`` (S = D = 3) against ``_shared_draw`` on the same terms and normals,
+    with a full 3 x 3 transition: the same draws and increments to rounding."""
+    rng = np.random.default_rng(5)
+    n, markers, d = 40, 3, 3
+    states = rng.normal(0.0, 1.0, (n, markers, d))
+    transition = np.eye(d) + 0.1 * rng.normal(size=(d, d))
+    centre = rng.normal(0.0, 1.0, (markers, d))
+    terms = [rng.normal(0.0, 1.0, (markers, d)), rng.normal(0.0, 1.0, (markers, d, d)),
+             rng.normal(0.0, 1.0, (markers, d, d)), rng.normal(0.0, 1.0, (markers, d)),
+             rng.normal(0.0, 1.0, (markers, d, d)), rng.normal(0.0, 1.0, markers),
+             rng.normal(0.0, 1.0, markers)]
+    noise = rng.normal(0.0, 1.0, (n, markers, d))
+    general_out, general_inc = np.empty_like(states), np.empty((n, markers))
+    rows, columns, values = proposals.nonzeros(transition)
+    no_gain = proposals.nonzeros(np.zeros((0, d)))
+    proposals._shared_draw(states, rows, columns, values, centre, *terms, *no_gain,
+                           np.zeros((0, 0)), noise, np.zeros((0, 0, 0)), general_out,
+                           general_inc)
+    out, increments = np.empty_like(states), np.empty((n, markers))
+    proposals._shared_draw_3d(states, transition, centre, *terms, noise, out, increments)
+    np.testing.assert_allclose(out, general_out, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(increments, general_inc, rtol=1e-12, atol=1e-11)
+
+
+def test_weighted_moments_3d_is_the_general_loop():
+    """The D = 3 moments against the general loop: the same sums in the same order."""
+    rng = np.random.default_rng(8)
+    positions = rng.normal([1.0, -2.0, 0.9], 0.01, (500, 4, 3))
+    weights = rng.dirichlet(np.ones(500), 4).T
+    mean, cov = collectors.weighted_moments(positions, weights)
+    general_mean, general_cov = np.empty((4, 3)), np.empty((4, 3, 3))
+    collectors._weighted_moments(positions, weights, general_mean, general_cov)
+    np.testing.assert_allclose(mean, general_mean, rtol=1e-15, atol=0)
+    np.testing.assert_allclose(cov, general_cov, rtol=1e-9, atol=1e-18)
+    exact = np.einsum("nm,nmp,nmq->mpq", weights, positions - mean, positions - mean)
+    np.testing.assert_allclose(cov, exact, rtol=1e-6)
+
+
+def test_underflowing_weights_are_exps_zeros():
+    """``normalise_log_weights`` exponentiates only the log-weights above EXP_UNDERFLOW: the
+    same weights, bit for bit, as exponentiating every one (the far ones are exactly 0, the
+    subnormal range included), with -inf and a column that underflows all but its maximum."""
+    rng = np.random.default_rng(9)
+    log_weights = rng.uniform(-2000.0, 0.0, (1000, 5))
+    log_weights[:, 1] = rng.uniform(-760.0, -700.0, 1000)  # across the subnormal range
+    log_weights[0, 1] = 0.0
+    log_weights[5, 2] = -np.inf
+    log_weights[:, 3] = -1e6
+    log_weights[7, 3] = 3.0
+    shifted, weights = normalise_log_weights(log_weights)
+    expected_shifted = log_weights - log_weights.max(axis=0)
+    expected = np.exp(expected_shifted)  # every entry, as before the fast path
+    particle._normalise_columns(expected, expected_shifted)
+    np.testing.assert_array_equal(weights, expected)
+    np.testing.assert_array_equal(shifted, expected_shifted)
+    np.testing.assert_allclose(weights.sum(axis=0), 1.0, rtol=1e-12)
+    assert np.exp(EXP_UNDERFLOW) == 0.0
+    assert (weights[:, 1] > 0).sum() > 1  # subnormal weights kept
