@@ -297,7 +297,7 @@ def print_run_summary(summary: RunSummary, dimension: int = 2) -> None:
         f"{summary.frames} frames, {summary.marker_count} markers, "
         f"{summary.camera_count} cameras, seed {summary.seed}"
     )
-    radius = summary.radii_mm[0]
+    radii = summary.radii_mm  # one P(<= r) column per radius of the run (3D: 5, 20, 100 mm)
 
     def percent(value: float | None) -> float | None:
         return None if value is None else 100 * value
@@ -305,27 +305,29 @@ def print_run_summary(summary: RunSummary, dimension: int = 2) -> None:
     rows = []
     for m in summary.markers:
         row = m.model_dump(exclude={"smoothed", "p_within", "posterior_mass_within"})
-        row["p_within"] = percent(m.p_within_at(radius))
+        row |= {f"p_within_{i}": percent(m.p_within_at(r)) for i, r in enumerate(radii)}
         if m.smoothed is not None:
             row |= {
                 "smoothed_mean_error_mm": m.smoothed.mean_error_mm,
                 "smoothed_max_error_mm": m.smoothed.max_error_mm,
-                "smoothed_p_within": percent(m.smoothed.p_within_at(radius)),
             }
+            row |= {f"smoothed_p_within_{i}": percent(m.smoothed.p_within_at(r))
+                    for i, r in enumerate(radii)}
         rows.append(row)
     columns = [
         ("marker", "marker", 0),
         ("mean_error_mm", "ERM mm", 1),
         ("std_error_mm", "std mm", 1),
         ("max_error_mm", "max mm", 1),
-        ("p_within", f"P(<={radius:g}mm) %", 1),
     ]
+    columns += [(f"p_within_{i}", f"P(<={r:g}mm) %", 1) for i, r in enumerate(radii)]
     if summary.smoother_ran:
         columns += [
             ("smoothed_mean_error_mm", "smoothed ERM mm", 1),
             ("smoothed_max_error_mm", "smoothed max mm", 1),
-            ("smoothed_p_within", f"smoothed P(<={radius:g}mm) %", 1),
         ]
+        columns += [(f"smoothed_p_within_{i}", f"smoothed P(<={r:g}mm) %", 1)
+                    for i, r in enumerate(radii)]
     if summary.has_truth:
         columns += [("rmse_mm", "RMSE mm", 1), ("pcrb_rmse_mm", "PCRB mm", 1)]
     columns.append(("max_occluded_cameras", "max occluded", 0))
@@ -394,13 +396,27 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+_STUDY_RADIUS = re.compile(r"^min_p_within_(?P<radius>.+mm)$")
+
+
+def _study_radii(rows: list[dict[str, Any]]) -> list[str]:
+    """The radius suffixes ('5mm', '100mm') of a study table's P(<= r) columns, in the runs'
+    ``radii_mm`` order: read from its rows' ``min_p_within_{r}mm`` (``engine.studies``)."""
+    return [match["radius"] for key in rows[0] if (match := _STUDY_RADIUS.match(key))]
+
+
+def _percent_of(row: dict[str, Any], key: str) -> float | None:
+    value = row.get(key)
+    return None if value is None else 100 * value
+
+
 def _print_compact_study(rows: list[dict[str, Any]], parameter: str) -> None:
+    radii = _study_radii(rows)
     flat = [
         {
             **r,
-            "min_p_percent": None
-            if r["min_p_within_100mm"] is None
-            else 100 * r["min_p_within_100mm"],
+            **{f"min_p_percent_{radius}": _percent_of(r, f"min_p_within_{radius}")
+               for radius in radii},
             "hypothesis": _check_cell(r["hypothesis_holds"], r.get("hypothesis_violation_frames")),
             "observability": _check_cell(
                 r.get("observable_holds"), r.get("observability_violation_frames")
@@ -415,7 +431,7 @@ def _print_compact_study(rows: list[dict[str, Any]], parameter: str) -> None:
             ("average_mean_error_mm", "mean ERM mm", 1),
             ("worst_mean_error_mm", "worst ERM mm", 1),
             ("max_error_mm", "max error mm", 1),
-            ("min_p_percent", "min P(<=100mm) %", 1),
+            *[(f"min_p_percent_{r}", f"min P(<={r}) %", 1) for r in radii],
             ("max_rmse_pcrb_ratio", "RMSE/PCRB", 2),
             ("hypothesis", "hypothesis (count)", 0),
             ("observability", "observability", 0),
@@ -426,12 +442,8 @@ def _print_compact_study(rows: list[dict[str, Any]], parameter: str) -> None:
         return
     print()
     smoothed = [
-        {
-            **r,
-            "min_p_percent": None
-            if r.get("min_smoothed_p_within_100mm") is None
-            else 100 * r["min_smoothed_p_within_100mm"],
-        }
+        {**r, **{f"min_p_percent_{radius}": _percent_of(r, f"min_smoothed_p_within_{radius}")
+                 for radius in radii}}
         for r in rows
     ]
     print_table(
@@ -442,7 +454,7 @@ def _print_compact_study(rows: list[dict[str, Any]], parameter: str) -> None:
             ("average_smoothed_mean_error_mm", "smoothed mean ERM mm", 1),
             ("worst_smoothed_mean_error_mm", "smoothed worst ERM mm", 1),
             ("smoothed_max_error_mm", "smoothed max mm", 1),
-            ("min_p_percent", "smoothed min P(<=100mm) %", 1),
+            *[(f"min_p_percent_{r}", f"smoothed min P(<={r}) %", 1) for r in radii],
             ("max_smoothed_rmse_pcrb_ratio", "RMSE/PCRB (smoothing)", 2),
             ("smoother_runtime_s", "smoother s", 3),
         ],
@@ -459,21 +471,23 @@ def _check_cell(holds: bool | None, frames: int | None) -> str | None:
 
 def _print_study(rows: list[dict[str, Any]], parameter: str) -> None:
     markers = len(rows[0]["markers"])
+    radii = _study_radii(rows)
     flat = []
     for row in rows:
         entry = {parameter: row[parameter], "runtime": row["filter_runtime_s"]}
         for m in row["markers"]:
             entry[f"erm{m['marker']}"] = m["mean_error_mm"]
-            p = m["p_within_100mm"]
-            entry[f"p{m['marker']}"] = None if p is None else 100 * p
+            for r in radii:
+                entry[f"p{m['marker']}_{r}"] = _percent_of(m, f"p_within_{r}")
         flat.append(entry)
     columns = [(parameter, parameter, 0)]
     columns += [(f"erm{i}", f"ERM{i} mm", 1) for i in range(1, markers + 1)]
     print_table(flat, [*columns, ("runtime", "filter s", 3)])
-    print()
-    columns = [(parameter, parameter, 0)]
-    columns += [(f"p{i}", f"P{i}(<=100mm) %", 1) for i in range(1, markers + 1)]
-    print_table(flat, columns)
+    for r in radii:  # one table per radius of the runs' radii_mm
+        print()
+        columns = [(parameter, parameter, 0)]
+        columns += [(f"p{i}_{r}", f"P{i}(<={r}) %", 1) for i in range(1, markers + 1)]
+        print_table(flat, columns)
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
