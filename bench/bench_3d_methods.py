@@ -282,6 +282,8 @@ def _selected(result: Any) -> str:
         return "-"
     if info["motion_model"] == "random_walk":
         return f"rw {1000 * info['level']:.3g} mm"
+    if info["motion_model"] == "ornstein_uhlenbeck":
+        return f"ou {info['level']:.3g} m/s tau {info['time_constant_s']:.3g} s"
     return f"cv {info['level']:.3g}"
 
 
@@ -335,7 +337,8 @@ def evaluators_section() -> None:
             chosen = chosen or selection
             c = selection.candidates[selection.chosen]
             level = (f"rw {1000 * c.level:.3g} mm" if c.motion_model == "random_walk"
-                     else f"cv {c.level:.3g}")
+                     else f"ou {c.level:.3g} m/s tau {c.time_constant_s:.3g} s"
+                     if c.motion_model == "ornstein_uhlenbeck" else f"cv {c.level:.3g}")
             cells += [level, f"{selection.runtime_s:.2f}"]
         assert chosen is not None
         started = time.perf_counter()

@@ -225,7 +225,8 @@ def per_marker_estimates(problem: TrackingProblem, selection: MotionSelection, m
 def describe(selection: MotionSelection) -> str:
     chosen = selection.candidates[selection.chosen]
     level = (f"rw {1000 * chosen.level:.3g} mm" if chosen.motion_model == "random_walk"
-             else f"cv {chosen.level:.3g}")
+             else f"ou {chosen.level:.3g} m/s tau {chosen.time_constant_s:.3g} s"
+             if chosen.motion_model == "ornstein_uhlenbeck" else f"cv {chosen.level:.3g}")
     marks = ", ".join(f"{c.motion_model[:2]} {c.level:.3g}"
                       for c in selection.per_marker_choice())
     return f"{level} (per marker: {marks})"

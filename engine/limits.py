@@ -36,6 +36,10 @@ MIN_FRAME_PERIOD_S = 1e-6
 MAX_FRAME_PERIOD_S = 1.0
 """Longest frame period: 1 Hz (slower, the constant-velocity covariances span so many decades
 that the Kalman updates lose positive definiteness)."""
+MAX_TIME_CONSTANT_S = 1e4
+"""Longest motion time constant (``velocity_time_constant_s``, the Ornstein-Uhlenbeck velocity's
+reversion time; the shortest is ``MIN_FRAME_PERIOD_S``), in seconds: beyond, its process
+covariance underflows towards a singular one."""
 MAX_FACTOR = 1e4
 """Largest magnitude of a dimensionless parameter (revolutions, projection scale, bandwidth
 scale, UKF beta and kappa)."""

@@ -17,7 +17,7 @@ from typing import Literal, get_args
 MethodName = Literal[
     "bootstrap", "sis", "regularized", "rigid", "kf", "ekf", "iekf", "ukf", "grid", "triangulate"
 ]
-MotionModelName = Literal["random_walk", "constant_velocity"]
+MotionModelName = Literal["random_walk", "constant_velocity", "ornstein_uhlenbeck"]
 SmootherName = Literal["none", "ffbsi", "fixed_lag", "rts"]
 MethodKind = Literal["particle", "gaussian", "grid", "direct"]
 """'particle': weighted clouds (``Cloud``); 'gaussian': a Kalman-family update per frame;

@@ -18,6 +18,7 @@ name in ``engine.methods.MotionModelName`` and the methods' ``CAPABILITIES`` tha
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -164,6 +165,98 @@ class ConstantVelocity:
         return states
 
 
+@dataclass(frozen=True)
+class OrnsteinUhlenbeck:
+    """Integrated Ornstein-Uhlenbeck velocity, state (p, v) in D = ``dimension`` coordinates
+    (state 2D): the velocity reverts to zero, dv = -k v dt + sqrt(q) dW, dp = v dt, with
+    k = 1 / ``time_constant_s`` and q = 2 k sigma_v^2 (sigma_v = ``velocity_std_m_s``, the
+    stationary std of each velocity component). Exact over a frame of dt seconds (Bar-Shalom,
+    Li & Kirubarajan 2001, sec. 6.2; Stone Soup's ``OrnsteinUhlenbeck``), per axis with
+    e = exp(-k dt)::
+
+        F = [[1, (1 - e) / k], [0, e]]
+        Q = q [[(k dt - 2 (1 - e) + (1 - e^2) / 2) / k^3, (1 - e)^2 / (2 k^2)],
+               [(1 - e)^2 / (2 k^2), (1 - e^2) / (2 k)]]
+
+    (kron with I_D). Q is non-singular, so Q_b = Q; as k -> 0 at fixed q it tends to the
+    continuous white-acceleration Q of ``ConstantVelocity``'s backward density, and in a long
+    gap the position's variance grows like 2 sigma_v^2 tau t, not t^3 (no dead reckoning away).
+    The prior velocity is N(0, prior_velocity_std^2 I_D).
+    """
+
+    velocity_std_m_s: float
+    time_constant_s: float
+    frame_period_s: float
+    prior_velocity_std_m_s: float
+    dimension: int = 2
+
+    @property
+    def state_dim(self) -> int:
+        return 2 * self.dimension
+
+    def _blocks(self) -> tuple[FloatArray, FloatArray]:
+        """The per-axis F and Q ``(2, 2)``."""
+        dt, k = self.frame_period_s, 1.0 / self.time_constant_s
+        q, x = 2.0 * k * self.velocity_std_m_s**2, k * dt
+        one_minus_e = -math.expm1(-x)
+        one_minus_e2 = -math.expm1(-2.0 * x)
+        f = np.array([[1.0, dt * one_minus_e / x], [0.0, 1.0 - one_minus_e]])
+        qpp = q * dt**3 * _ou_position_factor(x)
+        qpv = q * dt**2 * one_minus_e**2 / (2.0 * x * x)
+        qvv = q * dt * one_minus_e2 / (2.0 * x)
+        return f, np.array([[qpp, qpv], [qpv, qvv]])
+
+    def transition(self) -> FloatArray:
+        return np.asarray(np.kron(self._blocks()[0], np.eye(self.dimension)))
+
+    def process_covariance(self) -> FloatArray:
+        return np.asarray(np.kron(self._blocks()[1], np.eye(self.dimension)))
+
+    def backward_covariance(self) -> FloatArray:
+        return self.process_covariance()
+
+    def prior_covariance(self, position_std_m: float) -> FloatArray:
+        d = self.dimension
+        return np.diag([position_std_m**2] * d + [self.prior_velocity_std_m_s**2] * d)
+
+    def sample_prior(
+        self, mean_m: FloatArray, std_m: float, particles: int, rng: np.random.Generator
+    ) -> FloatArray:
+        p = mean_m.shape[-1]
+        states = np.empty((particles, mean_m.shape[0], self.state_dim))
+        states[..., :p] = mean_m + std_m * rng.standard_normal((particles, *mean_m.shape))
+        states[..., p:] = self.prior_velocity_std_m_s * rng.standard_normal(
+            (particles, *mean_m.shape)
+        )
+        return states
+
+    def propagate(self, states: FloatArray, rng: np.random.Generator) -> FloatArray:
+        """F x + chol(Q) eps, eps ~ N(0, I) drawn in one call (``(N, M, 2, D)`` order)."""
+        states = np.ascontiguousarray(states)
+        f, q = self._blocks()
+        chol = np.linalg.cholesky(q)
+        rows = states.reshape(-1, 2, self.dimension)
+        eps = rng.standard_normal(rows.shape)
+        p, v = rows[:, 0], rows[:, 1]
+        p += f[0, 1] * v + chol[0, 0] * eps[:, 0]
+        v *= f[1, 1]
+        v += chol[1, 0] * eps[:, 0] + chol[1, 1] * eps[:, 1]
+        return states
+
+
+def _ou_position_factor(x: float) -> float:
+    """(x - 2 (1 - e^-x) + (1 - e^-2x) / 2) / x^3, the integrated OU position variance over
+    q dt^3: the series sum_{n>=3} (-1)^(n+1) (2^(n-1) - 2) x^(n-3) / n! where the closed form
+    cancels (x < 0.5; 1/3 at x = 0), the closed form beyond."""
+    if x >= 0.5:
+        return (x + 2.0 * math.expm1(-x) - 0.5 * math.expm1(-2.0 * x)) / x**3
+    total, term = 0.0, 1.0 / 6.0  # term = x^(n-3) / n!, n = 3
+    for n in range(3, 30):
+        total += (-1) ** (n + 1) * (2.0 ** (n - 1) - 2.0) * term
+        term *= x / (n + 1)
+    return total
+
+
 POSE_DIM = 6
 """The rigid pose (c_x, c_y, theta, v_x, v_y, omega)."""
 
@@ -293,9 +386,22 @@ def _constant_velocity(
     )
 
 
+def _ornstein_uhlenbeck(
+    spec: FilterSpec, frame_period_s: float, dimension: int = 2
+) -> OrnsteinUhlenbeck:
+    return OrnsteinUhlenbeck(
+        velocity_std_m_s=spec.velocity_std_m_s,
+        time_constant_s=spec.velocity_time_constant_s,
+        frame_period_s=frame_period_s,
+        prior_velocity_std_m_s=spec.prior_velocity_std_m_s,
+        dimension=dimension,
+    )
+
+
 MOTION_MODELS: dict[str, Callable[[FilterSpec, float, int], MotionModel]] = {
     "random_walk": _random_walk,
     "constant_velocity": _constant_velocity,
+    "ornstein_uhlenbeck": _ornstein_uhlenbeck,
 }
 
 

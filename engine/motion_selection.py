@@ -9,11 +9,16 @@ Filtering and Smoothing", ch. 12)::
 (v_k, S_k the innovation and its covariance of frame k against the prediction x̄_k, P̄_k).
 ``select_motion`` evaluates it for every candidate of ``candidates()`` -- random walks of
 ``RANDOM_WALK_FACTORS`` x ``RANDOM_WALK_SPEED_3D_M_S`` x the frame period per frame and
-constant velocity at the white-noise accelerations ``CV_ACCELERATIONS_M_S2`` (log grids:
-the choice is known to within one grid step, a factor sqrt(2) in the step and 300^(1/12) =
-1.61 in the acceleration) -- sums it over the markers and returns the maximum: one motion
-model for every marker of the run (``MotionSelection.spec``), which the method, its smoother,
-its consistency test and the PCRB then all use.
+constant velocity at the white-noise accelerations ``CV_ACCELERATIONS_M_S2`` and the
+integrated Ornstein-Uhlenbeck velocity (mean-reverting to zero, ``engine.motion_models.
+OrnsteinUhlenbeck``) at the time constants ``OU_TIME_CONSTANTS_S`` x stationary velocity stds
+``OU_VELOCITY_STDS_M_S`` (log grids: the choice is known to within one grid step, a factor
+sqrt(2) in the step, 300^(1/12) = 1.61 in the acceleration, 1.78 in the velocity std) -- the
+Ornstein-Uhlenbeck candidates keep a marker that no camera sees for seconds near where it was
+lost (its position variance grows like t, not t^3, and its mean stops after the time
+constant), where constant velocity dead-reckons it away -- sums it over the markers and
+returns the maximum: one motion model for every marker of the run (``MotionSelection.spec``),
+which the method, its smoother, its consistency test and the PCRB then all use.
 
 Sum over markers, not one choice per marker: the markers of a capture share the body's motion,
 and one model keeps the run one spec (the smoother, the bound and the consistency test are
@@ -64,32 +69,55 @@ RANDOM_WALK_FACTORS: tuple[float, ...] = tuple(2.0 ** (k / 2) for k in range(-4,
 ``RANDOM_WALK_SPEED_3D_M_S x frame_period_s``."""
 CV_ACCELERATIONS_M_S2: tuple[float, ...] = tuple(float(a) for a in np.geomspace(1.0, 300.0, 13))
 """Constant-velocity candidates: white-noise acceleration std, 1 .. 300 m/s^2 (ratio 1.61)."""
+OU_TIME_CONSTANTS_S: tuple[float, ...] = (0.1, 0.3, 1.0, 3.0)
+"""Ornstein-Uhlenbeck candidates: the velocity's reversion times (s), each with every level of
+``OU_VELOCITY_STDS_M_S``."""
+OU_VELOCITY_STDS_M_S: tuple[float, ...] = tuple(float(v) for v in np.geomspace(0.1, 10.0, 9))
+"""Ornstein-Uhlenbeck candidates: the stationary velocity std, 0.1 .. 10 m/s (ratio 1.78)."""
 LEVEL_FIELDS: dict[str, str] = {
     "random_walk": "process_noise_m",
     "constant_velocity": "accel_noise_m_s2",
+    "ornstein_uhlenbeck": "velocity_std_m_s",
 }
 """The FilterSpec field that holds each motion model's noise level."""
-LEVEL_UNITS: dict[str, str] = {"random_walk": "m per frame", "constant_velocity": "m/s^2"}
+LEVEL_UNITS: dict[str, str] = {"random_walk": "m per frame", "constant_velocity": "m/s^2",
+                               "ornstein_uhlenbeck": "m/s"}
+TIME_CONSTANT_FIELD = "velocity_time_constant_s"
+"""The FilterSpec field of an Ornstein-Uhlenbeck candidate's time constant."""
 HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
 @dataclass(frozen=True)
 class Candidate:
-    """A motion model and its noise level (``LEVEL_FIELDS[motion_model]``, in its unit)."""
+    """A motion model and its noise level (``LEVEL_FIELDS[motion_model]``, in its unit), and
+    for an Ornstein-Uhlenbeck model its time constant (``TIME_CONSTANT_FIELD``, s)."""
 
     motion_model: str
     level: float
+    time_constant_s: float | None = None
 
     def fields(self) -> dict[str, Any]:
         """The FilterSpec fields that set it."""
-        return {"motion_model": self.motion_model, LEVEL_FIELDS[self.motion_model]: self.level}
+        fields = {"motion_model": self.motion_model, LEVEL_FIELDS[self.motion_model]: self.level}
+        if self.time_constant_s is not None:
+            fields[TIME_CONSTANT_FIELD] = self.time_constant_s
+        return fields
+
+    @property
+    def family(self) -> tuple[str, float | None]:
+        """The candidates of one family share the transition F (stacked in one run)."""
+        return self.motion_model, self.time_constant_s
 
 
 def candidates(frame_period_s: float) -> list[Candidate]:
-    """The default candidates: the random-walk grid, then the constant-velocity grid."""
+    """The default candidates: the random-walk grid, the constant-velocity grid, then the
+    Ornstein-Uhlenbeck grid (time constant by time constant)."""
     step = RANDOM_WALK_SPEED_3D_M_S * frame_period_s
     return [Candidate("random_walk", step * f) for f in RANDOM_WALK_FACTORS] + [
         Candidate("constant_velocity", a) for a in CV_ACCELERATIONS_M_S2
+    ] + [
+        Candidate("ornstein_uhlenbeck", v, tau)
+        for tau in OU_TIME_CONSTANTS_S for v in OU_VELOCITY_STDS_M_S
     ]
 
 
@@ -203,7 +231,7 @@ def stacked_filter(
     problem: TrackingProblem, models: list[MotionModel], prior_std_m: float, evaluator: str,
     fixes: PositionFixes | None = None, should_stop: StopCheck = None,
 ) -> StackedRun:
-    """Run the evaluator's filter under every model of one kind at once (the same F; each
+    """Run the evaluator's filter under every model of one family at once (the same F; each
     its Q and P0), markers stacked per model, as ``engine.filters.gaussian.
     run_gaussian_filter`` runs one: predict (not at frame 0), restart a lost marker, update;
     accumulating each marker's innovation log-densities."""
@@ -290,7 +318,7 @@ class MotionSelection:
         """The chosen level is the smallest or the largest of its model's candidates (the
         maximum may lie beyond the grid)."""
         chosen = self.candidates[self.chosen]
-        levels = [c.level for c in self.candidates if c.motion_model == chosen.motion_model]
+        levels = [c.level for c in self.candidates if c.family == chosen.family]
         return chosen.level in (min(levels), max(levels))
 
     def info(self) -> dict[str, Any]:
@@ -304,10 +332,12 @@ class MotionSelection:
             "level": chosen.level,
             "level_field": LEVEL_FIELDS[chosen.motion_model],
             "level_unit": LEVEL_UNITS[chosen.motion_model],
+            "time_constant_s": chosen.time_constant_s,
             "at_grid_edge": self.at_grid_edge(),
             "runtime_s": self.runtime_s,
             "candidates": [
                 {"motion_model": c.motion_model, "level": c.level,
+                 "time_constant_s": c.time_constant_s,
                  "log_likelihood": float(totals[i]) if np.isfinite(totals[i]) else None}
                 for i, c in enumerate(self.candidates)
             ],
@@ -327,8 +357,8 @@ def evaluate(
     out = np.empty((len(options), problem.shape[1]))
     if fixes is None and evaluator == "kf":
         fixes = problem.sensor.position_fixes(problem.measured)
-    for kind in dict.fromkeys(c.motion_model for c in options):
-        index = [i for i, c in enumerate(options) if c.motion_model == kind]
+    for family in dict.fromkeys(c.family for c in options):
+        index = [i for i, c in enumerate(options) if c.family == family]
         models = [
             motion_model_of(spec.model_copy(update=options[i].fields()), problem.frame_period_s,
                             problem.dimension)

@@ -57,6 +57,7 @@ from engine.limits import (
     MAX_RADII,
     MAX_RADIUS_MM,
     MAX_SPEED_M_S,
+    MAX_TIME_CONSTANT_S,
     MAX_WAYPOINTS,
     MIN_FRAME_PERIOD_S,
     MIN_FRAMES,
@@ -994,8 +995,9 @@ class FilterSpec(_Spec):
     )
     motion_model: MotionModelName = Field(
         "random_walk", description="The motion model (engine.motion_models.MOTION_MODELS). "
-        "3D scenes' particle methods: 'random_walk' unless accel_noise_m_s2 alone is set "
-        "(then 'constant_velocity'); their Kalman family: chosen by the data (motion_noise)."
+        "3D scenes' per-marker methods: 'random_walk' unless accel_noise_m_s2 alone is set "
+        "(then 'constant_velocity'; velocity_std_m_s or velocity_time_constant_s alone: "
+        "'ornstein_uhlenbeck'); the Kalman family's motion_noise 'selected' chooses it."
     )
     process_noise_m: Length = Field(0.1, description="Random-walk step std per frame (3D "
                                     "scenes' per-marker methods with motion_noise 'fixed': "
@@ -1019,15 +1021,27 @@ class FilterSpec(_Spec):
         10.0, le=MAX_SPEED_M_S,
         description="Constant-velocity models: prior std of each velocity component.",
     )
+    velocity_std_m_s: PositiveFloat = Field(
+        1.0, le=MAX_SPEED_M_S,
+        description="Ornstein-Uhlenbeck model: the stationary std of each velocity component "
+        "(m/s; the white noise is q = 2 sigma_v^2 / velocity_time_constant_s).",
+    )
+    velocity_time_constant_s: float = Field(
+        0.3, ge=MIN_FRAME_PERIOD_S, le=MAX_TIME_CONSTANT_S,
+        description="Ornstein-Uhlenbeck model: the time constant 1/k (s) over which the "
+        "velocity reverts to zero (dv = -v dt / tau + sqrt(q) dW).",
+    )
     motion_noise: Literal["fixed", "selected"] = Field(
         "fixed", description="Kalman family (kf, ekf, iekf, ukf): 'fixed' runs the motion "
-        "model and noise level of motion_model, process_noise_m and accel_noise_m_s2; "
-        "'selected' lets the data choose them: the run first picks, among random walks and "
-        "constant-velocity models on log grids of their noise level, the one of greatest "
+        "model and noise level of motion_model, process_noise_m, accel_noise_m_s2, "
+        "velocity_std_m_s and velocity_time_constant_s; 'selected' lets the data choose them: "
+        "the run first picks, among random walks, constant-velocity and Ornstein-Uhlenbeck "
+        "models on log grids of their noise level, the one of greatest "
         "marginal likelihood of the measurements (empirical Bayes, engine.motion_selection; "
-        "summary.motion_selection reports it), then runs the method with it; those three "
-        "fields are then not given. Default 'fixed', but 'selected' in a 3D scene where the "
-        "client set none of those three fields."
+        "summary.motion_selection reports it), then runs the method with it; those "
+        "fields are then not given. Default 'fixed', in 3D scenes too ('selected' is opt-in: "
+        "on gait-lab's seconds-long gaps the selected iekf / ukf still run to metres, "
+        "engine.spec.SELECTED_3D_KINDS)."
     )
     angular_accel_noise_rad_s2: PositiveFloat = Field(
         20.0, le=MAX_ANGULAR_ACCELERATION_RAD_S2,
@@ -1164,8 +1178,8 @@ class FilterSpec(_Spec):
                 if name in self.model_fields_set:
                     raise SpecError(f"filter.{name}", "motion_noise 'selected' chooses the "
                                     "motion model and its noise level: leave out "
-                                    "motion_model, process_noise_m and accel_noise_m_s2, or "
-                                    "set motion_noise 'fixed'")
+                                    f"{', '.join(SELECTED_MOTION_FIELDS)}, or set "
+                                    "motion_noise 'fixed'")
         return self
 
     @classmethod
@@ -1225,9 +1239,11 @@ def _line_error(error: Any) -> Any:
 
 
 _COMMON = ("method", "prior_std_m", "prior_offset_m", "prior_mean_m", "smoother")
-SELECTED_MOTION_FIELDS = ("motion_model", "process_noise_m", "accel_noise_m_s2")
+SELECTED_MOTION_FIELDS = ("motion_model", "process_noise_m", "accel_noise_m_s2",
+                          "velocity_std_m_s", "velocity_time_constant_s")
 """The fields ``motion_noise`` 'selected' chooses (engine.motion_selection)."""
-_MOTION = ("motion_model", "process_noise_m", "accel_noise_m_s2", "prior_velocity_std_m_s")
+_MOTION = ("motion_model", "process_noise_m", "accel_noise_m_s2", "prior_velocity_std_m_s",
+           "velocity_std_m_s", "velocity_time_constant_s")
 _PARTICLE = ("particles", "resampling", "smoother_trajectories", "smoother_lag_frames",
              "ffbsi_algorithm", "ffbsi_tries")
 _GAUSSIAN = ("gaussian_samples",)
@@ -1336,9 +1352,12 @@ ACCEL_NOISE_3D_M_S2 = 30.0
 without setting ``accel_noise_m_s2`` (at 0.3 px the issue's prototype and the linearised
 proposal reach the PCRB at 30 m/s^2 on lab-8-cams)."""
 _PER_MARKER_KINDS = ("particle", "gaussian")
-SELECTED_3D_KINDS = ("gaussian",)
-"""The method kinds whose 3D default is ``motion_noise`` 'selected' (the particle methods keep
-the random walk: their speed targets are set at it)."""
+SELECTED_3D_KINDS: tuple[str, ...] = ()
+"""The method kinds whose 3D default is ``motion_noise`` 'selected': none, 'selected' is opt-in.
+With the Ornstein-Uhlenbeck candidates the data choose a mean-reverting velocity on gait-lab
+(0.316 m/s, tau 1 s), but iekf / ukf (with and without rts) still run to 5.6-15 m there against
+1.9 m at the fixed random walk (README, 3D capture: the decision rule); the particle methods
+keep the random walk too (their speed targets are set at it)."""
 
 
 class RunSpec(_Spec):
@@ -1393,8 +1412,9 @@ class RunSpec(_Spec):
 
 def _motion_defaults_3d(spec: FilterSpec, frame_period_s: float) -> dict[str, Any]:
     """The per-marker motion fields a client left unset, at their 3D defaults: the model
-    ``MOTION_MODEL_3D`` unless it set a field of the other one (``accel_noise_m_s2`` alone
-    means ``constant_velocity``), ``process_noise_m = RANDOM_WALK_SPEED_3D_M_S *
+    ``MOTION_MODEL_3D`` unless it set a field of another one only (``accel_noise_m_s2`` alone
+    means ``constant_velocity``, ``velocity_std_m_s`` / ``velocity_time_constant_s`` alone
+    ``ornstein_uhlenbeck``), ``process_noise_m = RANDOM_WALK_SPEED_3D_M_S *
     frame_period_s``, ``accel_noise_m_s2 = ACCEL_NOISE_3D_M_S2``. Only the methods that
     track marker by marker (particle and Gaussian kinds; not ``rigid``, whose body noise is
     its own, nor ``grid`` / ``triangulate``). The Kalman family (``SELECTED_3D_KINDS``)
@@ -1411,8 +1431,12 @@ def _motion_defaults_3d(spec: FilterSpec, frame_period_s: float) -> dict[str, An
         return {"motion_noise": "selected"}
     motion: dict[str, Any] = {}
     if "motion_model" not in given:
-        chosen = ("constant_velocity" if "accel_noise_m_s2" in given
-                  and "process_noise_m" not in given else MOTION_MODEL_3D)
+        levels = {"random_walk": "process_noise_m" in given,
+                  "constant_velocity": "accel_noise_m_s2" in given,
+                  "ornstein_uhlenbeck": bool({"velocity_std_m_s", "velocity_time_constant_s"}
+                                             & given)}
+        only = [name for name, set_ in levels.items() if set_]
+        chosen = only[0] if len(only) == 1 else MOTION_MODEL_3D
         if chosen != spec.motion_model:
             motion["motion_model"] = chosen
     if "process_noise_m" not in given:

@@ -280,7 +280,10 @@ class MotionCandidate(SummaryModel):
     motion_model: str
     level: float = Field(description="Its noise level, in the selection's level_unit for "
                          "its model (random walk: process_noise_m, m per frame; constant "
-                         "velocity: accel_noise_m_s2, m/s^2).")
+                         "velocity: accel_noise_m_s2, m/s^2; Ornstein-Uhlenbeck: "
+                         "velocity_std_m_s, m/s).")
+    time_constant_s: float | None = Field(None, description="Ornstein-Uhlenbeck: its "
+                                          "velocity_time_constant_s (null for the others).")
     log_likelihood: float | None = Field(description="log p(measurements | model), nats, "
                                          "summed over markers (the evaluator's prediction "
                                          "errors); null if not finite.")
@@ -297,6 +300,8 @@ class MotionSelectionInfo(SummaryModel):
     level: float = Field(description="The chosen noise level, in level_unit.")
     level_field: str = Field(description="The FilterSpec field the level sets.")
     level_unit: str
+    time_constant_s: float | None = Field(None, description="The chosen Ornstein-Uhlenbeck "
+                                          "model's velocity_time_constant_s (null otherwise).")
     at_grid_edge: bool = Field(description="The chosen level is the smallest or largest "
                                "candidate of its model: the maximum may lie beyond the grid.")
     runtime_s: float = Field(description="The selection's time (part of filter_runtime_s).")

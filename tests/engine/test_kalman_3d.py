@@ -140,13 +140,13 @@ def _exact_kalman(problem: TrackingProblem, F, Q, P0):
 
 
 @pytest.mark.parametrize("method", ["kf", "ekf", "iekf", "ukf"])
-@pytest.mark.parametrize("motion", ["random_walk", "constant_velocity"])
+@pytest.mark.parametrize("motion", ["random_walk", "constant_velocity", "ornstein_uhlenbeck"])
 def test_kalman_family_is_the_exact_kalman_filter_on_a_linear_3d_sensor(method, motion):
     problem = _linear_problem(seed=1)
     spec = FilterSpec.model_validate(method_fields({
         "method": method, "motion_model": motion, "process_noise_m": 0.03,
         "accel_noise_m_s2": 40.0, "prior_velocity_std_m_s": 2.0, "prior_std_m": 0.05,
-        "smoother": "rts",
+        "velocity_std_m_s": 1.5, "velocity_time_constant_s": 0.2, "smoother": "rts",
     }))
     model = motion_model_of(spec, problem.frame_period_s, problem.dimension)
     assert model.state_dim == (D if motion == "random_walk" else 2 * D)

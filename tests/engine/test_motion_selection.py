@@ -14,9 +14,12 @@ import pytest
 from pydantic import ValidationError
 
 from engine.filters import FILTERS, FilterHooks, TrackingProblem
-from engine.motion_models import motion_model_of
+from engine.motion_models import OrnsteinUhlenbeck, motion_model_of
 from engine.motion_selection import (
     CV_ACCELERATIONS_M_S2,
+    LEVEL_FIELDS,
+    OU_TIME_CONSTANTS_S,
+    OU_VELOCITY_STDS_M_S,
     Candidate,
     candidates,
     information_update,
@@ -25,7 +28,7 @@ from engine.motion_selection import (
 )
 from engine.run import run
 from engine.scene import build_scene
-from engine.spec import FilterSpec, RunSpec, SceneSpec
+from engine.spec import RANDOM_WALK_SPEED_3D_M_S, FilterSpec, RunSpec, SceneSpec
 from tests.engine.test_kalman_3d import _linear_problem
 
 DT = 0.01
@@ -73,6 +76,8 @@ def _joint_log_density(problem: TrackingProblem, spec: FilterSpec) -> float:
     {"motion_model": "random_walk", "process_noise_m": 0.03},
     {"motion_model": "constant_velocity", "accel_noise_m_s2": 40.0,
      "prior_velocity_std_m_s": 0.5},
+    {"motion_model": "ornstein_uhlenbeck", "velocity_std_m_s": 0.8,
+     "velocity_time_constant_s": 0.05, "prior_velocity_std_m_s": 0.5},
 ])
 def test_the_prediction_error_decomposition_is_the_joint_gaussian_density(fields):
     problem = _linear_problem(seed=3, frames=12, markers=2)
@@ -184,7 +189,7 @@ def test_the_stacked_evaluator_runs_the_engines_filter(method):
         np.testing.assert_allclose(copy, engine.estimates_m, atol=1e-9)
 
 
-def test_candidates_are_log_grids_of_both_models():
+def test_candidates_are_log_grids_of_the_three_models():
     options = candidates(0.02)
     walks = [c.level for c in options if c.motion_model == "random_walk"]
     accels = [c.level for c in options if c.motion_model == "constant_velocity"]
@@ -192,6 +197,54 @@ def test_candidates_are_log_grids_of_both_models():
     assert accels[0] == 1.0 and accels[-1] == pytest.approx(300.0)
     assert np.allclose(np.diff(np.log(walks)), np.log(2) / 2)
     assert np.allclose(np.diff(np.log(accels)), np.log(300) / 12)
+    ou = [c for c in options if c.motion_model == "ornstein_uhlenbeck"]
+    assert len(ou) == len(OU_TIME_CONSTANTS_S) * len(OU_VELOCITY_STDS_M_S)
+    for tau in OU_TIME_CONSTANTS_S:
+        levels = [c.level for c in ou if c.time_constant_s == tau]
+        assert levels[0] == pytest.approx(0.1) and levels[-1] == pytest.approx(10.0)
+        assert np.allclose(np.diff(np.log(levels)), np.log(100) / 8)
+    spec = FilterSpec.model_validate({"method": "ekf", **ou[0].fields()})
+    assert (spec.motion_model, spec.velocity_std_m_s, spec.velocity_time_constant_s) == (
+        "ornstein_uhlenbeck", ou[0].level, ou[0].time_constant_s)
+
+
+def _ou_truth(sigma: float, tau: float, frames: int, markers: int, seed: int) -> np.ndarray:
+    """Exactly the Ornstein-Uhlenbeck model's draws (its own propagate), stationary start."""
+    model = OrnsteinUhlenbeck(sigma, tau, DT, sigma, dimension=3)
+    rng = np.random.default_rng(seed)
+    start = np.array([0.0, 0.0, 0.9]) + 0.3 * rng.standard_normal((markers, 3))
+    state = model.sample_prior(start, 0.0, 1, rng)
+    positions = [state[0, :, :3].copy()]
+    for _ in range(frames - 1):
+        state = model.propagate(state, rng)
+        positions.append(state[0, :, :3].copy())
+    return np.stack(positions)
+
+
+def test_the_selection_recovers_an_ornstein_uhlenbeck_velocity():
+    """A mean-reverting truth (tau = 0.1 s, 1 m/s) over 30 time constants: the OU family at
+    that time constant, its level within one grid step, beats both other models."""
+    truth = _ou_truth(1.0, 0.1, 300, 6, seed=11)
+    problem = _lab_problem(truth, seed=4)
+    selection = select_motion(problem, FilterSpec.model_validate({"method": "ekf"}))
+    chosen = selection.candidates[selection.chosen]
+    assert chosen.motion_model == "ornstein_uhlenbeck"
+    assert chosen.time_constant_s == 0.1
+    grid_step = math.log(OU_VELOCITY_STDS_M_S[1] / OU_VELOCITY_STDS_M_S[0])
+    assert abs(math.log(chosen.level)) <= grid_step
+    assert selection.spec.velocity_time_constant_s == 0.1
+    assert selection.info()["time_constant_s"] == 0.1
+
+
+def test_the_stacked_evaluator_runs_the_ornstein_uhlenbeck_filter():
+    truth = _ou_truth(1.0, 0.3, 60, 3, seed=5)
+    problem = _lab_problem(truth, seed=6)
+    spec = FilterSpec.model_validate({"method": "kf", "motion_model": "ornstein_uhlenbeck",
+                                      "velocity_std_m_s": 1.0, "velocity_time_constant_s": 0.3})
+    model = motion_model_of(spec, DT, 3)
+    stacked = stacked_filter(problem, [model], spec.prior_std_m, "kf")
+    engine = FILTERS["kf"](problem, spec, np.random.default_rng(0), FilterHooks())
+    np.testing.assert_allclose(stacked.estimates_m[0], engine.estimates_m, atol=1e-9)
 
 
 # -- filter.motion_noise ------------------------------------------------------------------------
@@ -207,7 +260,9 @@ def _errors(filter_fields):
 
 @pytest.mark.parametrize("field,value", [("motion_model", "random_walk"),
                                          ("process_noise_m", 0.01),
-                                         ("accel_noise_m_s2", 10.0)])
+                                         ("accel_noise_m_s2", 10.0),
+                                         ("velocity_std_m_s", 1.0),
+                                         ("velocity_time_constant_s", 0.3)])
 def test_selected_refuses_the_fields_it_selects(field, value):
     (error,) = _errors({"method": "ukf", "motion_noise": "selected", field: value})
     spec_error = error["ctx"]["error"]
@@ -231,19 +286,48 @@ def test_motion_noise_values_and_methods():
     chosen = RunSpec.model_validate({"scene": SCENE_3D, "filter": {
         "method": "iekf", "motion_noise": "selected", "prior_velocity_std_m_s": 2.0}})
     assert RunSpec.model_validate(chosen.model_dump(mode="json")) == chosen
+    dumped = chosen.model_dump(mode="json")["filter"]
+    assert not set(dumped) & {"velocity_std_m_s", "velocity_time_constant_s"}  # it selects them
+
+
+@pytest.mark.parametrize("method", ["kf", "ekf", "iekf", "ukf"])
+def test_the_3d_kalman_default_is_the_fixed_random_walk_and_selected_is_opt_in(method):
+    """The decision rule (README, 3D capture): on gait-lab the selected iekf / ukf still run to
+    metres, so a 3D Kalman spec with no motion field is the fixed random walk."""
+    spec = RunSpec.model_validate({"scene": SCENE_3D, "filter": {"method": method}}).filter
+    assert (spec.motion_noise, spec.motion_model) == ("fixed", "random_walk")
+    assert spec.process_noise_m == pytest.approx(RANDOM_WALK_SPEED_3D_M_S * DT)
+
+
+def test_3d_ornstein_uhlenbeck_fields_alone_choose_it():
+    def motion(**fields):
+        f = RunSpec.model_validate({"scene": SCENE_3D, "filter": {"method": "ukf",
+                                                                   **fields}}).filter
+        return f.motion_model, f.velocity_std_m_s, f.velocity_time_constant_s
+
+    assert motion(velocity_std_m_s=0.5) == ("ornstein_uhlenbeck", 0.5, 0.3)
+    assert motion(velocity_time_constant_s=2.0) == ("ornstein_uhlenbeck", 1.0, 2.0)
+    assert motion(velocity_std_m_s=0.5, accel_noise_m_s2=10.0)[0] == "random_walk"  # ambiguous
 
 
 def test_a_run_reports_the_selection_and_runs_under_it():
-    result = run(RunSpec.model_validate({"scene": SCENE_3D, "filter": {"method": "ekf"}}))
+    result = run(RunSpec.model_validate({"scene": SCENE_3D, "filter": {
+        "method": "ekf", "motion_noise": "selected"}}))
     info = result.run_summary.motion_selection
     assert info is not None
     best = max(info.candidates, key=lambda c: c.log_likelihood)
-    assert (info.motion_model, info.level) == (best.motion_model, best.level)
+    assert (info.motion_model, info.level, info.time_constant_s) == (
+        best.motion_model, best.level, best.time_constant_s)
     assert len(info.candidates) == len(candidates(DT))
+    assert {c.motion_model for c in info.candidates} == set(LEVEL_FIELDS)  # all three reported
+    assert all((c.time_constant_s is None) == (c.motion_model != "ornstein_uhlenbeck")
+               for c in info.candidates)
     assert result.run_summary.pcrb is not None
     assert result.run_summary.pcrb.motion_model == info.motion_model  # the bound's model
     chosen = {"motion_model": info.motion_model, info.level_field: info.level,
               "motion_noise": "fixed"}
+    if info.time_constant_s is not None:
+        chosen["velocity_time_constant_s"] = info.time_constant_s
     fixed = run(RunSpec.model_validate({"scene": SCENE_3D, "filter": {"method": "ekf",
                                                                       **chosen}}))
     assert fixed.run_summary.motion_selection is None

@@ -347,9 +347,14 @@ def test_3d_particle_methods_default_to_a_random_walk_of_their_frame_period(meth
 
 
 @pytest.mark.parametrize("method", KALMAN_METHODS)
-def test_3d_kalman_methods_default_to_the_selected_motion_noise(method):
+def test_3d_kalman_methods_take_the_selected_motion_noise_on_request(method):
+    """'selected' is opt-in (engine.spec.SELECTED_3D_KINDS is empty: the decision rule in the
+    README); with no motion field a 3D Kalman spec is the fixed random walk."""
+    default = RunSpec.model_validate({"scene": _scene(frame_period_s=0.02),
+                                      "filter": {"method": method}})
+    assert (default.filter.motion_noise, default.filter.motion_model) == ("fixed", "random_walk")
     spec = RunSpec.model_validate({"scene": _scene(frame_period_s=0.02),
-                                   "filter": {"method": method}})
+                                   "filter": {"method": method, "motion_noise": "selected"}})
     assert spec.filter.motion_noise == "selected"
     dumped = spec.model_dump(mode="json")["filter"]
     assert not set(dumped) & {"motion_model", "process_noise_m", "accel_noise_m_s2"}
