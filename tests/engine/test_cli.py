@@ -1,5 +1,7 @@
 """The command line, run as a user would."""
 
+import contextlib
+import io
 import json
 import subprocess
 import sys
@@ -9,6 +11,21 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
+
+
+def _engine_in_process(*args):
+    """``python -m engine ARGS`` as ``engine.cli.main(ARGS)`` in this process (the same code
+    after the interpreter's start: exit status and both streams captured), for the many
+    bad-argument cases; a few of them also run as real subprocesses (``SUBPROCESS_CASES``)."""
+    from engine.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(list(args))
+        except SystemExit as stop:
+            code = stop.code if isinstance(stop.code, int) else 1
+    return subprocess.CompletedProcess(list(args), code, out.getvalue(), err.getvalue())
 
 
 def _engine(*args, check=True):
@@ -217,10 +234,21 @@ def _case_id(args):
     return " ".join(args) or "no-command"
 
 
+SUBPROCESS_CASES = frozenset({
+    "run --preset seed-cube --noise-std-rad pi/0",
+    "run --spec {dir}/list.json",
+    "study noise --repeats 0",
+    "no-command",
+})
+"""The issue's three tracebacks and a missing command, as real processes."""
+
+
 @pytest.fixture(scope="module")
 def bad_argument_runs(tmp_path_factory):
-    """Every BAD_ARGUMENTS command line run once, as subprocesses four at a time (each
-    process imports the engine: about 2 s), keyed by its id."""
+    """Every BAD_ARGUMENTS command line run once, keyed by its id: in this process (a
+    subprocess imports the engine: about 1.3 s of CPU each, 50 of them), except the
+    ``SUBPROCESS_CASES``, which run as real ``python -m engine`` processes (the entry point's
+    exit status and streams, four at a time)."""
     folder = tmp_path_factory.mktemp("cli")
     files = {
         "list.json": "[1, 2]",
@@ -235,9 +263,15 @@ def bad_argument_runs(tmp_path_factory):
     def one(args):
         return _engine(*(a.format(dir=folder) for a in args), check=False)
 
+    commands = [args for args, _ in BAD_ARGUMENTS]
+    real = [args for args in commands if _case_id(args) in SUBPROCESS_CASES]
+    assert len(real) == len(SUBPROCESS_CASES), "a SUBPROCESS_CASES id is not in BAD_ARGUMENTS"
     with ThreadPoolExecutor(max_workers=4) as pool:
-        commands = [args for args, _ in BAD_ARGUMENTS]
-        return dict(zip(map(_case_id, commands), pool.map(one, commands), strict=True))
+        runs = dict(zip(map(_case_id, real), pool.map(one, real), strict=True))
+    for args in commands:
+        if _case_id(args) not in runs:
+            runs[_case_id(args)] = _engine_in_process(*(a.format(dir=folder) for a in args))
+    return runs
 
 
 @pytest.mark.parametrize(
