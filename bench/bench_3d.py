@@ -24,6 +24,7 @@ particles within 10x the time of 5000, memory O(N M)).
 from __future__ import annotations
 
 import argparse
+import itertools
 import resource
 import sys
 import time
@@ -181,19 +182,22 @@ def evaluate(problem: TrackingProblem, truth: np.ndarray, visible: np.ndarray, l
 
 
 def print_scaling(rows: dict[str, dict[int, dict[str, float]]], markers: int) -> None:
-    """Per method, each particle count's wall time over the smallest count's, and the peak
-    memory in bytes per particle and marker."""
+    """Per method, each particle count's wall and CPU time over the next smaller count's, and
+    the peak memory in bytes per particle and marker."""
     for label, by_n in rows.items():
-        if len(by_n) < 2:
-            continue
         counts = sorted(by_n)
-        base = counts[0]
         parts = [
-            f"N={n}: {by_n[n]['wall_s'] / by_n[base]['wall_s']:.2f}x the time of N={base} "
-            f"({n / base:.0f}x the particles), "
-            f"{by_n[n]['memory_mib'] * 2**20 / (n * markers):.0f} B per particle-marker"
-            for n in counts[1:]
+            f"N={n}: {by_n[n]['memory_mib'] * 2**20 / (n * markers):.0f} B per particle-marker"
+            for n in counts[:1]
         ]
+        for smaller, n in itertools.pairwise(counts):
+            wall = by_n[n]["wall_s"] / by_n[smaller]["wall_s"]
+            cpu = by_n[n]["cpu_s"] / by_n[smaller]["cpu_s"]
+            parts.append(
+                f"N={n}: {wall:.2f}x the wall time of N={smaller} ({cpu:.2f}x CPU) for "
+                f"{n / smaller:.0f}x the particles, "
+                f"{by_n[n]['memory_mib'] * 2**20 / (n * markers):.0f} B per particle-marker"
+            )
         print(f"scaling {label}: " + "; ".join(parts))
 
 

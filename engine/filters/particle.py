@@ -155,9 +155,13 @@ def proposal_of(
     )
 
 
-def gather_rows(states: FloatArray, ancestors: NDArray[np.intp]) -> FloatArray:
-    """``states[ancestors[i, m], m]`` for ``(N, M, D)`` states and ``(N, M)`` ancestors."""
-    out = np.empty_like(states)
+def gather_rows(
+    states: FloatArray, ancestors: NDArray[np.intp], out: FloatArray | None = None
+) -> FloatArray:
+    """``states[ancestors[i, m], m]`` for ``(N, M, D)`` states and ``(N, M)`` ancestors (into
+    ``out``, an array of the states' shape other than ``states``, if given)."""
+    if out is None or out.shape != states.shape or out is states:
+        out = np.empty_like(states)
     _gather_rows(states, ancestors, out)
     return out
 
@@ -273,6 +277,10 @@ class MarkerClouds:
         )
         self.log_weights = np.full((self.n, self.markers.size), -np.log(self.n))
         self.identity = np.arange(self.n)[:, None]
+        # The states array the cloud dropped last (the posterior handed to the observers of
+        # the frame before, read by them by now): the next draw or resampling writes into it
+        # instead of a new array (at 50 000 particles fresh arrays cost page faults each frame)
+        self.spare: FloatArray | None = None
         self.history: HistoryCollector = NO_HISTORY  # record_history, before the first step
 
     def record_history(self, frames: int) -> CloudHistory:
@@ -326,7 +334,11 @@ class MarkerClouds:
             self.states, increments = proposal.first(mean, cov, self.n, measured, self.rng)
         else:
             weights = np.exp(self.log_weights)
-            self.states, increments = proposal.propose(self.states, weights, measured, self.rng)
+            previous = self.states
+            self.states, increments = proposal.propose(
+                previous, weights, measured, self.rng, out=self.spare
+            )
+            self.spare = previous
         return increments
 
     def resample_columns(self, frame: int, due: BoolArray, weights: FloatArray) -> None:
@@ -336,13 +348,13 @@ class MarkerClouds:
         if not due.all():
             ancestors = np.where(due, ancestors, self.identity)
         self.history.save_ancestors(frame, ancestors)
-        resampled = gather_rows(self.states, ancestors)
+        resampled = gather_rows(self.states, ancestors, out=self.spare)
         if self.regularised:
             resampled = regularise(
                 resampled, self.states, weights, due, self.spec.bandwidth_scale, self.rng,
                 shrink=self.shrink,
             )
-        self.states = resampled
+        self.spare, self.states = self.states, resampled
         self.log_weights[:, due] = -np.log(self.n)
 
 

@@ -77,8 +77,8 @@ RMSE 222 mm mean (22 mm on the frames two cameras or more see) at 1e-6 m, 392 (5
 particles."""
 
 DRAW_BLOCK = 256
-"""Particles per block of the D = 3 draw (``_shared_draw_3d``): a block of every marker's
-states, normals and draws stays in cache while each marker runs over it."""
+"""Particles per block of ``_weighted_state_mean``: a block of every marker's states stays in
+cache while each marker's sums run over it."""
 
 POINT_TOLERANCE = 1e-12
 """A conditional covariance whose largest eigenvalue is below this fraction of the position
@@ -159,11 +159,13 @@ class LinearizedProposal:
         weights: FloatArray,
         measured: FloatArray,
         rng: np.random.Generator,
+        out: FloatArray | None = None,
     ) -> tuple[FloatArray, FloatArray]:
         """New states ``(N, M, S)`` from ``states`` ``(N, M, S)`` (normalised weights
         ``(N, M)``: where the ``"mean"`` linearisation is taken) and one frame's measurements
-        ``(M, C, *Z)`` (NaN: not seen); and the log-weight increments ``(N, M)``."""
-        return self.draw(states, self.transition, self.process, weights, measured, rng)
+        ``(M, C, *Z)`` (NaN: not seen); and the log-weight increments ``(N, M)``. ``out``: an
+        array of the states' shape, not ``states`` itself, to draw into (else a new one)."""
+        return self.draw(states, self.transition, self.process, weights, measured, rng, out)
 
     def first(
         self,
@@ -189,20 +191,28 @@ class LinearizedProposal:
         weights: FloatArray,
         measured: FloatArray,
         rng: np.random.Generator,
+        out: FloatArray | None = None,
     ) -> tuple[FloatArray, FloatArray]:
-        """States drawn around the predicted means F x ``(N, M, S)`` with covariance ``step``,
-        and the log predictive likelihoods ``(N, M)`` (module docstring)."""
+        """States drawn around the predicted means F x ``(N, M, S)`` with covariance ``step``
+        (into ``out`` if given), and the log predictive likelihoods ``(N, M)`` (module
+        docstring)."""
         n, markers, s = states.shape
         d = step.dimension
         row_weights = measurement_weights(self.sensor, measured)  # (M, K)
-        noise = standard_normal(rng, (n, markers, d))
+        # the 3D random walk's "mean" draw takes its normals from rng itself (the same numbers
+        # in the same order: one (N, M, 3) array less to write and read again)
+        compiled_normals = (
+            s == d == 3 and self.linearization == "mean" and isinstance(rng, np.random.Generator)
+        )
+        noise = np.zeros((0, 0, 0)) if compiled_normals else standard_normal(rng, (n, markers, d))
         extra = (
             standard_normal(rng, (n, markers, s - d))
             if step.conditional_factor is not None
             else np.zeros((0, 0, 0))
         )
         factor = np.zeros((0, 0)) if step.conditional_factor is None else step.conditional_factor
-        out = np.empty_like(states)
+        if out is None or out.shape != states.shape or out is states:
+            out = np.empty_like(states)
         increments = np.empty((n, markers))
         if self.linearization == "particle":
             predicted = np.ascontiguousarray(states @ transition.T)
@@ -219,7 +229,9 @@ class LinearizedProposal:
         predicted_mean = (_weighted_state_mean(states, weights) @ transition.T)[:, :d]
         point, terms = self.linearization_point(predicted_mean, step, row_weights, measured)
         if s == d == 3:  # the 3D random walk: the same draw, written out for D = 3
-            _shared_draw_3d(states, transition, point, *terms, noise, out, increments)
+            generator = rng if isinstance(rng, np.random.Generator) else _UNUSED_GENERATOR
+            _shared_draw_3d(states, transition, point, *terms, noise, generator, out,
+                            increments)
             return out, increments
         _shared_draw(states, *nonzeros(transition), point, *terms, *nonzeros(step.gain),
                      factor, noise, extra, out, increments)
@@ -665,74 +677,46 @@ def _shared_draw_3d(
     q_bar: FloatArray,
     kappa: FloatArray,
     noise: FloatArray,
+    rng: np.random.Generator,
     out: FloatArray,
     increments: FloatArray,
 ) -> None:
-    """``_shared_draw`` for a state that is the 3D position (S = D = 3, no velocity): marker by
-    marker with its terms and F in registers, the particles the inner loop: p = F x + m̄ - G δ
-    + U ε, increment -1/2 (q̄ + κ + δ^T (A δ - 2 g)), δ = F x - x̂."""
-    n = states.shape[0]
+    """``_shared_draw`` for a state that is the 3D position (S = D = 3, no velocity), written
+    out: p = F x + m̄ - G δ + U ε, increment -1/2 (q̄ + κ + δ^T (A δ - 2 g)), δ = F x - x̂.
+    Particle by particle, marker by marker (the arrays streamed in order, the markers' terms
+    stay in cache); ε from ``noise`` ``(N, M, 3)``, or, if it is empty, drawn from ``rng`` in
+    the same order as ``rng.standard_normal((N, M, 3))``."""
+    n, markers, _ = states.shape
     f00, f01, f02 = transition[0, 0], transition[0, 1], transition[0, 2]
     f10, f11, f12 = transition[1, 0], transition[1, 1], transition[1, 2]
     f20, f21, f22 = transition[2, 0], transition[2, 1], transition[2, 2]
-    for start in range(0, n, DRAW_BLOCK):
-        _shared_draw_3d_block(
-            states, start, min(n, start + DRAW_BLOCK), f00, f01, f02, f10, f11, f12, f20, f21,
-            f22, centre, mean_shift, g_gain, root, g_vec, a_mat, q_bar, kappa, noise, out,
-            increments,
-        )
-
-
-@kernel
-def _shared_draw_3d_block(
-    states: FloatArray,
-    start: int,
-    stop: int,
-    f00: float, f01: float, f02: float,
-    f10: float, f11: float, f12: float,
-    f20: float, f21: float, f22: float,
-    centre: FloatArray,
-    mean_shift: FloatArray,
-    g_gain: FloatArray,
-    root: FloatArray,
-    g_vec: FloatArray,
-    a_mat: FloatArray,
-    q_bar: FloatArray,
-    kappa: FloatArray,
-    noise: FloatArray,
-    out: FloatArray,
-    increments: FloatArray,
-) -> None:
-    """Particles ``start:stop`` of ``_shared_draw_3d``, marker by marker."""
-    markers = states.shape[1]
-    for m in range(markers):
-        c0, c1, c2 = centre[m, 0], centre[m, 1], centre[m, 2]
-        h0, h1, h2 = mean_shift[m, 0], mean_shift[m, 1], mean_shift[m, 2]
-        g00, g01, g02 = g_gain[m, 0, 0], g_gain[m, 0, 1], g_gain[m, 0, 2]
-        g10, g11, g12 = g_gain[m, 1, 0], g_gain[m, 1, 1], g_gain[m, 1, 2]
-        g20, g21, g22 = g_gain[m, 2, 0], g_gain[m, 2, 1], g_gain[m, 2, 2]
-        u00, u01, u02 = root[m, 0, 0], root[m, 0, 1], root[m, 0, 2]
-        u10, u11, u12 = root[m, 1, 0], root[m, 1, 1], root[m, 1, 2]
-        u20, u21, u22 = root[m, 2, 0], root[m, 2, 1], root[m, 2, 2]
-        a00, a01, a02 = a_mat[m, 0, 0], a_mat[m, 0, 1], a_mat[m, 0, 2]
-        a10, a11, a12 = a_mat[m, 1, 0], a_mat[m, 1, 1], a_mat[m, 1, 2]
-        a20, a21, a22 = a_mat[m, 2, 0], a_mat[m, 2, 1], a_mat[m, 2, 2]
-        b0, b1, b2 = 2.0 * g_vec[m, 0], 2.0 * g_vec[m, 1], 2.0 * g_vec[m, 2]
-        constant = q_bar[m] + kappa[m]
-        for i in range(start, stop):
+    given = noise.shape[0] > 0
+    for i in range(n):
+        for m in range(markers):
             x0, x1, x2 = states[i, m, 0], states[i, m, 1], states[i, m, 2]
             p0 = f00 * x0 + f01 * x1 + f02 * x2
             p1 = f10 * x0 + f11 * x1 + f12 * x2
             p2 = f20 * x0 + f21 * x1 + f22 * x2
-            d0, d1, d2 = p0 - c0, p1 - c1, p2 - c2
-            t0 = a00 * d0 + a01 * d1 + a02 * d2 - b0
-            t1 = a10 * d0 + a11 * d1 + a12 * d2 - b1
-            t2 = a20 * d0 + a21 * d1 + a22 * d2 - b2
+            d0, d1, d2 = p0 - centre[m, 0], p1 - centre[m, 1], p2 - centre[m, 2]
+            t0 = a_mat[m, 0, 0] * d0 + a_mat[m, 0, 1] * d1 + a_mat[m, 0, 2] * d2 - 2.0 * g_vec[m, 0]
+            t1 = a_mat[m, 1, 0] * d0 + a_mat[m, 1, 1] * d1 + a_mat[m, 1, 2] * d2 - 2.0 * g_vec[m, 1]
+            t2 = a_mat[m, 2, 0] * d0 + a_mat[m, 2, 1] * d1 + a_mat[m, 2, 2] * d2 - 2.0 * g_vec[m, 2]
+            constant = q_bar[m] + kappa[m]
             increments[i, m] = -0.5 * (constant + d0 * t0 + d1 * t1 + d2 * t2)
-            e0, e1, e2 = noise[i, m, 0], noise[i, m, 1], noise[i, m, 2]
-            out[i, m, 0] = (p0 + h0 + (u00 * e0 + u01 * e1 + u02 * e2)
-                            - (g00 * d0 + g01 * d1 + g02 * d2))
-            out[i, m, 1] = (p1 + h1 + (u10 * e0 + u11 * e1 + u12 * e2)
-                            - (g10 * d0 + g11 * d1 + g12 * d2))
-            out[i, m, 2] = (p2 + h2 + (u20 * e0 + u21 * e1 + u22 * e2)
-                            - (g20 * d0 + g21 * d1 + g22 * d2))
+            if given:
+                e0, e1, e2 = noise[i, m, 0], noise[i, m, 1], noise[i, m, 2]
+            else:
+                e0 = rng.standard_normal()
+                e1 = rng.standard_normal()
+                e2 = rng.standard_normal()
+            u, g = root[m], g_gain[m]
+            out[i, m, 0] = (p0 + mean_shift[m, 0] + (u[0, 0] * e0 + u[0, 1] * e1 + u[0, 2] * e2)
+                            - (g[0, 0] * d0 + g[0, 1] * d1 + g[0, 2] * d2))
+            out[i, m, 1] = (p1 + mean_shift[m, 1] + (u[1, 0] * e0 + u[1, 1] * e1 + u[1, 2] * e2)
+                            - (g[1, 0] * d0 + g[1, 1] * d1 + g[1, 2] * d2))
+            out[i, m, 2] = (p2 + mean_shift[m, 2] + (u[2, 0] * e0 + u[2, 1] * e1 + u[2, 2] * e2)
+                            - (g[2, 0] * d0 + g[2, 1] * d1 + g[2, 2] * d2))
+
+
+_UNUSED_GENERATOR = np.random.default_rng(0)
+"""Passed to ``_shared_draw_3d`` with given normals (a test's stand-in Generator)."""

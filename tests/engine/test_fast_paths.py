@@ -83,9 +83,20 @@ def test_position_only_draw_is_the_general_draw():
                            np.zeros((0, 0)), noise, np.zeros((0, 0, 0)), general_out,
                            general_inc)
     out, increments = np.empty_like(states), np.empty((n, markers))
-    proposals._shared_draw_3d(states, transition, centre, *terms, noise, out, increments)
+    proposals._shared_draw_3d(states, transition, centre, *terms, noise,
+                              np.random.default_rng(0), out, increments)
     np.testing.assert_allclose(out, general_out, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(increments, general_inc, rtol=1e-12, atol=1e-11)
+    # no normals given: drawn from the Generator, as rng.standard_normal((N, M, 3)) draws them
+    drawn, drawn_inc = np.empty_like(states), np.empty((n, markers))
+    proposals._shared_draw_3d(states, transition, centre, *terms, np.zeros((0, 0, 0)),
+                              np.random.default_rng(12), drawn, drawn_inc)
+    given = np.empty_like(states)
+    proposals._shared_draw_3d(states, transition, centre, *terms,
+                              np.random.default_rng(12).standard_normal((n, markers, d)),
+                              np.random.default_rng(0), given, np.empty((n, markers)))
+    np.testing.assert_array_equal(drawn, given)
+    np.testing.assert_array_equal(drawn_inc, increments)
 
 
 def test_weighted_moments_3d_is_the_general_loop():
