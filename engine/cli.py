@@ -25,7 +25,7 @@ from tqdm import tqdm
 from engine.consistency import inconsistency_message
 from engine.errors import SpecError
 from engine.filters import FILTERS
-from engine.methods import CAPABILITIES, GAUSSIAN_SMOOTHERS
+from engine.methods import CAPABILITIES
 from engine.presets import PRESETS
 from engine.repair import DEFAULT_METHOD, REPAIR_METHODS
 from engine.repair.command import (
@@ -38,7 +38,7 @@ from engine.repair.command import (
 from engine.resampling import RESAMPLERS
 from engine.robustness import ROBUSTNESS_STUDY, robustness_command
 from engine.run import check_runnable, run
-from engine.spec import FilterSpec, RunSpec, method_fields
+from engine.spec import FilterSpec, RunSpec, method_fields, scene_dimension
 from engine.studies import STUDIES, check_study, default_base, run_study, study_on_preset
 from engine.summary import RunSummary
 from engine.sweeps import apply_overrides
@@ -199,8 +199,9 @@ def _spec_from_args(args: argparse.Namespace) -> RunSpec:
     data = {**data}
     if args.method is not None and isinstance(data.get("filter"), dict):
         # --method replaces the spec file's method: the file's fields that method does not
-        # take do not apply (a flag that sets one is still an error).
-        data["filter"] = method_fields({**data["filter"], "method": args.method})
+        # take do not apply (a flag that sets one is still an error), in the scene's dimension.
+        data["filter"] = method_fields({**data["filter"], "method": args.method},
+                                       scene_dimension(data.get("scene")))
     overrides = {
         path: value
         for dest, path in RUN_FLAGS
@@ -265,15 +266,9 @@ KIND_TEXT = {"gaussian": "Kalman filter", "direct": "per-frame triangulation", "
 
 
 def method_kind(method: str, dimension: int) -> str:
-    """The method's kind in a scene of D = ``dimension`` (``engine.methods.CAPABILITIES``): a
-    particle method whose smoothers in that dimension are the Gaussian ones runs as a Kalman
-    filter there (the rigid filter in 3D: ``engine.filters.rigid3d``, followed by its RTS)."""
-    capabilities = CAPABILITIES[method]
-    if capabilities.kind == "particle" and capabilities.smoothers_in(dimension) == (
-        GAUSSIAN_SMOOTHERS
-    ):
-        return "gaussian"
-    return capabilities.kind
+    """The method's kind in a scene of D = ``dimension`` (``engine.methods.CAPABILITIES``:
+    the rigid filter in 3D is a Kalman filter, ``engine.filters.rigid3d``)."""
+    return CAPABILITIES[method].kind_in(dimension)
 
 
 def method_header(summary: RunSummary, dimension: int = 2) -> str:

@@ -40,6 +40,13 @@ class MethodCapabilities:
     smoothers: tuple[str, ...]
     smoothers_3d: tuple[str, ...] | None = None
     """The smoothers in 3D scenes where they differ (None: ``smoothers``, in every dimension)."""
+    kind_3d: MethodKind | None = None
+    """The kind in 3D scenes where it differs (None: ``kind``, in every dimension)."""
+
+    def kind_in(self, dimension: int) -> MethodKind:
+        """The method's kind in a scene of D = ``dimension`` (the rigid filter is a particle
+        filter in planar scenes and a Kalman filter on SE(3) in 3D ones)."""
+        return self.kind if dimension != 3 or self.kind_3d is None else self.kind_3d
 
     def smoothers_in(self, dimension: int) -> tuple[str, ...]:
         """The smoothers (besides 'none') that can follow the method in a scene of D =
@@ -64,7 +71,8 @@ CAPABILITIES: dict[str, MethodCapabilities] = {
     # per-marker model of the markers outside the body. In 3D it is a Kalman filter on SE(3)
     # (engine.filters.rigid3d) followed by its own RTS smoother.
     "rigid": MethodCapabilities(
-        "particle", MOTION_MODEL_NAMES, PARTICLE_SMOOTHERS, smoothers_3d=GAUSSIAN_SMOOTHERS
+        "particle", MOTION_MODEL_NAMES, PARTICLE_SMOOTHERS, smoothers_3d=GAUSSIAN_SMOOTHERS,
+        kind_3d="gaussian",
     ),
     "kf": _GAUSSIAN,
     "ekf": _GAUSSIAN,

@@ -38,7 +38,7 @@ from engine.smoothing import (
     filter_and_smooth,
     history_bytes,
 )
-from engine.spec import FilterSpec, RunSpec
+from engine.spec import FilterSpec, RunSpec, method_fields_in
 from engine.summary import ErrorStats, MarkerStats, RunSummary, normal_radius
 
 MEASUREMENT_STREAM, FILTER_STREAM = 0, 1
@@ -359,6 +359,9 @@ def assemble_result(
     ``motion_selection``: ``MotionSelection.info()`` when the data chose the motion model)."""
     frames, markers = scene.frames, scene.markers
     d = scene.dimension
+    # A 3D result carries a cloud's fields (particles, resampling, ESS) only where the method
+    # ran one (not the 3D rigid filter, a Kalman filter there; planar results: as ever).
+    ran_cloud = d != 3 or "particles" in method_fields_in(spec.filter.method, d)
     truth = scene.truth_m if scene.truth_m is not None else np.full((frames, markers, d), np.nan)
     errors = error_series_mm(output.estimates_m, truth)
     evaluated = (
@@ -401,7 +404,7 @@ def assemble_result(
                 "max_occluded_cameras": int(not_seeing[evaluated[:, m], m].max(initial=0)),
                 "unobservable_frames": int((evaluated[:, m] & ~observable[:, m]).sum()),
                 "degenerate_frames": int(output.degenerate[:, m].sum()),
-                "mean_ess": float(output.ess[:, m].mean()),
+                "mean_ess": float(output.ess[:, m].mean()) if ran_cloud else None,
                 "pcrb_rmse_mm": None if pcrb is None else finite_or_none(filtered_bound[m]),
                 "smoothed_pcrb_rmse_mm": (
                     None if pcrb is None else finite_or_none(smoothed_bound[m])
@@ -417,8 +420,8 @@ def assemble_result(
     consistency = consistency_of(spec, scene, capture, output)
     summary = RunSummary.model_validate({
         "method": spec.filter.method,
-        "particles": spec.filter.particles,
-        "resampling": spec.filter.resampling,
+        "particles": spec.filter.particles if ran_cloud else None,
+        "resampling": spec.filter.resampling if ran_cloud else None,
         "seed": spec.seed,
         "frames": frames,
         "marker_count": markers,
@@ -442,7 +445,7 @@ def assemble_result(
         "smoother": spec.filter.smoother,
         "smoother_info": None if smoothed is None else smoothed.info,
         "smoother_runtime_s": smoother_runtime_s,
-        **consistency.summary(),
+        **consistency.summary(measured_quantity(scene)),
         "rigid": getattr(output, "rigid", None),
         "motion_selection": motion_selection,
     })
@@ -476,6 +479,12 @@ def assemble_result(
     return RunResult(run_summary=summary, arrays=arrays)
 
 
+def measured_quantity(scene: Scene) -> str:
+    """What the scene's cameras measure, for notes: its sensor's ``measurement_name`` without
+    the unit ('bearings' from 'bearings_rad', 'centroids' from 'centroids_px')."""
+    return scene.sensor.measurement_name.rsplit("_", 1)[0]
+
+
 def bound_of_run(
     spec: RunSpec, scene: Scene, capture: Capture
 ) -> tuple[FloatArray, FloatArray, dict[str, Any]]:
@@ -504,7 +513,7 @@ def bound_of_run(
         "strict_bound": strict,
         "note": (
             "posterior Cramer-Rao bound of the filter's per-marker motion model along the true "
-            "trajectory, bearings from the cameras that saw each marker"
+            f"trajectory, {measured_quantity(scene)} from the cameras that saw each marker"
             + (
                 "; the truth follows that model, so it bounds any estimator's RMSE"
                 if strict

@@ -234,9 +234,13 @@ class PinholeCameraSpec(_Spec):
             raise ValueError("give exactly one focal length: focal_px, or fx_px and fy_px")
         width, height = self.image_size_px
         cx, cy = self.principal_point
-        if not (0 <= cx <= width and 0 <= cy <= height):
-            raise ValueError(f"principal_point_px ({cx}, {cy}) must lie inside the image "
-                             f"[0, {width}] x [0, {height}]")
+        if not (0 <= cx <= width and 0 <= cy <= height):  # only a given one can be outside
+            outside = ValueError(f"principal_point_px ({cx}, {cy}) must lie inside the image "
+                                 f"[0, {width}] x [0, {height}]")
+            raise ValidationError.from_exception_data("PinholeCameraSpec", [{
+                "type": "value_error", "loc": ("principal_point_px",),
+                "input": self.principal_point_px, "ctx": {"error": outside},
+            }])
         return self
 
     @property
@@ -571,6 +575,7 @@ class ExplicitMotion(_Spec):
                         f"expected (T, M, D) positions: frame {k}, marker {m + 1} has "
                         f"{len(row)} coordinates, frame 0's first marker {width}",
                     )
+                _whole_point(f"{path}.{k}.{m}", row)
         return value
 
     @model_validator(mode="after")
@@ -587,6 +592,15 @@ class ExplicitMotion(_Spec):
             raise SpecError("scene.motion.visibility_half_angle_deg", "needs "
                             "scene.motion.segments (the groups the normals point away from)")
         return self
+
+
+def _whole_point(path: str, point: tuple[float | None, ...]) -> None:
+    """SpecError at ``path`` for a point with some coordinates null and others numbers."""
+    nulls = sum(c is None for c in point)
+    if 0 < nulls < len(point):
+        shown = ", ".join("null" if c is None else f"{c:g}" for c in point)
+        raise SpecError(path, f"a point is all null (not observed) or all numbers: got "
+                        f"[{shown}]")
 
 
 MotionSpec = Annotated[
@@ -957,6 +971,7 @@ def _check_recording(recording: RecordingSpec, cameras: int, dimension: int) -> 
             if len(position) != dimension:
                 raise SpecError(f"{path}.{k}.{m}", f"{expected}: frame {k}, marker {m + 1} has "
                                 f"{len(position)} coordinates")
+            _whole_point(f"{path}.{k}.{m}", position)
 
 
 def _deep_merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
@@ -1276,6 +1291,51 @@ one definition behind the per-method models, their errors and the serialised spe
 (``method_fields`` drops the others from a dict)."""
 
 
+PARTICLE_ONLY_FIELDS = (*_PARTICLE, "ess_threshold")
+"""A particle cloud's fields: a method that is a particle filter in planar scenes but not in a
+3D one (``MethodCapabilities.kind_in``: the rigid filter, a Kalman filter on SE(3) there) does
+not take them in a 3D scene."""
+
+
+def method_fields_in(method: str, dimension: int) -> frozenset[str]:
+    """The FilterSpec fields ``method`` takes in a scene of D = ``dimension``: its
+    ``METHOD_FIELDS`` less ``PARTICLE_ONLY_FIELDS`` where it is not a particle filter there."""
+    capabilities = CAPABILITIES[method]
+    if capabilities.kind == "particle" and capabilities.kind_in(dimension) != "particle":
+        return METHOD_FIELDS[method] - frozenset(PARTICLE_ONLY_FIELDS)
+    return METHOD_FIELDS[method]
+
+
+_KIND_NAMES = {"particle": "a particle filter", "gaussian": "a Kalman filter",
+               "direct": "a per-frame reconstruction", "grid": "the grid filter"}
+
+
+def _check_fields_in(spec: FilterSpec, dimension: int) -> None:
+    """ValidationError naming every field the client set that ``spec.method`` takes in some
+    scene but not in one of D = ``dimension`` (rule ``not_used_by_method``)."""
+    taken = method_fields_in(spec.method, dimension)
+    unused = [key for key in spec.model_fields_set if key in METHOD_FIELDS[spec.method]
+              and key not in taken]
+    if not unused:
+        return
+    kind = _KIND_NAMES[CAPABILITIES[spec.method].kind_in(dimension)]
+    fields = ", ".join(name for name in FilterSpec.model_fields if name in taken)
+    raise ValidationError.from_exception_data("RunSpec", [
+        {
+            "type": PydanticCustomError(
+                "not_used_by_method",
+                "not used by method '{method}' in a {dimension}D scene ({kind} there): leave "
+                "{field} out (method '{method}' takes there: {fields})",
+                {"method": spec.method, "field": key, "fields": fields,
+                 "dimension": dimension, "kind": kind},
+            ),
+            "loc": ("filter", key),
+            "input": getattr(spec, key),
+        }
+        for key in sorted(unused, key=list(FilterSpec.model_fields).index)
+    ])
+
+
 def _literal(values: tuple[str, ...]) -> Any:
     """``Literal[values]`` for values known at import time."""
     return Literal.__getitem__(values)
@@ -1324,18 +1384,35 @@ _UNION: Any = Union.__getitem__(tuple(FILTER_METHOD_SPECS.values()))
 _FILTER_UNION: TypeAdapter[Any] = TypeAdapter(Annotated[_UNION, Field(discriminator="method")])
 
 
-def method_fields(filter_fields: dict[str, Any]) -> dict[str, Any]:
+def method_fields(filter_fields: dict[str, Any], dimension: int = 2) -> dict[str, Any]:
     """``filter_fields`` without the FilterSpec fields its method (default ``bootstrap``) does
-    not take: for callers that share one base filter across methods (a study sweeping
-    ``method``, the CLI's flags). An unknown method is left for validation to report."""
+    not take (in a scene of D = ``dimension``: ``method_fields_in``): for callers that share
+    one base filter across methods (a study sweeping ``method``, the CLI's flags). An unknown
+    method is left for validation to report."""
     method = filter_fields.get("method", DEFAULT_METHOD)
-    taken = METHOD_FIELDS.get(method) if isinstance(method, str) else None
+    known = isinstance(method, str) and method in METHOD_FIELDS
+    taken = method_fields_in(method, dimension) if known else None
     if taken is None:
         return dict(filter_fields)
     return {
         key: value for key, value in filter_fields.items()
         if key in taken or key not in FilterSpec.model_fields
     }
+
+
+def scene_dimension(scene: Any) -> int:
+    """The D of a scene as a client sends it, without validating it: 3 when its cameras (its
+    own, else its preset's) are pinhole cameras, else 2 (validation names what is wrong). For
+    ``method_fields`` where a base filter is shared across methods."""
+    if not isinstance(scene, dict):
+        return 2
+    cameras = scene.get("cameras")
+    if cameras is None and isinstance(scene.get("preset"), str):
+        from engine.presets3d import PRESETS_3D  # here, as SceneSpec imports the presets
+
+        return 3 if scene["preset"] in PRESETS_3D else 2
+    first = cameras[0] if isinstance(cameras, list) and cameras else None
+    return 3 if isinstance(first, dict) and first.get("kind") == "pinhole" else 2
 
 
 RADII_3D_MM = (5.0, 20.0, 100.0)
@@ -1388,6 +1465,7 @@ class RunSpec(_Spec):
         """The prior's points have the scene's D coordinates; a 3D scene's defaults: no prior
         offset (0, 0, 0), radii ``RADII_3D_MM``."""
         d = self.scene.dimension
+        _check_fields_in(self.filter, d)
         offset = self.filter.prior_offset_m
         if "prior_offset_m" not in self.filter.model_fields_set and offset == (0.0, 0.0):
             offset = (0.0,) * d
@@ -1408,6 +1486,18 @@ class RunSpec(_Spec):
             if motion:
                 object.__setattr__(self, "filter", self.filter.model_copy(update=motion))
         return self
+
+    @model_serializer(mode="wrap")
+    def _filter_of_its_dimension(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        """The filter without the fields its method does not take in the scene's dimension
+        (``method_fields_in``: a 3D rigid spec has no particle count), so a dumped spec
+        validates again."""
+        dumped: dict[str, Any] = handler(self)
+        unused = METHOD_FIELDS[self.filter.method] - method_fields_in(
+            self.filter.method, self.scene.dimension)
+        if unused and isinstance(dumped.get("filter"), dict):
+            dumped["filter"] = {k: v for k, v in dumped["filter"].items() if k not in unused}
+        return dumped
 
 
 def _motion_defaults_3d(spec: FilterSpec, frame_period_s: float) -> dict[str, Any]:

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from engine.spec import method_fields
+from engine.spec import method_fields, scene_dimension
 
 Overrides = dict[str, Any]
 """Dotted path -> value, e.g. ``{"filter.particles": 100, "scene.noise_std_rad": 0.01}``."""
@@ -110,7 +110,7 @@ def _drop_base_fields_of_other_methods(body: dict[str, Any], params: Mapping[str
     given = {path.split(".", 1)[1] for path in params if path.startswith("filter.")}
     if isinstance(point_filter, dict):
         given |= set(point_filter)
-    taken = method_fields(filt)
+    taken = method_fields(filt, scene_dimension(body.get("scene")))  # 3D rigid: no particles
     body["filter"] = {key: value for key, value in filt.items() if key in taken or key in given}
 
 

@@ -20,7 +20,7 @@ from engine import RunSpec, run
 from engine.errors import SpecError
 from engine.filters import FILTERS
 from engine.run import check_runnable
-from engine.spec import METHOD_FIELDS
+from engine.spec import method_fields_in
 
 PRESETS_3D = ("lab-8-cams", "lab-8-cams-occluded", "seed-cube-3d", "gait-lab")
 FRAMES = 20
@@ -58,7 +58,7 @@ def _cases() -> list[Any]:
 @pytest.mark.parametrize(("preset", "method"), _cases())
 def test_method_runs_or_names_the_field(preset: str, method: str) -> None:
     filter_spec: dict[str, Any] = {"method": method}
-    if "particles" in METHOD_FIELDS[method]:
+    if "particles" in method_fields_in(method, 3):
         filter_spec["particles"] = PARTICLES
     body = {"scene": _scene(preset), "filter": filter_spec, "seed": 1}
     try:
@@ -90,7 +90,7 @@ def test_smoothers_by_dimension(method: str, smoother: str) -> None:
     declares only for planar scenes is refused before anything runs, naming filter.smoother
     (the rigid filter: particle smoothers in 2D, its own RTS on SE(3) in 3D)."""
     filter_spec: dict[str, Any] = {"method": method, "smoother": smoother}
-    if "particles" in METHOD_FIELDS[method]:
+    if "particles" in method_fields_in(method, 3):
         filter_spec["particles"] = PARTICLES
     spec = RunSpec.model_validate(
         {"scene": _scene("lab-8-cams"), "filter": filter_spec, "seed": 1})

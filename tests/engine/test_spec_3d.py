@@ -90,8 +90,6 @@ def test_planar_specs_are_unchanged_and_default_to_bearing_cameras():
         ({"up": [0, 0, 0]}, "up must be a non-zero direction"),
         ({"fx_px": 1000}, "exactly one focal length"),
         ({"focal_px": None, "fx_px": 1000}, "exactly one focal length"),
-        ({"principal_point_px": [3000, 10]}, "inside the image"),
-        ({"principal_point_px": [10, -1]}, "inside the image"),
     ],
 )
 def test_bad_pinhole_cameras_name_the_rule(camera, words):
@@ -110,6 +108,10 @@ def test_bad_pinhole_cameras_name_the_rule(camera, words):
         ({"position_m": [0, 0]}, "scene.cameras.0.position_m.2", "Field required"),
         ({"kind": "fisheye"}, "scene.cameras.0", "unknown camera kind 'fisheye'"),
         ({"heading_rad": 1}, "scene.cameras.0.heading_rad", "Extra inputs"),
+        ({"principal_point_px": [3000, 10]}, "scene.cameras.0.principal_point_px",
+         "inside the image"),
+        ({"principal_point_px": [10, -1]}, "scene.cameras.0.principal_point_px",
+         "inside the image"),
     ],
 )
 def test_bad_pinhole_fields_are_named(camera, field, words):
@@ -414,3 +416,57 @@ def test_the_3d_default_tracks_the_occluded_lab_as_well_as_triangulate_and_splin
                        "accel_noise_m_s2": 150.0})
     assert default <= 1.5 * reference
     assert diverging > 3 * reference
+
+
+@pytest.mark.parametrize("field, value", [("particles", 123), ("resampling", "systematic"),
+                                          ("ess_threshold", 0.3), ("smoother_lag_frames", 5)])
+def test_particle_fields_are_not_used_by_the_3d_rigid_filter(field, value):
+    """In 3D the rigid filter is a Kalman filter on SE(3): a particle field the client sets is
+    a not_used_by_method error naming it; in a planar scene (a particle filter) it is taken."""
+    with pytest.raises(ValidationError) as info:
+        RunSpec.model_validate({"scene": _scene(), "filter": {"method": "rigid", field: value}})
+    (error,) = info.value.errors()
+    assert error["type"] == "not_used_by_method" and error["loc"] == ("filter", field)
+    assert "3D scene" in error["msg"] and "Kalman filter" in error["msg"]
+    planar = RunSpec.model_validate({"scene": {"preset": "seed-cube"},
+                                     "filter": {"method": "rigid", field: value}})
+    assert getattr(planar.filter, field) == value
+
+
+def test_the_3d_rigid_spec_dumps_without_particle_fields_and_validates_again():
+    spec = RunSpec.model_validate({"scene": _scene(), "filter": {"method": "rigid"}})
+    dumped = spec.model_dump(mode="json")
+    assert not {"particles", "resampling", "ess_threshold"} & set(dumped["filter"])
+    assert {"rigid_noise", "accel_noise_m_s2"} <= set(dumped["filter"])
+    assert RunSpec.model_validate(dumped).model_dump(mode="json") == dumped
+    planar = RunSpec.model_validate({"scene": {"preset": "seed-cube"},
+                                     "filter": {"method": "rigid"}}).model_dump(mode="json")
+    assert {"particles", "resampling", "ess_threshold"} <= set(planar["filter"])
+
+
+def test_particle_fields_are_not_used_by_triangulate_nor_the_kalman_family_in_3d():
+    for method in ("triangulate", "ekf"):
+        with pytest.raises(ValidationError) as info:
+            RunSpec.model_validate({"scene": _scene(),
+                                    "filter": {"method": method, "particles": 10}})
+        assert [(e["type"], e["loc"][-1]) for e in info.value.errors()] == [
+            ("not_used_by_method", "particles")]
+
+
+def test_a_partly_null_explicit_point_names_the_rule():
+    positions = [[[0, 0, 1], [0.1, 0, 1]]] * 5
+    positions = [*positions[:2], [[0, 0, 1], [0.07, None, 1]], *positions[3:]]
+    scene = {"cameras": [CAMERA], "motion": {"kind": "explicit", "positions_m": positions}}
+    _named(scene, "scene.motion.positions_m.2.1",
+           "a point is all null (not observed) or all numbers: got [0.07, null, 1]")
+    whole = [*positions[:2], [[0, 0, 1], [None, None, None]], *positions[3:]]
+    assert RunSpec.model_validate({"scene": {**scene, "motion": {
+        "kind": "explicit", "positions_m": whole}}}).scene.frames == 5
+
+
+def test_a_partly_null_recorded_truth_point_names_the_rule():
+    two = [CAMERA, {**CAMERA, "position_m": [-4.5, 0, 2.6]}]
+    centroids = [[[[100.5, 200.0], None]], [[[None, None], [5.0, 6.0]]]]
+    _named({"cameras": two, "recording": {"centroids_px": centroids,
+                                          "truth_m": [[[0, 0, 1]], [[None, 0.5, None]]]}},
+           "scene.recording.truth_m.1.0", "a point is all null (not observed) or all numbers")
