@@ -43,22 +43,28 @@ marker's weighted mean prediction, one Jacobian per marker (``bench/bench_3d.py`
 against one per particle: the same errors, a fraction of the time)."""
 
 
-def normalise_log_weights(log_weights: FloatArray) -> tuple[FloatArray, FloatArray]:
+def normalise_log_weights(
+    log_weights: FloatArray, floor: float | None = None
+) -> tuple[FloatArray, FloatArray]:
     """Log-weights minus their log-sum-exp per column, and the linear weights ``(N, M)``.
 
     l_i - L with L = max_j l_j + log sum_j exp(l_j - max_j l_j); w_i = exp(l_i - L). Columns
     must hold a finite maximum (the filters skip an update that would break that).
+
+    With ``floor`` (3D: ``NEGLIGIBLE_LOG_WEIGHT``), a weight whose l_i - max_j l_j is at or
+    below it is exactly 0 (else only those exp underflows to 0).
     """
+    floor = EXP_UNDERFLOW if floor is None else floor
     shifted = np.empty(log_weights.shape)
     arguments = np.empty(log_weights.shape)
-    _subtract_column_max(log_weights, shifted, arguments)
+    _subtract_column_max(log_weights, shifted, arguments, floor)
     # numpy's exp is vectorised, a compiled loop's is not; but an argument whose exp underflows
     # takes its slow path (17x slower: most of a 3D bootstrap's weights underflow). So the
     # arguments at or below EXP_UNDERFLOW are replaced by 0 and their weights set to exactly 0
     # afterwards, as exp would give; the others are exponentiated as they were (numpy's exp is
     # elementwise: the same values).
     weights = np.exp(arguments, out=arguments)
-    _zero_underflow_normalise_columns(weights, shifted)
+    _zero_underflow_normalise_columns(weights, shifted, floor)
     return shifted, weights
 
 
@@ -79,28 +85,43 @@ EXP_UNDERFLOW = -746.0
 """exp(x) is exactly 0 in float64 for every x at or below this (exp(-745.14) is already below
 half the smallest subnormal)."""
 
+NEGLIGIBLE_LOG_WEIGHT = -650.0
+"""The 3D clouds' weight floor (``normalise_log_weights``): a particle whose weight is below
+exp(-650) = 5e-283 of the best one's gets exactly 0, so that every weight left normalises to a
+normal number (for N below 10^25), never to a subnormal one (below 2.2e-308). Subnormal
+arithmetic is about 100x
+slower on this processor, and a 3D bootstrap cloud holds about 1 % of them: the weighted moments
+and the normalisation ran at half speed (lab-8-cams, 5000 particles: 0.20 -> 0.09 ms and 0.21
+-> 0.14 ms a frame). What it changes: moments by less than N 5e-283 relative, and the chance
+that resampling picks such a particle, below 10^-270 a frame. Planar clouds keep exp's own
+underflow (their numbers bit for bit)."""
+
 
 @kernel
-def _subtract_column_max(values: FloatArray, out: FloatArray, arguments: FloatArray) -> None:
+def _subtract_column_max(
+    values: FloatArray, out: FloatArray, arguments: FloatArray, floor: float
+) -> None:
     """out[:, m] = values[:, m] - max(values[:, m]); ``arguments`` the same but 0 where ``out``
-    is at or below ``EXP_UNDERFLOW`` (exp of it is then fast and replaced by 0)."""
+    is at or below ``floor`` (exp of it is then fast and replaced by 0)."""
     n, markers = values.shape
     peak = column_max(values)
     for i in range(n):
         for m in range(markers):
             shifted = values[i, m] - peak[m]
             out[i, m] = shifted
-            arguments[i, m] = 0.0 if shifted <= EXP_UNDERFLOW else shifted
+            arguments[i, m] = 0.0 if shifted <= floor else shifted
 
 
 @kernel
-def _zero_underflow_normalise_columns(weights: FloatArray, log_weights: FloatArray) -> None:
-    """weights <- 0 where log_weights is at or below ``EXP_UNDERFLOW`` (``_subtract_column_max``
+def _zero_underflow_normalise_columns(
+    weights: FloatArray, log_weights: FloatArray, floor: float
+) -> None:
+    """weights <- 0 where log_weights is at or below ``floor`` (``_subtract_column_max``
     exponentiated 0 there), then ``_normalise_columns``."""
     n, markers = weights.shape
     for i in range(n):
         for m in range(markers):
-            if log_weights[i, m] <= EXP_UNDERFLOW:
+            if log_weights[i, m] <= floor:
                 weights[i, m] = 0.0
     _normalise_columns(weights, log_weights)
 
@@ -272,6 +293,7 @@ class MarkerClouds:
             raise ValueError("the linearized proposal needs the problem's sensor, not a "
                              "log-likelihood of its own")
         self.dimension = problem.dimension
+        self.weight_floor = EXP_UNDERFLOW if self.dimension == 2 else NEGLIGIBLE_LOG_WEIGHT
         self.states = self.model.sample_prior(
             problem.prior_mean_m[self.markers], spec.prior_std_m, self.n, rng
         )
@@ -309,7 +331,7 @@ class MarkerClouds:
             log_lik = self.log_likelihood(frame, positions)
         best = column_max(log_lik)  # NaN or +-inf anywhere in a column shows here
         self.log_weights, weights = normalise_log_weights(
-            add_usable(self.log_weights, log_lik, np.isfinite(best))
+            add_usable(self.log_weights, log_lik, np.isfinite(best)), self.weight_floor
         )
         ess = effective_sample_size(weights)
         due = ess < self.ess_fraction * self.n

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from engine.filters import collectors, particle, proposals
-from engine.filters.particle import EXP_UNDERFLOW, normalise_log_weights
+from engine.filters.particle import EXP_UNDERFLOW, NEGLIGIBLE_LOG_WEIGHT, normalise_log_weights
 from engine.filters.proposals import linearize, pinhole_table, standard_normal
 from engine.sensors.pinhole import PinholeCamera, look_at_rotation
 
@@ -133,3 +133,19 @@ def test_underflowing_weights_are_exps_zeros():
     np.testing.assert_allclose(weights.sum(axis=0), 1.0, rtol=1e-12)
     assert np.exp(EXP_UNDERFLOW) == 0.0
     assert (weights[:, 1] > 0).sum() > 1  # subnormal weights kept
+
+
+def test_3d_weight_floor_zeroes_only_negligible_weights():
+    """With the 3D floor, weights below exp(NEGLIGIBLE_LOG_WEIGHT) of the best are exactly 0
+    and none is subnormal; the others are the exact weights to rounding (their sum is short by
+    less than N exp(-650))."""
+    rng = np.random.default_rng(10)
+    log_weights = rng.uniform(-900.0, 0.0, (2000, 3))
+    exact_shifted, exact = normalise_log_weights(log_weights)
+    shifted, weights = normalise_log_weights(log_weights, NEGLIGIBLE_LOG_WEIGHT)
+    below = log_weights - log_weights.max(axis=0) <= NEGLIGIBLE_LOG_WEIGHT
+    assert below.any() and (exact[below] > 0).any()  # exact has subnormal weights there
+    assert np.all(weights[below] == 0.0)
+    assert not np.any((weights > 0) & (weights < np.finfo(float).tiny))
+    np.testing.assert_allclose(weights[~below], exact[~below], rtol=1e-14)
+    np.testing.assert_allclose(shifted, exact_shifted, rtol=1e-14)
