@@ -24,7 +24,7 @@ from api.problems import ProblemError
 from api.responses import problems
 from api.routers.jobs import JobId
 from engine.scene import Scene, build_scene
-from engine.spec import RunSpec
+from engine.spec import RunSpec, method_fields, scene_dimension
 from engine.thesis_reference import reference_values
 from figures import FORMATS, RUN_FIGURES, render, study_figure
 from figures.repair_figure import repair_figure
@@ -57,8 +57,17 @@ def index() -> FileResponse:
     return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
 
 
+def stored_run_spec(stored: dict[str, Any]) -> RunSpec:
+    """A job's stored spec, validated; a spec stored before a field stopped applying to its
+    method in its scene's dimension (a 3D rigid spec with its particle count) without it."""
+    filt = stored.get("filter")
+    if isinstance(filt, dict):
+        stored = {**stored, "filter": method_fields(filt, scene_dimension(stored.get("scene")))}
+    return RunSpec.model_validate(stored)
+
+
 def _run_spec(db: DbDep, job_id: int) -> RunSpec:
-    return RunSpec.model_validate(services.get_job(db, job_id).spec)
+    return stored_run_spec(services.get_job(db, job_id).spec)
 
 
 def _json(body: Any) -> Response:

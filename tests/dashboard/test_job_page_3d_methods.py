@@ -154,3 +154,16 @@ def test_a_3d_study_curve_offers_every_radius(service: str, page: Any) -> None:
         figure = httpx.get(f"{service}/batches/{batch['id']}/figures/study.png",
                            params={"metric": metric_name}, timeout=60)
         assert figure.status_code == status, (metric_name, figure.text[:200])
+
+
+def test_a_3d_rigid_spec_stored_with_its_particle_count_still_reads() -> None:
+    """Figures re-validate a job's stored spec: one stored before the 3D rigid filter stopped
+    taking particle fields (it carried particles, resampling, ess_threshold) reads without
+    them."""
+    from api.routers.dashboard import stored_run_spec
+    from engine.spec import RunSpec
+
+    now = RunSpec.model_validate({"scene": LAB, "filter": {"method": "rigid"}})
+    old = now.model_dump(mode="json")
+    old["filter"] |= {"particles": 5000, "resampling": "multinomial", "ess_threshold": 0.5}
+    assert stored_run_spec(old) == now
