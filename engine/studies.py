@@ -26,12 +26,20 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from engine.comparison import COMPARE_METHODS, COMPARE_POINTS
+from engine.comparison import COMPARE_POINTS, compare_rows
 from engine.errors import SpecError
 from engine.run import check_runnable, run
 from engine.spec import RunSpec
-from engine.summary import MarkerStats, RunSummary
-from engine.sweeps import Overrides, SweepJob, apply_overrides, expand, mean_std, sweep_points
+from engine.summary import MarkerStats, RunSummary, flat_name
+from engine.sweeps import (
+    Overrides,
+    SweepJob,
+    _drop_base_fields_of_other_methods,
+    apply_overrides,
+    expand,
+    mean_std,
+    sweep_points,
+)
 
 Progress = Callable[[int, int], None]
 DEFAULT_PRESET = "seed-cube"  # the thesis' scene: the base every study starts from
@@ -86,7 +94,7 @@ class Study:
         NotASweepError when the points are no cartesian product even so."""
         base = default_base() if base is None else base
         flats = [_flatten(overrides) for _, overrides in self.points]
-        specs = [apply_overrides(base, flat) for flat in flats]
+        specs = [_point_spec(base, flat) for flat in flats]
         keys = _complete_keys(flats, base)
         while True:
             values = {key: [_get_path(spec, key) for spec in specs] for key in keys}
@@ -122,7 +130,8 @@ def study_on_preset(study: Study, preset: str) -> Study:
     ``particles`` sweeps the same counts; ``noise`` the bearing noise ``NOISE_LEVELS_RAD`` of
     a planar preset or, on a 3D one, every camera's centroid noise ``NOISE_LEVELS_PX``
     (``scene.cameras`` with ``noise_std_px`` set: the 3D presets give each camera its own);
-    ``compare`` runs ``engine.comparison.COMPARE_METHODS`` on the preset. SpecError for the
+    ``compare`` runs ``engine.comparison.compare_rows`` on the preset (``COMPARE_METHODS``,
+    on a 3D preset after the reference triangulate + spline). SpecError for the
     other studies (they sweep presets of their own) and for an unknown preset."""
     if preset == DEFAULT_PRESET and study.name in STUDIES:
         return study
@@ -134,12 +143,14 @@ def study_on_preset(study: Study, preset: str) -> Study:
     if study.name == "particles":
         return Study(study.name, study.parameter, study.points,
                      where + study.description.split(", ", 1)[1])
-    if study.name == "compare":
+    if study.name == "compare":  # on a 3D preset triangulate + spline first (the reference)
+        rows = compare_rows(preset)
         points: list[tuple[Any, Overrides]] = [
-            (f"{preset} {method}", {"filter.method": method}) for method in COMPARE_METHODS
+            (f"{preset} {label}", {f"filter.{k}": v for k, v in fields.items()})
+            for label, fields in rows
         ]
         return Study(study.name, study.parameter, points,
-                     where + f"{', '.join(COMPARE_METHODS)} (engine.comparison)")
+                     where + f"{', '.join(label for label, _ in rows)} (engine.comparison)")
     if scene.dimension == 2:
         return Study(study.name, study.parameter, study.points,
                      where + study.description.split(", ", 1)[1])
@@ -149,6 +160,15 @@ def study_on_preset(study: Study, preset: str) -> Study:
               for label, value in NOISE_LEVELS_PX.items()]
     return Study(study.name, "noise_std_px", points,
                  where + "every camera's centroid noise 0.1 .. 3 px")
+
+
+def _point_spec(base: dict[str, Any], flat: Overrides) -> dict[str, Any]:
+    """``base`` with a point's overrides, less the base's filter fields that the point's method
+    does not take (``engine.sweeps``): a filter swept as one object (a point that sets a field
+    the others leave out, e.g. triangulate's ``gap_fill``) then carries none of them."""
+    spec = apply_overrides(base, flat)
+    _drop_base_fields_of_other_methods(spec, flat)
+    return spec
 
 
 def _flatten(overrides: Overrides, prefix: str = "") -> Overrides:
@@ -261,31 +281,29 @@ def run_study(
     return [_aggregate(study, label, s) for label, s in zip(sweep.labels, summaries, strict=True)]
 
 
-STUDY_RADIUS_MM = 100.0
-"""The radius of a study table's P(error <= r) columns (``p_within_100mm``)."""
-
-
-def _filtered_columns(row: MarkerStats) -> dict[str, float | int | None]:
-    """A study table's per-marker columns of a run's filtered estimates."""
+def _filtered_columns(row: MarkerStats, radii: list[float]) -> dict[str, float | int | None]:
+    """A study table's per-marker columns of a run's filtered estimates (``p_within_{r}mm``
+    per radius of ``radii``, the runs' ``radii_mm``: planar 100 mm, 3D 5, 20 and 100 mm)."""
     return {
         "mean_error_mm": row.mean_error_mm,
         "max_error_mm": row.max_error_mm,
-        "p_within_100mm": row.p_within_at(STUDY_RADIUS_MM),
+        **{flat_name("p_within", r): row.p_within_at(r) for r in radii},
         "rmse_mm": row.rmse_mm,
         "pcrb_rmse_mm": row.pcrb_rmse_mm,
         "unobservable_frames": row.unobservable_frames,
     }
 
 
-def _smoothed_marker_columns(row: MarkerStats) -> dict[str, float | int | None]:
+def _smoothed_marker_columns(
+    row: MarkerStats, radii: list[float]
+) -> dict[str, float | int | None]:
     """The same for the smoothed estimates (``row.smoothed``; None where it has none)."""
     smoothed = row.smoothed
     return {
         "smoothed_mean_error_mm": None if smoothed is None else smoothed.mean_error_mm,
         "smoothed_max_error_mm": None if smoothed is None else smoothed.max_error_mm,
-        "smoothed_p_within_100mm": (
-            None if smoothed is None else smoothed.p_within_at(STUDY_RADIUS_MM)
-        ),
+        **{flat_name("smoothed_p_within", r): (None if smoothed is None else
+                                                smoothed.p_within_at(r)) for r in radii},
         "smoothed_rmse_mm": None if smoothed is None else smoothed.rmse_mm,
         "smoothed_pcrb_rmse_mm": row.smoothed_pcrb_rmse_mm,
     }
@@ -301,9 +319,10 @@ def _marker_entry(summaries: list[RunSummary], m: int, smoothed: bool) -> dict[s
     """Means and stds across repeats of one marker's fields; the RMSE / PCRB ratio is taken
     per run (each run's truth has its own bound) and then averaged."""
     entry: dict[str, Any] = {"marker": m + 1}
+    radii = summaries[0].radii_mm
     rows = [
-        _filtered_columns(s.markers[m]) | (_smoothed_marker_columns(s.markers[m]) if smoothed
-                                            else {})
+        _filtered_columns(s.markers[m], radii)
+        | (_smoothed_marker_columns(s.markers[m], radii) if smoothed else {})
         for s in summaries
     ]
     for key in rows[0]:
@@ -327,7 +346,10 @@ def _aggregate(study: Study, value: Any, summaries: list[RunSummary]) -> dict[st
     columns = value if isinstance(value, dict) else {study.parameter: value}
     label = " ".join(str(v) for v in columns.values())
     erms = [m["mean_error_mm"] for m in markers if m["mean_error_mm"] is not None]
-    probabilities = [m["p_within_100mm"] for m in markers if m["p_within_100mm"] is not None]
+    minima = {  # min over markers of P(<= r), per radius of the runs
+        f"min_{key}": min((m[key] for m in markers if m[key] is not None), default=None)
+        for key in (flat_name("p_within", r) for r in summaries[0].radii_mm)
+    }
     maxima = [m["max_error_mm"] for m in markers if m["max_error_mm"] is not None]
     return {
         "study": study.name,
@@ -336,7 +358,7 @@ def _aggregate(study: Study, value: Any, summaries: list[RunSummary]) -> dict[st
         "repeats": len(summaries),
         "worst_mean_error_mm": max(erms, default=None),
         "average_mean_error_mm": float(np.mean(erms)) if erms else None,
-        "min_p_within_100mm": min(probabilities, default=None),
+        **minima,
         "max_error_mm": max(maxima, default=None),
         "markers": markers,
         "hypothesis_holds": all(s.hypothesis_holds for s in summaries),
@@ -358,7 +380,8 @@ def _aggregate(study: Study, value: Any, summaries: list[RunSummary]) -> dict[st
 def _smoothed_columns(
     summaries: list[RunSummary], markers: list[dict[str, Any]]
 ) -> dict[str, Any]:
-    """Row-level smoothed columns: worst ERM, mean ERM, min P(<= 100 mm), max error, ratio."""
+    """Row-level smoothed columns: worst ERM, mean ERM, min P(<= r) per radius, max error,
+    ratio."""
 
     def values(key: str) -> list[float]:
         return [m[key] for m in markers if m[key] is not None]
@@ -369,7 +392,8 @@ def _smoothed_columns(
         "smoother": summaries[0].smoother,
         "worst_smoothed_mean_error_mm": max(erms, default=None),
         "average_smoothed_mean_error_mm": float(np.mean(erms)) if erms else None,
-        "min_smoothed_p_within_100mm": min(values("smoothed_p_within_100mm"), default=None),
+        **{f"min_{key}": min(values(key), default=None)
+           for key in (flat_name("smoothed_p_within", r) for r in summaries[0].radii_mm)},
         "smoothed_max_error_mm": max(values("smoothed_max_error_mm"), default=None),
         "max_smoothed_rmse_pcrb_ratio": max(values("smoothed_rmse_pcrb_ratio"), default=None),
         "smoother_runtime_s": runtime,

@@ -108,3 +108,27 @@ def test_3d_presets_compare_against_triangulate_and_spline_first() -> None:
     text = format_comparison(table)
     assert "lab-8-cams       triangulate + spline" in text
 
+
+def test_the_compare_study_on_a_3d_preset_has_the_reference_row() -> None:
+    """``study compare --preset lab-8-cams``: the reference first; every run valid (the
+    reference and the Kalman filters get no particles from the base, the bootstrap does)."""
+    from engine.studies import STUDIES, check_study, default_base, run_study, study_on_preset
+
+    study = study_on_preset(STUDIES["compare"], "lab-8-cams")
+    assert [label for label, _ in study.points] == [
+        "lab-8-cams triangulate + spline", *(f"lab-8-cams {m}" for m in COMPARE_METHODS)
+    ]
+    base = default_base(100, preset="lab-8-cams")
+    base["scene"]["frames"] = 12
+    check_study(study, base=base)
+    bodies = [job.body["filter"] for job in study.as_sweep({**base, "seed": 0}).jobs(1)]
+    assert bodies == [{"method": "triangulate", "gap_fill": "spline"}, {"method": "ekf"},
+                      {"method": "ukf"}, {"method": "bootstrap", "particles": 100}]
+    rows = run_study(study, repeats=1, particles=100, base=base)
+    assert [row["run"] for row in rows] == [label for label, _ in study.points]
+    assert rows[0]["worst_mean_error_mm"] < 5.0
+    # planar presets: the methods only, as before
+    planar = study_on_preset(STUDIES["compare"], "corridor-5-cams")
+    assert [label for label, _ in planar.points] == [
+        f"corridor-5-cams {m}" for m in COMPARE_METHODS
+    ]

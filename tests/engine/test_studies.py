@@ -200,7 +200,9 @@ def _tiny_3d_base(method="ekf"):
 def test_compare_and_noise_studies_run_on_a_3d_preset():
     compare = study_on_preset(STUDIES["compare"], "lab-8-cams")
     rows = run_study(compare, base=_tiny_3d_base("bootstrap"))
-    assert [r["run"] for r in rows] == [f"lab-8-cams {m}" for m in ("ekf", "ukf", "bootstrap")]
+    assert [r["run"] for r in rows] == [  # the reference triangulate + spline first (issue 13)
+        f"lab-8-cams {m}" for m in ("triangulate + spline", "ekf", "ukf", "bootstrap")
+    ]
     for row in rows:
         assert len(row["markers"]) == 8 and row["worst_mean_error_mm"] < 5.0
         assert row["min_p_within_100mm"] == 1.0
