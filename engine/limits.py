@@ -82,7 +82,8 @@ MAX_RADII = 32
 DEFAULT_MAX_WORK_UNITS = 5_000_000_000
 """Default budget of one run, in work units (``WORK_UNITS_FORMULA``)."""
 WORK_UNITS_FORMULA = (
-    "particles x markers x cameras x frames (likelihood) + markers x cameras x obstacles x "
-    "frames (occlusion, simulated scenes only)"
+    "particles x markers x cameras x frames (likelihood; particles = 1 for a method that is "
+    "no particle filter in the scene) + markers x cameras x obstacles x frames (occlusion, "
+    "simulated scenes only)"
 )
 """What one run's work units count."""

@@ -76,8 +76,19 @@ def work_terms(spec: RunSpec) -> tuple[int, int]:
         0 if spec.scene.recording is not None
         else len(spec.scene.obstacles) + len(spec.scene.occluders)
     )
-    likelihood = spec.filter.particles * markers * cameras * frames
+    likelihood = particles_of(spec) * markers * cameras * frames
     return likelihood, markers * cameras * obstacles * frames
+
+
+def particles_of(spec: RunSpec) -> int:
+    """The likelihood evaluations per marker, camera and frame that the budget counts:
+    ``filter.particles`` for a method that is a particle filter in the scene's dimension,
+    1 for the others (one Gaussian, or one fix, per marker; the spec's unused particle
+    default must not make a long Kalman run look like a 5000-particle one)."""
+    capabilities = FILTERS[spec.filter.method].capabilities
+    if capabilities.kind_in(spec.scene.dimension) == "particle":
+        return spec.filter.particles
+    return 1
 
 
 def work_units(spec: RunSpec) -> int:
@@ -99,7 +110,7 @@ def check_budget(spec: RunSpec, max_work_units: int) -> int:
         )
         raise SpecError(
             "filter.particles" if likelihood >= occlusion else "scene.obstacles",
-            f"{WORK_UNITS_FORMULA} = {spec.filter.particles} x {markers} x {cameras} x "
+            f"{WORK_UNITS_FORMULA} = {particles_of(spec)} x {markers} x {cameras} x "
             f"{frames} + {markers} x {cameras} x {obstacles} x {frames} = {units} exceeds the "
             f"work budget of {max_work_units}",
         )

@@ -1415,6 +1415,17 @@ def scene_dimension(scene: Any) -> int:
     return 3 if isinstance(first, dict) and first.get("kind") == "pinhole" else 2
 
 
+def stored_run_spec(stored: dict[str, Any]) -> RunSpec:
+    """A stored job's spec, validated: one stored before a field stopped applying to its
+    method in its scene's dimension (a 3D rigid spec with its particle count, accepted before
+    the 3D rigid filter stopped taking particle fields) without it, so a job accepted then is
+    still run, retried and shown."""
+    filt = stored.get("filter")
+    if isinstance(filt, dict):
+        stored = {**stored, "filter": method_fields(filt, scene_dimension(stored.get("scene")))}
+    return RunSpec.model_validate(stored)
+
+
 RADII_3D_MM = (5.0, 20.0, 100.0)
 """Default radii of the P(error <= r) metrics of a 3D scene (a planar one: 100 mm)."""
 MOTION_MODEL_3D = "random_walk"

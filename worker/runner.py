@@ -29,7 +29,8 @@ def runner_main(connection: Connection, stop: Event, parent_pid: int) -> None:
     from pydantic import ValidationError
 
     from engine import Cancelled as EngineCancelled
-    from engine import RunSpec, SpecError, run, warm_up
+    from engine import SpecError, run, warm_up
+    from engine.spec import stored_run_spec
     from store import recordings
     from store.arrays import encode_all
     from store.db import Database
@@ -77,7 +78,7 @@ def runner_main(connection: Connection, stop: Event, parent_pid: int) -> None:
             if "repair" in message.spec:  # a repair job (store.recordings): no frames
                 reply = Done(*recordings.repair_job(repair_db(), message.spec))
             else:
-                spec = RunSpec.model_validate(message.spec)
+                spec = stored_run_spec(message.spec)
                 result = run(spec, progress=progress, should_stop=should_stop,
                              max_work_units=message.max_work_units)
                 reply = Done(result.summary, encode_all(result.arrays))

@@ -24,7 +24,7 @@ from api.problems import ProblemError
 from api.responses import problems
 from api.routers.jobs import JobId
 from engine.scene import Scene, build_scene
-from engine.spec import RunSpec, method_fields, scene_dimension
+from engine.spec import RunSpec, stored_run_spec
 from engine.thesis_reference import reference_values
 from figures import FORMATS, RUN_FIGURES, render, study_figure
 from figures.repair_figure import repair_figure
@@ -55,15 +55,6 @@ def install(app: FastAPI) -> None:
 def index() -> FileResponse:
     """The dashboard."""
     return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
-
-
-def stored_run_spec(stored: dict[str, Any]) -> RunSpec:
-    """A job's stored spec, validated; a spec stored before a field stopped applying to its
-    method in its scene's dimension (a 3D rigid spec with its particle count) without it."""
-    filt = stored.get("filter")
-    if isinstance(filt, dict):
-        stored = {**stored, "filter": method_fields(filt, scene_dimension(stored.get("scene")))}
-    return RunSpec.model_validate(stored)
 
 
 def _run_spec(db: DbDep, job_id: int) -> RunSpec:

@@ -160,8 +160,7 @@ def test_a_3d_rigid_spec_stored_with_its_particle_count_still_reads() -> None:
     """Figures re-validate a job's stored spec: one stored before the 3D rigid filter stopped
     taking particle fields (it carried particles, resampling, ess_threshold) reads without
     them."""
-    from api.routers.dashboard import stored_run_spec
-    from engine.spec import RunSpec
+    from engine.spec import RunSpec, stored_run_spec
 
     now = RunSpec.model_validate({"scene": LAB, "filter": {"method": "rigid"}})
     old = now.model_dump(mode="json")

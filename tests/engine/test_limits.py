@@ -156,6 +156,16 @@ def test_work_units_count_cameras_and_obstacles():
     assert work_units(recording) == 50 * 2 * 5 * 4  # nothing simulated: no occlusion term
 
 
+def test_work_units_count_one_likelihood_per_marker_for_methods_without_particles():
+    kalman = RunSpec.model_validate(_with("filter", {"method": "ekf"}))
+    assert work_units(kalman) == 8 * 5 * 20 + 8 * 5 * 3 * 20
+    lab = {"scene": {"preset": "lab-8-cams", "frames": 20}}
+    rigid_3d = RunSpec.model_validate({**lab, "filter": {"method": "rigid"}})
+    assert work_units(rigid_3d) == 8 * 8 * 20  # the SE(3) Kalman filter; no occluders
+    particles_3d = RunSpec.model_validate({**lab, "filter": {"particles": 50}})
+    assert work_units(particles_3d) == 50 * work_units(rigid_3d)
+
+
 def test_budget_names_the_larger_term_and_is_checked_once_by_check_budget():
     spec = RunSpec.model_validate(BASE)
     units = work_units(spec)
