@@ -124,7 +124,10 @@ def inconsistency_message(summary: dict[str, object]) -> str | None:
         return None
     info = summary.get("consistency")
     reinit = info.get("reinitialised_frames", []) if isinstance(info, dict) else []
-    line = f"filter inconsistent in {count} frames: motion faster than the model?"
+    rigid = summary.get("rigid")
+    note = rigid.get("note") if isinstance(rigid, dict) else None
+    why = note if isinstance(note, str) and note else "motion faster than the model?"
+    line = f"filter inconsistent in {count} frames: {why}"
     if reinit:
         line += f" (re-initialised from triangulation at frames {reinit})"
     return line

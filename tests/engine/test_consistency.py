@@ -14,6 +14,7 @@ from engine.consistency import (
     LOST_AFTER_FRAMES,
     ConsistencyTrace,
     bearing_nis,
+    inconsistency_message,
 )
 from engine.filters import FilterHooks
 from engine.filters.rigid import rigid
@@ -155,3 +156,15 @@ def test_lost_adaptive_filter_reinitialises_from_triangulation_and_says_so():
         else:
             assert reinitialised == []
     assert late["adaptive"] < 40 and late["fixed"] > 2 * late["adaptive"], late
+
+
+def test_the_cli_line_says_why_a_rigid_body_is_inconsistent():
+    """The line names the rigid filter's own diagnosis (a body that is not one rigid body)
+    where the summary has one, else the generic guess."""
+    summary = {"inconsistent_frame_count": 448, "consistency": {"reinitialised_frames": []}}
+    assert inconsistency_message(summary) == (
+        "filter inconsistent in 448 frames: motion faster than the model?")
+    note = "the markers do not move as one rigid body"
+    line = inconsistency_message({**summary, "rigid": {"note": note}})
+    assert line == f"filter inconsistent in 448 frames: {note}"
+    assert inconsistency_message({**summary, "inconsistent_frame_count": 0}) is None
