@@ -108,7 +108,7 @@ def test_every_method_runs_on_every_3d_preset(method, preset):
         RunSpec.model_validate(
             {
                 "scene": scene,
-                "filter": method_fields({"method": method, "particles": 50}),
+                "filter": method_fields({"method": method, "particles": 50}, dimension=3),
             }
         )
     )
