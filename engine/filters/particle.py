@@ -377,7 +377,10 @@ class MarkerClouds:
                 shrink=self.shrink,
             )
         self.spare, self.states = self.states, resampled
-        self.log_weights[:, due] = -np.log(self.n)
+        if due.all():  # the bootstrap's every frame: 7x faster than the masked assignment
+            self.log_weights.fill(-np.log(self.n))
+        else:
+            self.log_weights[:, due] = -np.log(self.n)
 
 
 def add_usable(log_weights: FloatArray, log_lik: FloatArray, usable: BoolArray) -> FloatArray:
