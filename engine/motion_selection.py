@@ -60,12 +60,14 @@ from engine.filters.gaussian import (
     symmetrise,
 )
 from engine.geometry import BoolArray, FloatArray
+from engine.methods import CAPABILITIES
 from engine.motion_models import MotionModel, motion_model_of
 from engine.sensors.base import PositionFixes
 from engine.spec import RANDOM_WALK_SPEED_3D_M_S, FilterSpec
 
-RANDOM_WALK_FACTORS: tuple[float, ...] = tuple(2.0 ** (k / 2) for k in range(-4, 5))
-"""Random-walk candidates: these multiples (0.25 .. 4, ratio sqrt(2)) of the 3D default step
+RANDOM_WALK_FACTORS: tuple[float, ...] = tuple(2.0 ** (k / 2) for k in range(-4, 9))
+"""Random-walk candidates: these multiples (0.25 .. 16, ratio sqrt(2): up to 32 m/s x the frame
+period, for seed-cube-3d's 21 m/s, where 4 was the grid's edge) of the 3D default step
 ``RANDOM_WALK_SPEED_3D_M_S x frame_period_s``."""
 CV_ACCELERATIONS_M_S2: tuple[float, ...] = tuple(float(a) for a in np.geomspace(1.0, 300.0, 13))
 """Constant-velocity candidates: white-noise acceleration std, 1 .. 300 m/s^2 (ratio 1.61)."""
@@ -109,16 +111,29 @@ class Candidate:
         return self.motion_model, self.time_constant_s
 
 
-def candidates(frame_period_s: float) -> list[Candidate]:
-    """The default candidates: the random-walk grid, the constant-velocity grid, then the
-    Ornstein-Uhlenbeck grid (time constant by time constant)."""
+SELECTABLE_MODELS: dict[str, tuple[str, ...]] = {
+    "gaussian": ("random_walk", "constant_velocity", "ornstein_uhlenbeck"),
+    "particle": ("random_walk",),
+}
+"""The motion models each method kind chooses among (``engine.methods`` kinds). The particle
+methods choose a random-walk step only: at the low constant-velocity noise the data choose on
+lab-8-cams the bootstrap filter (linearised proposal, 500 particles) went from 0.77 to 10.6 mm
+worst-marker RMSE and its ESS / N from 1.00 to 0.19 (README, 3D capture)."""
+
+
+def candidates(
+    frame_period_s: float, models: tuple[str, ...] = SELECTABLE_MODELS["gaussian"]
+) -> list[Candidate]:
+    """The default candidates of ``models``: the random-walk grid, the constant-velocity grid,
+    then the Ornstein-Uhlenbeck grid (time constant by time constant)."""
     step = RANDOM_WALK_SPEED_3D_M_S * frame_period_s
-    return [Candidate("random_walk", step * f) for f in RANDOM_WALK_FACTORS] + [
+    every = [Candidate("random_walk", step * f) for f in RANDOM_WALK_FACTORS] + [
         Candidate("constant_velocity", a) for a in CV_ACCELERATIONS_M_S2
     ] + [
         Candidate("ornstein_uhlenbeck", v, tau)
         for tau in OU_TIME_CONSTANTS_S for v in OU_VELOCITY_STDS_M_S
     ]
+    return [c for c in every if c.motion_model in models]
 
 
 StopCheck = Callable[[], bool] | None
@@ -376,7 +391,9 @@ def select_motion(
     """The candidate of greatest marginal likelihood (summed over markers) and the spec with
     its motion fields set (``motion_noise`` kept: the run says it selected them)."""
     started = time.perf_counter()
-    options = candidates(problem.frame_period_s) if options is None else options
+    if options is None:
+        kind = CAPABILITIES[spec.method].kind
+        options = candidates(problem.frame_period_s, SELECTABLE_MODELS[kind])
     fixes = problem.sensor.position_fixes(problem.measured) if evaluator == "kf" else None
     if fixes is not None and not fixes.valid.any():
         evaluator = "ekf"  # no frame two cameras see: the fixes carry no information

@@ -1274,15 +1274,17 @@ _OWN_FIELDS: dict[str, tuple[str, ...]] = {
     "ukf": ("ukf_alpha", "ukf_beta", "ukf_kappa"),
     "triangulate": ("gap_fill",),
 }
+_PER_MARKER_KINDS = ("particle", "gaussian")
 METHOD_FIELDS: dict[str, frozenset[str]] = {
     method: frozenset(
         _COMMON
         + (_MOTION if capabilities.kind not in ("grid", "direct") else ())
         + _BY_KIND[capabilities.kind]
         + _OWN_FIELDS.get(method, ())
-        # The Kalman family takes motion_noise: a particle filter at the low constant-velocity
-        # noise the data choose loses its velocity (README, 3D capture), rigid has its own.
-        + (("motion_noise",) if capabilities.kind == "gaussian" else ())
+        # The per-marker methods take motion_noise (the particle filters choose among random
+        # walks only: engine.motion_selection.SELECTABLE_MODELS); rigid has its own noise.
+        + (("motion_noise",) if capabilities.kind in _PER_MARKER_KINDS and method != "rigid"
+           else ())
     )
     for method, capabilities in CAPABILITIES.items()
 }
@@ -1439,13 +1441,15 @@ ACCEL_NOISE_3D_M_S2 = 30.0
 """A 3D scene's default white-noise acceleration when a client picks ``constant_velocity``
 without setting ``accel_noise_m_s2`` (at 0.3 px the issue's prototype and the linearised
 proposal reach the PCRB at 30 m/s^2 on lab-8-cams)."""
-_PER_MARKER_KINDS = ("particle", "gaussian")
-SELECTED_3D_KINDS: tuple[str, ...] = ()
-"""The method kinds whose 3D default is ``motion_noise`` 'selected': none, 'selected' is opt-in.
-With the Ornstein-Uhlenbeck candidates the data choose a mean-reverting velocity on gait-lab
-(0.316 m/s, tau 1 s), but iekf / ukf (with and without rts) still run to 5.6-15 m there against
-1.9 m at the fixed random walk (README, 3D capture: the decision rule); the particle methods
-keep the random walk too (their speed targets are set at it)."""
+SELECTED_3D_KINDS: tuple[str, ...] = ("particle",)
+"""The method kinds whose 3D default is ``motion_noise`` 'selected': the particle methods,
+which choose the random-walk step of greatest marginal likelihood
+(``engine.motion_selection.SELECTABLE_MODELS``: random walks only), so that a body moving at
+20 m/s gets a step that follows it (seed-cube-3d: the fixed 2 m/s x dt step gave 43 mm
+worst-marker RMSE against triangulation's 7.6). Not the Kalman family: with the
+Ornstein-Uhlenbeck candidates the data choose a mean-reverting velocity on gait-lab (0.316 m/s,
+tau 1 s), but iekf / ukf (with and without rts) still run to 5.6-15 m there against 1.9 m at the
+fixed random walk (README, 3D capture: the decision rule); for them 'selected' is opt-in."""
 
 
 class RunSpec(_Spec):

@@ -20,6 +20,7 @@ from engine.motion_selection import (
     LEVEL_FIELDS,
     OU_TIME_CONSTANTS_S,
     OU_VELOCITY_STDS_M_S,
+    SELECTABLE_MODELS,
     Candidate,
     candidates,
     information_update,
@@ -193,7 +194,7 @@ def test_candidates_are_log_grids_of_the_three_models():
     options = candidates(0.02)
     walks = [c.level for c in options if c.motion_model == "random_walk"]
     accels = [c.level for c in options if c.motion_model == "constant_velocity"]
-    assert walks[0] == pytest.approx(0.25 * 2.0 * 0.02) and walks[-1] == pytest.approx(0.16)
+    assert walks[0] == pytest.approx(0.25 * 2.0 * 0.02) and walks[-1] == pytest.approx(0.64)
     assert accels[0] == 1.0 and accels[-1] == pytest.approx(300.0)
     assert np.allclose(np.diff(np.log(walks)), np.log(2) / 2)
     assert np.allclose(np.diff(np.log(accels)), np.log(300) / 12)
@@ -275,14 +276,17 @@ def test_motion_noise_values_and_methods():
     assert error["loc"][-1] == "motion_noise" and error["type"] == "literal_error"
     (error,) = _errors({"method": "rigid", "motion_noise": "selected"})
     assert error["type"] == "not_used_by_method" and error["loc"][-1] == "motion_noise"
-    # The particle methods and triangulate do not take it (the particle filters keep the
-    # random walk: at the low noise the data choose they lose the velocity).
-    for method in ("triangulate", "bootstrap", "sis", "regularized"):
-        (error,) = _errors({"method": method, "motion_noise": "selected"})
-        assert error["type"] == "not_used_by_method" and error["loc"][-1] == "motion_noise"
-    spec = RunSpec.model_validate({"scene": SCENE_3D, "filter": {"method": "bootstrap"}})
-    assert spec.filter.motion_noise == "fixed" and spec.filter.motion_model == "random_walk"
-    assert "motion_noise" not in spec.model_dump(mode="json")["filter"]
+    (error,) = _errors({"method": "triangulate", "motion_noise": "selected"})
+    assert error["type"] == "not_used_by_method" and error["loc"][-1] == "motion_noise"
+    # The particle methods' 3D default is the selection (among random walks only); a motion
+    # field given means fixed.
+    for method in ("bootstrap", "sis", "regularized"):
+        spec = RunSpec.model_validate({"scene": SCENE_3D, "filter": {"method": method}})
+        assert spec.filter.motion_noise == "selected", method
+        assert RunSpec.model_validate(spec.model_dump(mode="json")) == spec
+        given = RunSpec.model_validate(
+            {"scene": SCENE_3D, "filter": {"method": method, "process_noise_m": 0.02}})
+        assert (given.filter.motion_noise, given.filter.process_noise_m) == ("fixed", 0.02)
     chosen = RunSpec.model_validate({"scene": SCENE_3D, "filter": {
         "method": "iekf", "motion_noise": "selected", "prior_velocity_std_m_s": 2.0}})
     assert RunSpec.model_validate(chosen.model_dump(mode="json")) == chosen
@@ -347,3 +351,18 @@ def test_the_selection_stops_when_asked():
 
     with pytest.raises(Cancelled, match="selecting the motion model, at frame 3"):
         select_motion(problem, FilterSpec.model_validate({"method": "ekf"}), should_stop=stop)
+
+
+def test_a_particle_method_chooses_among_random_walks_only():
+    """The particle filters' selection (their 3D default) considers random walks only
+    (``SELECTABLE_MODELS``): a constant-velocity truth, which the Kalman family's selection
+    models as constant velocity, gives them the random walk of greatest likelihood."""
+    problem = _lab_problem(_constant_velocity_truth(20.0, 60, 2, seed=3), seed=3)
+    bootstrap = FilterSpec(method="bootstrap", motion_noise="selected")
+    chosen = select_motion(problem, bootstrap)
+    assert {c.motion_model for c in chosen.candidates} == {"random_walk"}
+    assert chosen.spec.motion_model == "random_walk"
+    walks = candidates(problem.frame_period_s, SELECTABLE_MODELS["particle"])
+    assert [c.level for c in chosen.candidates] == [c.level for c in walks]
+    everything = select_motion(problem, FilterSpec(method="ekf", motion_noise="selected"))
+    assert len(everything.candidates) > len(chosen.candidates)

@@ -335,9 +335,13 @@ KALMAN_METHODS = [m for m in PER_MARKER_METHODS if CAPABILITIES[m].kind == "gaus
 
 @pytest.mark.parametrize("method", PARTICLE_METHODS)
 def test_3d_particle_methods_default_to_a_random_walk_of_their_frame_period(method):
+    # The default is the random-walk step the data choose (motion_noise 'selected');
+    # motion_noise 'fixed' is the random walk of 2 m/s x the frame period.
+    chosen = RunSpec.model_validate({"scene": _scene(frame_period_s=0.02),
+                                     "filter": {"method": method}})
+    assert chosen.filter.motion_noise == "selected"
     spec = RunSpec.model_validate({"scene": _scene(frame_period_s=0.02),
-                                   "filter": {"method": method}})
-    assert spec.filter.motion_noise == "fixed"
+                                   "filter": {"method": method, "motion_noise": "fixed"}})
     assert spec.filter.motion_model == MOTION_MODEL_3D == "random_walk"
     assert spec.filter.process_noise_m == pytest.approx(RANDOM_WALK_SPEED_3D_M_S * 0.02)
     assert spec.filter.accel_noise_m_s2 == ACCEL_NOISE_3D_M_S2
