@@ -104,6 +104,26 @@ class RandomWalk:
         return states
 
 
+def position_velocity_prior_covariance(
+    position_std_m: float, velocity_std_m_s: float, dimension: int
+) -> FloatArray:
+    """diag(position_std^2 I_D, velocity_std^2 I_D): the prior of a (p, v) state."""
+    return np.diag([position_std_m**2] * dimension + [velocity_std_m_s**2] * dimension)
+
+
+def sample_position_velocity_prior(
+    mean_m: FloatArray, std_m: float, velocity_std_m_s: float, particles: int,
+    rng: np.random.Generator,
+) -> FloatArray:
+    """Initial (p, v) states ``(N, M, 2 D)``: p ~ N(mean, std^2 I), v ~ N(0, velocity_std^2 I),
+    positions drawn first (the draw order the planar runs are pinned to)."""
+    p = mean_m.shape[-1]
+    states = np.empty((particles, mean_m.shape[0], 2 * p))
+    states[..., :p] = mean_m + std_m * rng.standard_normal((particles, *mean_m.shape))
+    states[..., p:] = velocity_std_m_s * rng.standard_normal((particles, *mean_m.shape))
+    return states
+
+
 @dataclass(frozen=True)
 class ConstantVelocity:
     """Nearly-constant velocity, state (p, v) = (x, y[, z], v_x, v_y[, v_z]) in D = ``dimension``
@@ -143,19 +163,14 @@ class ConstantVelocity:
         )
 
     def prior_covariance(self, position_std_m: float) -> FloatArray:
-        d = self.dimension
-        return np.diag([position_std_m**2] * d + [self.prior_velocity_std_m_s**2] * d)
+        return position_velocity_prior_covariance(
+            position_std_m, self.prior_velocity_std_m_s, self.dimension)
 
     def sample_prior(
         self, mean_m: FloatArray, std_m: float, particles: int, rng: np.random.Generator
     ) -> FloatArray:
-        p = mean_m.shape[-1]
-        states = np.empty((particles, mean_m.shape[0], self.state_dim))
-        states[..., :p] = mean_m + std_m * rng.standard_normal((particles, *mean_m.shape))
-        states[..., p:] = self.prior_velocity_std_m_s * rng.standard_normal(
-            (particles, *mean_m.shape)
-        )
-        return states
+        return sample_position_velocity_prior(
+            mean_m, std_m, self.prior_velocity_std_m_s, particles, rng)
 
     def propagate(self, states: FloatArray, rng: np.random.Generator) -> FloatArray:
         states = np.ascontiguousarray(states)
@@ -216,19 +231,14 @@ class OrnsteinUhlenbeck:
         return self.process_covariance()
 
     def prior_covariance(self, position_std_m: float) -> FloatArray:
-        d = self.dimension
-        return np.diag([position_std_m**2] * d + [self.prior_velocity_std_m_s**2] * d)
+        return position_velocity_prior_covariance(
+            position_std_m, self.prior_velocity_std_m_s, self.dimension)
 
     def sample_prior(
         self, mean_m: FloatArray, std_m: float, particles: int, rng: np.random.Generator
     ) -> FloatArray:
-        p = mean_m.shape[-1]
-        states = np.empty((particles, mean_m.shape[0], self.state_dim))
-        states[..., :p] = mean_m + std_m * rng.standard_normal((particles, *mean_m.shape))
-        states[..., p:] = self.prior_velocity_std_m_s * rng.standard_normal(
-            (particles, *mean_m.shape)
-        )
-        return states
+        return sample_position_velocity_prior(
+            mean_m, std_m, self.prior_velocity_std_m_s, particles, rng)
 
     def propagate(self, states: FloatArray, rng: np.random.Generator) -> FloatArray:
         """F x + chol(Q) eps, eps ~ N(0, I) drawn in one call (``(N, M, 2, D)`` order)."""
