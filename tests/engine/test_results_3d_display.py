@@ -6,7 +6,6 @@ table has one P(<= r) column per radius of the run's radii_mm."""
 from __future__ import annotations
 
 import json
-import re
 
 import pytest
 from pydantic import ValidationError
@@ -15,6 +14,7 @@ from engine.cli import _spec_from_args, build_parser, print_run_summary
 from engine.run import run
 from engine.spec import RunSpec, scene_dimension
 from engine.sweeps import expand
+from tests.engine.printed_tables import printed_table
 
 FRAMES = 15
 LAB = {"preset": "lab-8-cams", "frames": FRAMES}
@@ -56,27 +56,13 @@ def test_the_notes_name_what_the_cameras_measure():
     assert "bearings from the cameras" in planar.pcrb.note
 
 
-def _table(text: str, first: str) -> tuple[list[str], list[list[str]]]:
-    """The header cells and the rows of the table whose header starts with ``first``."""
-    lines = text.splitlines()
-    start = next(i for i, line in enumerate(lines) if line.split()[:1] == [first])
-    header = re.split(r"\s{2,}", lines[start].strip())
-    rows = []
-    for line in lines[start + 1:]:
-        cells = line.split()
-        if not cells or not re.fullmatch(r"[0-9.]+|-", cells[0]):
-            break
-        rows.append(cells)
-    return header, rows
-
-
 def test_the_cli_run_table_has_a_column_per_radius(capsys):
     summary = _summary(LAB, {"method": "triangulate", "gap_fill": "spline"})
     assert summary.radii_mm == [5.0, 20.0, 100.0]
     print_run_summary(summary, 3)
     out = capsys.readouterr().out
     assert out.startswith("triangulate (per-frame triangulation), ")
-    header, rows = _table(out, "marker")
+    header, rows = printed_table(out, "marker")
     columns = [h for h in header if h.startswith("P(")]
     assert columns == ["P(<=5mm) %", "P(<=20mm) %", "P(<=100mm) %"]
     for marker, row in zip(summary.markers, rows, strict=True):
@@ -89,7 +75,7 @@ def test_the_cli_run_table_has_a_column_per_radius(capsys):
 def test_the_cli_run_table_of_a_planar_run_keeps_its_one_column(capsys):
     summary = _summary({"preset": "seed-cube", "frames": FRAMES}, {"particles": 50})
     print_run_summary(summary, 2)
-    header, _ = _table(capsys.readouterr().out, "marker")
+    header, _ = printed_table(capsys.readouterr().out, "marker")
     assert [h for h in header if h.startswith("P(")] == ["P(<=100mm) %"]
 
 

@@ -4,26 +4,11 @@ tables (engine.cli); planar studies keep their one 100 mm column."""
 
 from __future__ import annotations
 
-import re
-
 from engine.cli import _print_compact_study, _print_study
 from engine.studies import Study, run_study
+from tests.engine.printed_tables import printed_table
 
 LAB = {"preset": "lab-8-cams", "frames": 15}
-
-
-def _table(text: str, first: str) -> tuple[list[str], list[list[str]]]:
-    """The header cells and the rows of the table whose header starts with ``first``."""
-    lines = text.splitlines()
-    start = next(i for i, line in enumerate(lines) if line.split()[:1] == [first])
-    header = re.split(r"\s{2,}", lines[start].strip())
-    rows = []
-    for line in lines[start + 1:]:
-        cells = line.split()
-        if not cells or not re.fullmatch(r"[0-9.]+|-", cells[0]):
-            break
-        rows.append(cells)
-    return header, rows
 
 
 def test_the_cli_study_tables_have_a_column_per_radius(capsys):
@@ -42,7 +27,7 @@ def test_the_cli_study_tables_have_a_column_per_radius(capsys):
         assert row["min_p_within_5mm"] == expected
     _print_compact_study(rows, "particles")
     out = capsys.readouterr().out
-    header, table = _table(out, "particles")
+    header, table = printed_table(out, "particles")
     assert [h for h in header if h.startswith("min P(")] == [
         "min P(<=5mm) %", "min P(<=20mm) %", "min P(<=100mm) %"]
     cells = dict(zip(header, table[0], strict=True))
