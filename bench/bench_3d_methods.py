@@ -2,7 +2,7 @@
 RunSpec defaults of a 3D scene (every per-marker method: ``engine.spec.MOTION_MODEL_3D``, a
 random walk of ``RANDOM_WALK_SPEED_3D_M_S * frame_period_s`` per frame; the Kalman family's
 ``motion_noise`` 'selected' was the default when the README's Kalman rows were measured and is
-opt-in now, ``engine.spec.SELECTED_3D_KINDS``: its rows with the noise explicit are
+opt-in for iekf, ``engine.spec.SELECTED_3D_METHODS``: its rows with the noise explicit are
 ``bench_motion_decision.py``'s; rows marked 'fixed' name the random walk explicitly).
 
 Prints tables (never asserts). Run: ``python bench/bench_3d_methods.py [SECTION ...]`` with

@@ -2,7 +2,7 @@
 "Motion noise selected by the data"): ``motion_noise`` 'selected' (now with the integrated
 Ornstein-Uhlenbeck candidates, ``engine.motion_selection``) against the fixed random walk.
 
-Prints tables (never asserts). Run: ``python bench/bench_motion_decision.py [gait] [random]``
+Prints tables (never asserts). Run: ``python bench/bench_motion_decision.py [gait] [random[=SEED]]``
 (default both; gait-lab needs ``MOCAP_REALDATA_DIR``):
 
 - ``gait``: gait-lab, seed 0, kf / ekf / iekf / ukf, filtered and + rts, each at 'selected'
@@ -14,7 +14,7 @@ Prints tables (never asserts). Run: ``python bench/bench_motion_decision.py [gai
 
 Rule (2), the occluded lab's single-camera worst marker: ``bench_single_camera.py
 --selected-only``. Both 'selected' and 'fixed' are explicit, so the table does not depend on
-which of them is the default (``engine.spec.SELECTED_3D_KINDS``).
+which of them is the default (``engine.spec.SELECTED_3D_METHODS``).
 """
 
 from __future__ import annotations
@@ -45,15 +45,16 @@ def gait() -> None:
               f"{r['worst_rmse_mm']:8.1f}  {_selected(result)}", flush=True)
 
 
-def random() -> None:
+def random(seed: int = 2026) -> None:
     columns = [("triangulate+spline", {"method": "triangulate", "gap_fill": "spline"})] + [
         (f"{m}{'+rts' if s == 'rts' else ''}", {"method": m, "smoother": s,
                                                 "motion_noise": "selected"})
-        for m in ("ekf", "ukf") for s in ("none", "rts")]
-    print("-- random lab scenes (seed 2026): worst-marker RMSE mm, motion_noise selected")
-    print("scene | " + " | ".join(c for c, _ in columns)
-          + " | selected | ekf+rts / tri | ukf+rts / tri")
-    for item in random_scenes():
+        for m in ("kf", "ekf", "ukf") for s in ("none", "rts")]
+    smoothed = [i for i, (label, _) in enumerate(columns) if label.endswith("+rts")]
+    print(f"-- random lab scenes (seed {seed}): worst-marker RMSE mm, motion_noise selected")
+    print("scene | " + " | ".join(c for c, _ in columns) + " | selected | "
+          + " | ".join(f"{columns[i][0]} / tri" for i in smoothed))
+    for item in random_scenes(seed=seed):
         values, chosen = [], "-"
         for label, fields in columns:
             result = run_spec(item["scene"], fields)
@@ -61,11 +62,17 @@ def random() -> None:
             if label == "ekf":
                 chosen = _selected(result)
         print(f"{item['label']} | " + " | ".join(f"{v:.2f}" for v in values)
-              + f" | {chosen} | {values[2] / values[0]:.2f} | {values[4] / values[0]:.2f}",
+              + f" | {chosen} | " + " | ".join(f"{values[i] / values[0]:.2f}" for i in smoothed),
               flush=True)
 
 
 if __name__ == "__main__":
+    # "random=SEED" draws other scenes (2027: the scenes measured once after the Ornstein-
+    # Uhlenbeck prior was fixed, never used to choose anything)
     sections = sys.argv[1:] or ["gait", "random"]
     for name in sections:
-        {"gait": gait, "random": random}[name]()
+        section, _, seed = name.partition("=")
+        if section == "random":
+            random(int(seed or 2026))
+        else:
+            {"gait": gait}[section]()

@@ -196,13 +196,16 @@ class OrnsteinUhlenbeck:
     (kron with I_D). Q is non-singular, so Q_b = Q; as k -> 0 at fixed q it tends to the
     continuous white-acceleration Q of ``ConstantVelocity``'s backward density, and in a long
     gap the position's variance grows like 2 sigma_v^2 tau t, not t^3 (no dead reckoning away).
-    The prior velocity is N(0, prior_velocity_std^2 I_D).
+    The prior velocity is the process' stationary law, N(0, sigma_v^2 I_D): a prior velocity
+    wider than the motion model's own (the constant-velocity prior's 10 m/s) let a marker that
+    no camera sees in its first frames pick up metres per second, which its later one-camera
+    frames (depth unobserved) turned into metres of error (gait-lab: the iterated EKF's max
+    error 6.7 m, 2.5 m with the stationary prior).
     """
 
     velocity_std_m_s: float
     time_constant_s: float
     frame_period_s: float
-    prior_velocity_std_m_s: float
     dimension: int = 2
 
     @property
@@ -232,13 +235,13 @@ class OrnsteinUhlenbeck:
 
     def prior_covariance(self, position_std_m: float) -> FloatArray:
         return position_velocity_prior_covariance(
-            position_std_m, self.prior_velocity_std_m_s, self.dimension)
+            position_std_m, self.velocity_std_m_s, self.dimension)
 
     def sample_prior(
         self, mean_m: FloatArray, std_m: float, particles: int, rng: np.random.Generator
     ) -> FloatArray:
         return sample_position_velocity_prior(
-            mean_m, std_m, self.prior_velocity_std_m_s, particles, rng)
+            mean_m, std_m, self.velocity_std_m_s, particles, rng)
 
     def propagate(self, states: FloatArray, rng: np.random.Generator) -> FloatArray:
         """F x + chol(Q) eps, eps ~ N(0, I) drawn in one call (``(N, M, 2, D)`` order)."""
@@ -403,7 +406,6 @@ def _ornstein_uhlenbeck(
         velocity_std_m_s=spec.velocity_std_m_s,
         time_constant_s=spec.velocity_time_constant_s,
         frame_period_s=frame_period_s,
-        prior_velocity_std_m_s=spec.prior_velocity_std_m_s,
         dimension=dimension,
     )
 

@@ -1034,7 +1034,8 @@ class FilterSpec(_Spec):
     )
     prior_velocity_std_m_s: PositiveFloat = Field(
         10.0, le=MAX_SPEED_M_S,
-        description="Constant-velocity models: prior std of each velocity component.",
+        description="Constant-velocity models: prior std of each velocity component (the "
+        "Ornstein-Uhlenbeck model starts from its stationary law, std velocity_std_m_s).",
     )
     velocity_std_m_s: PositiveFloat = Field(
         1.0, le=MAX_SPEED_M_S,
@@ -1047,16 +1048,16 @@ class FilterSpec(_Spec):
         "velocity reverts to zero (dv = -v dt / tau + sqrt(q) dW).",
     )
     motion_noise: Literal["fixed", "selected"] = Field(
-        "fixed", description="Kalman family (kf, ekf, iekf, ukf): 'fixed' runs the motion "
+        "fixed", description="Per-marker methods (particle and Kalman): 'fixed' runs the motion "
         "model and noise level of motion_model, process_noise_m, accel_noise_m_s2, "
         "velocity_std_m_s and velocity_time_constant_s; 'selected' lets the data choose them: "
         "the run first picks, among random walks, constant-velocity and Ornstein-Uhlenbeck "
         "models on log grids of their noise level, the one of greatest "
         "marginal likelihood of the measurements (empirical Bayes, engine.motion_selection; "
         "summary.motion_selection reports it), then runs the method with it; those "
-        "fields are then not given. Default 'fixed', in 3D scenes too ('selected' is opt-in: "
-        "on gait-lab's seconds-long gaps the selected iekf / ukf still run to metres, "
-        "engine.spec.SELECTED_3D_KINDS)."
+        "fields are then not given. Default 'fixed' in planar scenes; in 3D scenes "
+        "'selected' for kf, ekf, ukf and the particle methods (which choose among random "
+        "walks only), 'fixed' for iekf (engine.spec.SELECTED_3D_METHODS)."
     )
     angular_accel_noise_rad_s2: PositiveFloat = Field(
         20.0, le=MAX_ANGULAR_ACCELERATION_RAD_S2,
@@ -1441,15 +1442,18 @@ ACCEL_NOISE_3D_M_S2 = 30.0
 """A 3D scene's default white-noise acceleration when a client picks ``constant_velocity``
 without setting ``accel_noise_m_s2`` (at 0.3 px the issue's prototype and the linearised
 proposal reach the PCRB at 30 m/s^2 on lab-8-cams)."""
-SELECTED_3D_KINDS: tuple[str, ...] = ("particle",)
-"""The method kinds whose 3D default is ``motion_noise`` 'selected': the particle methods,
-which choose the random-walk step of greatest marginal likelihood
-(``engine.motion_selection.SELECTABLE_MODELS``: random walks only), so that a body moving at
-20 m/s gets a step that follows it (seed-cube-3d: the fixed 2 m/s x dt step gave 43 mm
-worst-marker RMSE against triangulation's 7.6). Not the Kalman family: with the
-Ornstein-Uhlenbeck candidates the data choose a mean-reverting velocity on gait-lab (0.316 m/s,
-tau 1 s), but iekf / ukf (with and without rts) still run to 5.6-15 m there against 1.9 m at the
-fixed random walk (README, 3D capture: the decision rule); for them 'selected' is opt-in."""
+SELECTED_3D_METHODS: tuple[str, ...] = ("bootstrap", "sis", "regularized", "kf", "ekf", "ukf")
+"""The methods whose 3D default is ``motion_noise`` 'selected' (the data choose the motion
+model and its noise level, ``engine.motion_selection``). The particle methods choose the
+random-walk step of greatest marginal likelihood (``SELECTABLE_MODELS``: random walks only), so
+that a body moving at 20 m/s gets a step that follows it (seed-cube-3d: the fixed 2 m/s x dt
+step gave 43 mm worst-marker RMSE against triangulation's 7.6). kf, ekf and ukf meet the
+decision rule (README, 3D capture): on gait-lab's seconds-long gaps their selected runs, with
+and without rts, stay below 2.1 m max error and 0.88-0.92x the fixed random walk's ERM, no
+random scene diverges, and ukf + rts meets the occluded lab's single-camera target (11.0 mm
+against 81.4 at the random walk). Not iekf: on gait-lab its Gauss-Newton update converges to
+the MAP point along a lone camera's ray, metres off when the prediction is (iekf + rts ERM
+1.48x the fixed random walk's), so for it 'selected' is opt-in."""
 
 
 class RunSpec(_Spec):
@@ -1522,7 +1526,7 @@ def _motion_defaults_3d(spec: FilterSpec, frame_period_s: float) -> dict[str, An
     ``ornstein_uhlenbeck``), ``process_noise_m = RANDOM_WALK_SPEED_3D_M_S *
     frame_period_s``, ``accel_noise_m_s2 = ACCEL_NOISE_3D_M_S2``. Only the methods that
     track marker by marker (particle and Gaussian kinds; not ``rigid``, whose body noise is
-    its own, nor ``grid`` / ``triangulate``). The Kalman family (``SELECTED_3D_KINDS``)
+    its own, nor ``grid`` / ``triangulate``). The methods of ``SELECTED_3D_METHODS``
     given none of ``SELECTED_MOTION_FIELDS`` nor ``motion_noise``: ``motion_noise``
     'selected' instead (the data choose the model and level, ``engine.motion_selection``);
     'selected' given: nothing to fill."""
@@ -1531,7 +1535,7 @@ def _motion_defaults_3d(spec: FilterSpec, frame_period_s: float) -> dict[str, An
     given = spec.model_fields_set
     if spec.motion_noise == "selected":
         return {}
-    if (CAPABILITIES[spec.method].kind in SELECTED_3D_KINDS and "motion_noise" not in given
+    if (spec.method in SELECTED_3D_METHODS and "motion_noise" not in given
             and not given & set(SELECTED_MOTION_FIELDS)):
         return {"motion_noise": "selected"}
     motion: dict[str, Any] = {}

@@ -391,8 +391,16 @@ async function runTable(root, spec) {
    none for a per-frame triangulation, the body's noise for the rigid filter, the data's choice
    for motion_noise "selected" (the result's summary.motion_selection names it: motionChosen). */
 function motionText(f, planar) {
-  const perMarker = f.motion_model === undefined ? null : f.motion_model === "random_walk"
-    ? `random_walk (step ${f.process_noise_m} m)` : `${f.motion_model} (accel ${f.accel_noise_m_s2} m/s²)`;
+  // Each model's own level fields (engine.motion_models.MOTION_MODELS; the spec's field docs)
+  const levels = {
+    random_walk: () => `step ${f.process_noise_m} m`,
+    constant_velocity: () => `accel ${f.accel_noise_m_s2} m/s²`,
+    ornstein_uhlenbeck: () =>
+      `velocity std ${f.velocity_std_m_s} m/s, time constant ${f.velocity_time_constant_s} s`,
+  };
+  const level = levels[f.motion_model];
+  const perMarker = f.motion_model === undefined ? null
+    : `${f.motion_model} (${level ? level() : "level not shown"})`;
   if (f.method === "triangulate") return "none (per-frame triangulation)";
   if (f.method === "rigid") {
     const body = `rigid body, constant velocity (accel ${f.accel_noise_m_s2} m/s², angular ` +

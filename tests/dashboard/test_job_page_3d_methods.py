@@ -117,8 +117,8 @@ def test_a_3d_rigid_job_shows_the_body_noise_not_particles(service: str, page: A
 
 
 def test_a_3d_ekf_job_shows_the_motion_model_the_data_chose(service: str, page: Any) -> None:
-    job_id = _finished(service, {"scene": LAB, "filter": {"method": "ekf",
-                                                          "motion_noise": "selected"}})
+    # ekf's 3D default is motion_noise 'selected' (engine.spec.SELECTED_3D_METHODS)
+    job_id = _finished(service, {"scene": LAB, "filter": {"method": "ekf"}})
     result = httpx.get(f"{service}/jobs/{job_id}/result", timeout=30).json()
     chosen = result["motion_selection"]
     assert chosen is not None and result["markers"][0]["mean_ess"] is None
@@ -127,10 +127,16 @@ def test_a_3d_ekf_job_shows_the_motion_model_the_data_chose(service: str, page: 
     wait_for(lambda: "chosen by the data" in motion.inner_text()
              and motion.inner_text().startswith(chosen["motion_model"]), timeout_s=30)
     assert chosen["level_field"] in motion.inner_text()
-    fixed = _finished(service, {"scene": LAB, "filter": {"method": "ekf"}})
+    fixed = _finished(service, {"scene": LAB, "filter": {"method": "iekf"}})  # fixed: its default
     _open(page, service, fixed, 8)
     spec = httpx.get(f"{service}/jobs/{fixed}", timeout=30).json()["spec"]["filter"]
     assert _run_rows(page)["motion model"] == f"random_walk (step {spec['process_noise_m']} m)"
+    ou = _finished(service, {"scene": LAB, "filter": {
+        "method": "ukf", "motion_model": "ornstein_uhlenbeck", "velocity_std_m_s": 0.5,
+        "velocity_time_constant_s": 2.0}})
+    _open(page, service, ou, 8)
+    assert _run_rows(page)["motion model"] == (
+        "ornstein_uhlenbeck (velocity std 0.5 m/s, time constant 2 s)")
 
 
 def test_a_3d_study_curve_offers_every_radius(service: str, page: Any) -> None:

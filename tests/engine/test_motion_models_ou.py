@@ -39,7 +39,7 @@ def _van_loan(k: float, q: float, dt: float, dimension: int) -> tuple[np.ndarray
 def test_transition_and_process_covariance_are_the_sdes_exact_discretisation(
     dimension, tau, sigma, dt
 ):
-    model = OrnsteinUhlenbeck(sigma, tau, dt, prior_velocity_std_m_s=1.0, dimension=dimension)
+    model = OrnsteinUhlenbeck(sigma, tau, dt, dimension=dimension)
     k = 1.0 / tau
     F, Q = _van_loan(k, 2.0 * k * sigma**2, dt, dimension)
     assert model.state_dim == 2 * dimension
@@ -54,7 +54,7 @@ def test_stationary_velocity_variance_is_sigma_squared():
     """Over many time constants the velocity forgets its start: variance sigma_v^2, and the
     position's variance grows linearly (2 sigma_v^2 tau per second), not as t^3."""
     sigma, tau, dt = 1.3, 0.2, 0.01
-    model = OrnsteinUhlenbeck(sigma, tau, dt, 1.0, dimension=3)
+    model = OrnsteinUhlenbeck(sigma, tau, dt, dimension=3)
     F, Q = model.transition(), model.process_covariance()
     P = np.zeros((6, 6))
     variances = []
@@ -75,7 +75,7 @@ def test_slow_reversion_tends_to_the_continuous_white_acceleration_model(dt):
     errors = []
     for tau in (1e1, 1e2, 1e3, 1e4):
         sigma = np.sqrt(q * tau / 2)
-        model = OrnsteinUhlenbeck(float(sigma), tau, dt, 1.0, dimension=3)
+        model = OrnsteinUhlenbeck(float(sigma), tau, dt, dimension=3)
         errors.append(np.abs(model.process_covariance() - expected_q).max()
                       / np.abs(expected_q).max())
         np.testing.assert_allclose(model.transition(), cv.transition(), atol=2 * dt / tau)
@@ -86,11 +86,29 @@ def test_slow_reversion_tends_to_the_continuous_white_acceleration_model(dt):
 def test_registry_builds_it_from_the_spec_fields():
     assert "ornstein_uhlenbeck" in MOTION_MODELS
     spec = FilterSpec(motion_model="ornstein_uhlenbeck", velocity_std_m_s=0.7,
-                      velocity_time_constant_s=0.5, prior_velocity_std_m_s=2.0)
+                      velocity_time_constant_s=0.5)
     model = motion_model_of(spec, 0.01, 3)
-    assert model == OrnsteinUhlenbeck(0.7, 0.5, 0.01, 2.0, 3)
+    assert model == OrnsteinUhlenbeck(0.7, 0.5, 0.01, 3)
+    # The prior velocity is the stationary law N(0, sigma_v^2), not the constant-velocity
+    # models' prior_velocity_std_m_s
     np.testing.assert_allclose(np.diag(model.prior_covariance(0.05)),
-                               [0.05**2] * 3 + [4.0] * 3)
+                               [0.05**2] * 3 + [0.7**2] * 3)
+
+
+def test_the_prior_is_the_stationary_law_so_an_unseen_marker_stays_put():
+    """Started from the stationary law, the state's covariance is the same at every frame
+    (velocity block sigma_v^2, position variance growing like 2 sigma_v^2 tau t): a marker
+    no camera sees does not pick up a velocity the model does not allow."""
+    sigma, tau, dt = 0.3, 1.0, 0.02
+    model = OrnsteinUhlenbeck(sigma, tau, dt, dimension=3)
+    F, Q = model.transition(), model.process_covariance()
+    P = model.prior_covariance(0.0)
+    for _ in range(50):
+        P = F @ P @ F.T + Q
+        np.testing.assert_allclose(np.diag(P)[3:], sigma**2, rtol=1e-12)
+    # 1 s from an exact position: below 2 sigma^2 tau t = 0.18 m^2 (the t^3 start of the
+    # integrated velocity), far below a 10 m/s prior's 100 m^2
+    assert P[0, 0] < 2 * sigma**2 * tau * 1.0
 
 
 @pytest.mark.parametrize("field", ["velocity_std_m_s", "velocity_time_constant_s"])

@@ -14,6 +14,7 @@ import pytest
 from pydantic import ValidationError
 
 from engine.filters import FILTERS, FilterHooks, TrackingProblem
+from engine.methods import CAPABILITIES
 from engine.motion_models import OrnsteinUhlenbeck, motion_model_of
 from engine.motion_selection import (
     CV_ACCELERATIONS_M_S2,
@@ -29,7 +30,14 @@ from engine.motion_selection import (
 )
 from engine.run import run
 from engine.scene import build_scene
-from engine.spec import RANDOM_WALK_SPEED_3D_M_S, FilterSpec, RunSpec, SceneSpec
+from engine.spec import (
+    METHOD_FIELDS,
+    RANDOM_WALK_SPEED_3D_M_S,
+    SELECTED_3D_METHODS,
+    FilterSpec,
+    RunSpec,
+    SceneSpec,
+)
 from tests.engine.test_kalman_3d import _linear_problem
 
 DT = 0.01
@@ -78,7 +86,7 @@ def _joint_log_density(problem: TrackingProblem, spec: FilterSpec) -> float:
     {"motion_model": "constant_velocity", "accel_noise_m_s2": 40.0,
      "prior_velocity_std_m_s": 0.5},
     {"motion_model": "ornstein_uhlenbeck", "velocity_std_m_s": 0.8,
-     "velocity_time_constant_s": 0.05, "prior_velocity_std_m_s": 0.5},
+     "velocity_time_constant_s": 0.05},
 ])
 def test_the_prediction_error_decomposition_is_the_joint_gaussian_density(fields):
     problem = _linear_problem(seed=3, frames=12, markers=2)
@@ -152,7 +160,10 @@ def _constant_velocity_truth(accel: float, frames: int, markers: int, seed: int)
 def test_the_selection_recovers_a_constant_velocity_noise_level(evaluator, accel):
     truth = _constant_velocity_truth(accel, 200, 6, seed=int(accel))
     problem = _lab_problem(truth, seed=1)
-    spec = FilterSpec.model_validate({"method": "ekf"})
+    # The truth starts at rest: a prior velocity std of 0.5 m/s holds it as the
+    # Ornstein-Uhlenbeck candidates' stationary priors do (the default 10 m/s is the Occam
+    # penalty of a diffuse start, which a slowly reverting OU velocity would win on)
+    spec = FilterSpec.model_validate({"method": "ekf", "prior_velocity_std_m_s": 0.5})
     selection = select_motion(problem, spec, evaluator=evaluator)
     chosen = selection.candidates[selection.chosen]
     grid_step = math.log(CV_ACCELERATIONS_M_S2[1] / CV_ACCELERATIONS_M_S2[0])
@@ -211,7 +222,7 @@ def test_candidates_are_log_grids_of_the_three_models():
 
 def _ou_truth(sigma: float, tau: float, frames: int, markers: int, seed: int) -> np.ndarray:
     """Exactly the Ornstein-Uhlenbeck model's draws (its own propagate), stationary start."""
-    model = OrnsteinUhlenbeck(sigma, tau, DT, sigma, dimension=3)
+    model = OrnsteinUhlenbeck(sigma, tau, DT, dimension=3)
     rng = np.random.default_rng(seed)
     start = np.array([0.0, 0.0, 0.9]) + 0.3 * rng.standard_normal((markers, 3))
     state = model.sample_prior(start, 0.0, 1, rng)
@@ -295,12 +306,24 @@ def test_motion_noise_values_and_methods():
 
 
 @pytest.mark.parametrize("method", ["kf", "ekf", "iekf", "ukf"])
-def test_the_3d_kalman_default_is_the_fixed_random_walk_and_selected_is_opt_in(method):
-    """The decision rule (README, 3D capture): on gait-lab the selected iekf / ukf still run to
-    metres, so a 3D Kalman spec with no motion field is the fixed random walk."""
+def test_the_3d_kalman_default_is_selected_but_for_the_iekf(method):
+    """The decision rule (README, 3D capture), per method: on gait-lab the selected iekf + rts
+    is 1.48x the fixed random walk's ERM, so a 3D iekf spec with no motion field is the fixed
+    random walk; kf, ekf and ukf select."""
     spec = RunSpec.model_validate({"scene": SCENE_3D, "filter": {"method": method}}).filter
-    assert (spec.motion_noise, spec.motion_model) == ("fixed", "random_walk")
-    assert spec.process_noise_m == pytest.approx(RANDOM_WALK_SPEED_3D_M_S * DT)
+    assert (method in SELECTED_3D_METHODS) == (method != "iekf")
+    if method == "iekf":
+        assert (spec.motion_noise, spec.motion_model) == ("fixed", "random_walk")
+        assert spec.process_noise_m == pytest.approx(RANDOM_WALK_SPEED_3D_M_S * DT)
+    else:
+        assert spec.motion_noise == "selected"
+
+
+def test_every_method_selected_by_default_in_3d_is_a_per_marker_method():
+    for method in SELECTED_3D_METHODS:
+        assert CAPABILITIES[method].kind_in(3) in ("particle", "gaussian"), method
+        assert method != "rigid"
+        assert "motion_noise" in METHOD_FIELDS[method]
 
 
 def test_3d_ornstein_uhlenbeck_fields_alone_choose_it():

@@ -353,12 +353,18 @@ def test_3d_particle_methods_default_to_a_random_walk_of_their_frame_period(meth
 
 
 @pytest.mark.parametrize("method", KALMAN_METHODS)
-def test_3d_kalman_methods_take_the_selected_motion_noise_on_request(method):
-    """'selected' is opt-in (engine.spec.SELECTED_3D_KINDS is empty: the decision rule in the
-    README); with no motion field a 3D Kalman spec is the fixed random walk."""
+def test_3d_kalman_methods_take_the_selected_motion_noise_by_default_or_on_request(method):
+    """'selected' is the 3D default of kf, ekf and ukf and opt-in for iekf
+    (engine.spec.SELECTED_3D_METHODS: the decision rule in the README); with no motion field
+    a 3D iekf spec is the fixed random walk."""
     default = RunSpec.model_validate({"scene": _scene(frame_period_s=0.02),
                                       "filter": {"method": method}})
-    assert (default.filter.motion_noise, default.filter.motion_model) == ("fixed", "random_walk")
+    if method == "iekf":
+        assert (default.filter.motion_noise, default.filter.motion_model) == (
+            "fixed", "random_walk")
+    else:
+        assert default.filter.motion_noise == "selected"
+        assert RunSpec.model_validate(default.model_dump(mode="json")) == default
     spec = RunSpec.model_validate({"scene": _scene(frame_period_s=0.02),
                                    "filter": {"method": method, "motion_noise": "selected"}})
     assert spec.filter.motion_noise == "selected"
