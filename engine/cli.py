@@ -40,7 +40,7 @@ from engine.robustness import ROBUSTNESS_STUDY, robustness_command
 from engine.run import check_runnable, run
 from engine.spec import FilterSpec, RunSpec, method_fields, scene_dimension
 from engine.studies import STUDIES, check_study, default_base, run_study, study_on_preset
-from engine.summary import RunSummary
+from engine.summary import MotionSelectionInfo, RunSummary
 from engine.sweeps import apply_overrides
 from engine.ungm import add_ungm_parser, int_at_least
 
@@ -135,6 +135,7 @@ RUN_FLAGS: list[tuple[str, str]] = [
     ("particles", "filter.particles"),
     ("process_noise_m", "filter.process_noise_m"),
     ("motion_model", "filter.motion_model"),
+    ("motion_noise", "filter.motion_noise"),
     ("smoother", "filter.smoother"),
     ("smoother_trajectories", "filter.smoother_trajectories"),
     ("lag_frames", "filter.smoother_lag_frames"),
@@ -339,6 +340,8 @@ def print_run_summary(summary: RunSummary, dimension: int = 2) -> None:
     inconsistent = inconsistency_message(summary.to_json())
     if inconsistent is not None:
         print(inconsistent)
+    if summary.motion_selection is not None:
+        print(motion_selection_line(summary.motion_selection))
     smoother_s = summary.smoother_runtime_s
     print(
         f"simulation {_seconds(summary.simulation_runtime_s)} s, "
@@ -347,6 +350,18 @@ def print_run_summary(summary: RunSummary, dimension: int = 2) -> None:
     )
     if summary.pcrb is not None:
         print(f"PCRB ({summary.pcrb.motion_model}): {summary.pcrb.note}")
+
+
+def motion_selection_line(info: MotionSelectionInfo) -> str:
+    """What ``filter.motion_noise`` 'selected' chose: the model, its level and how."""
+    tau = ("" if info.time_constant_s is None
+           else f", velocity_time_constant_s {info.time_constant_s:.3g} s")
+    edge = " (the grid's edge: the maximum may lie beyond it)" if info.at_grid_edge else ""
+    return (
+        f"motion noise selected by the data: {info.motion_model}, {info.level_field} "
+        f"{info.level:.3g} {info.level_unit}{tau}{edge} (maximum marginal likelihood of "
+        f"{len(info.candidates)} candidates, {info.evaluator} evaluator, {info.runtime_s:.2f} s)"
+    )
 
 
 def _seconds(value: float | None) -> str:
@@ -560,6 +575,11 @@ def build_parser() -> argparse.ArgumentParser:
     run_p.add_argument("--noise-std-rad", type=angle, help="bearing noise, e.g. 0.01 or pi/180")
     run_p.add_argument("--process-noise-m", type=float)
     run_p.add_argument("--motion-model")
+    run_p.add_argument(
+        "--motion-noise", choices=["fixed", "selected"],
+        help="per-marker methods: 'selected' lets the data choose the motion model and its "
+        "level (the 3D default of kf, ekf, ukf and the particle methods)",
+    )
     run_p.add_argument("--frames", type=int)
     run_p.add_argument(
         "--smoother", choices=["none", "ffbsi", "fixed_lag", "rts"],

@@ -46,3 +46,25 @@ def test_method_over_a_spec_file_keeps_the_fields_that_method_takes(tmp_path: Pa
     done = _engine("run", "--spec", str(spec), "--method", "ekf", "--particles", "50")
     assert done.returncode == 2
     assert "--particles (filter.particles): not used by method 'ekf'" in done.stderr
+
+
+def test_motion_noise_flag_runs_the_selection_and_prints_its_choice(tmp_path: Path) -> None:
+    """iekf's 3D default is the fixed random walk; ``--motion-noise selected`` lets the data
+    choose, and the printed line names what the result's summary.motion_selection holds."""
+    out = tmp_path / "out.json"
+    done = _engine("run", "--preset", "lab-8-cams", "--method", "iekf", "--frames", "30",
+                   "--motion-noise", "selected", "--quiet", "--json", str(out))
+    assert done.returncode == 0, done.stderr
+    chosen = json.loads(out.read_text())["motion_selection"]
+    (line,) = [x for x in done.stdout.splitlines() if x.startswith("motion noise selected")]
+    assert f": {chosen['motion_model']}, {chosen['level_field']} {chosen['level']:.3g} " in line
+    assert f"{len(chosen['candidates'])} candidates" in line
+    default = _engine("run", "--preset", "lab-8-cams", "--method", "iekf", "--frames", "30",
+                      "--quiet")
+    assert default.returncode == 0, default.stderr
+    assert "motion noise selected" not in default.stdout
+    done = _engine("run", "--preset", "lab-8-cams", "--method", "ekf", "--frames", "10",
+                   "--motion-noise", "selected", "--process-noise-m", "0.01")
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    (line,) = done.stderr.splitlines()
+    assert "filter.process_noise_m" in line and "motion_noise 'selected'" in line
