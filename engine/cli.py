@@ -25,7 +25,7 @@ from tqdm import tqdm
 from engine.consistency import inconsistency_message
 from engine.errors import SpecError
 from engine.filters import FILTERS
-from engine.methods import CAPABILITIES
+from engine.methods import CAPABILITIES, DEGENERATE_MEANING
 from engine.presets import PRESETS
 from engine.repair import DEFAULT_METHOD, REPAIR_METHODS
 from engine.repair.command import (
@@ -333,10 +333,8 @@ def print_run_summary(summary: RunSummary, dimension: int = 2) -> None:
     for line in check_lines(summary):
         print(line)
     if summary.degenerate_frames:
-        print(
-            f"degenerate updates (likelihood underflow) in {len(summary.degenerate_frames)} "
-            "frames"
-        )
+        print(f"degenerate frames ({degenerate_meaning(summary, dimension)}): "
+              f"{len(summary.degenerate_frames)}")
     inconsistent = inconsistency_message(summary.to_json())
     if inconsistent is not None:
         print(inconsistent)
@@ -350,6 +348,14 @@ def print_run_summary(summary: RunSummary, dimension: int = 2) -> None:
     )
     if summary.pcrb is not None:
         print(f"PCRB ({summary.pcrb.motion_model}): {summary.pcrb.note}")
+
+
+def degenerate_meaning(summary: RunSummary, dimension: int) -> str:
+    """What the run's degenerate frames are, for its method's kind in a scene of D =
+    ``dimension`` (``engine.methods.DEGENERATE_MEANING``)."""
+    if summary.method not in CAPABILITIES:
+        return "degenerate updates"
+    return DEGENERATE_MEANING[CAPABILITIES[summary.method].kind_in(dimension)]
 
 
 def motion_selection_line(info: MotionSelectionInfo) -> str:

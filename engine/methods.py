@@ -86,3 +86,13 @@ CAPABILITIES: dict[str, MethodCapabilities] = {
 
 METHOD_NAMES: tuple[str, ...] = get_args(MethodName)
 assert set(METHOD_NAMES) == set(CAPABILITIES), "one capability entry per method name"
+
+DEGENERATE_MEANING: dict[MethodKind, str] = {
+    "particle": "likelihood underflow: every particle's weight below the floor",
+    "gaussian": "an update left out or rejected: a camera on the linearisation point, a "
+    "singular innovation covariance or a non-positive-definite result; the prediction kept",
+    "grid": "likelihood underflow on the grid",
+    "direct": "no fix: fewer than two cameras saw the marker; its position filled or held",
+}
+"""What a result's ``degenerate`` flag (``FilterOutput.degenerate``, ``summary.degenerate_frames``)
+means for each method kind."""

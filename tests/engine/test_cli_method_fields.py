@@ -68,3 +68,17 @@ def test_motion_noise_flag_runs_the_selection_and_prints_its_choice(tmp_path: Pa
     assert done.returncode == 2 and "Traceback" not in done.stderr
     (line,) = done.stderr.splitlines()
     assert "filter.process_noise_m" in line and "motion_noise 'selected'" in line
+
+
+def test_every_method_kind_says_what_its_degenerate_frames_are() -> None:
+    from typing import get_args
+
+    from engine.methods import DEGENERATE_MEANING, MethodKind
+
+    assert set(DEGENERATE_MEANING) == set(get_args(MethodKind))
+    # triangulate has no likelihood: its degenerate frames are those without a fix
+    done = _engine("run", "--preset", "lab-8-cams-occluded", "--method", "triangulate",
+                   "--frames", "150", "--quiet")
+    assert done.returncode == 0, done.stderr
+    (line,) = [x for x in done.stdout.splitlines() if x.startswith("degenerate frames")]
+    assert DEGENERATE_MEANING["direct"] in line and "likelihood" not in line
