@@ -450,11 +450,25 @@ class _Rotating(_Spec):
 
     @model_validator(mode="after")
     def _one_rotation(self) -> _Rotating:
-        planar = {"rotation_rad", "rotation_rate_rad_s"} & self.model_fields_set
+        planar = set(PLANAR_ROTATION_FIELDS) & self.model_fields_set
         if self.orientation is not None and planar:
             raise SpecError(f"scene.motion.{min(planar)}", "give the rotation either as "
                             "orientation (3D) or as rotation_rad / rotation_rate_rad_s, not both")
         return self
+
+    @model_serializer(mode="wrap")
+    def _one_rotation_dumped(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        """Without ``rotation_rad`` / ``rotation_rate_rad_s`` when ``orientation`` is given
+        (they are then unused, at their defaults), so that a dumped motion validates again."""
+        dumped: dict[str, Any] = handler(self)
+        if self.orientation is None:
+            return dumped
+        return {key: value for key, value in dumped.items()
+                if key not in PLANAR_ROTATION_FIELDS}
+
+
+PLANAR_ROTATION_FIELDS = ("rotation_rad", "rotation_rate_rad_s")
+"""The rotation fields of a line, circle or waypoints motion that ``orientation`` replaces."""
 
 
 class ReferenceMotion(_Spec):
@@ -1421,11 +1435,21 @@ def scene_dimension(scene: Any) -> int:
 def stored_run_spec(stored: dict[str, Any]) -> RunSpec:
     """A stored job's spec, validated: one stored before a field stopped applying to its
     method in its scene's dimension (a 3D rigid spec with its particle count, accepted before
-    the 3D rigid filter stopped taking particle fields) without it, so a job accepted then is
-    still run, retried and shown."""
+    the 3D rigid filter stopped taking particle fields) without it, and one stored before a
+    motion with ``orientation`` was dumped without its unused ``rotation_rad`` /
+    ``rotation_rate_rad_s`` (at their defaults) without those, so a job accepted then is still
+    run, retried and shown."""
     filt = stored.get("filter")
     if isinstance(filt, dict):
         stored = {**stored, "filter": method_fields(filt, scene_dimension(stored.get("scene")))}
+    scene = stored.get("scene")
+    motion = scene.get("motion") if isinstance(scene, dict) else None
+    if isinstance(motion, dict) and motion.get("orientation") is not None:
+        # Stored before the dump left them out beside an orientation: at their defaults.
+        defaults = [key for key in PLANAR_ROTATION_FIELDS if motion.get(key, 0.0) == 0.0]
+        if defaults:
+            motion = {k: v for k, v in motion.items() if k not in defaults}
+            stored = {**stored, "scene": {**scene, "motion": motion}}
     return RunSpec.model_validate(stored)
 
 

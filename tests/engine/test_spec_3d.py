@@ -480,3 +480,42 @@ def test_a_partly_null_recorded_truth_point_names_the_rule():
     _named({"cameras": two, "recording": {"centroids_px": centroids,
                                           "truth_m": [[[0, 0, 1]], [[None, 0.5, None]]]}},
            "scene.recording.truth_m.1.0", "a point is all null (not observed) or all numbers")
+
+
+# Issue-13 audit: the API stores spec.model_dump(mode="json") and the worker validates it again.
+
+ORIENTED_CIRCLE = {"kind": "circle", "centre_m": [0, 0, 1], "radius_m": 1,
+                   "orientation": {"kind": "spin", "axis": [0, 0, 1], "rate_rad_s": 3}}
+
+
+def test_a_motion_with_an_orientation_round_trips_through_its_dump():
+    from engine.spec import stored_run_spec
+
+    spec = RunSpec.model_validate({"scene": {"preset": "lab-8-cams", "frames": 20,
+                                             "motion": ORIENTED_CIRCLE},
+                                   "filter": {"method": "ekf"}, "seed": 1})
+    dumped = spec.model_dump(mode="json")
+    assert "rotation_rad" not in dumped["scene"]["motion"]
+    assert "rotation_rate_rad_s" not in dumped["scene"]["motion"]
+    assert dumped["scene"]["motion"]["orientation"]["rate_rad_s"] == 3
+    assert RunSpec.model_validate(dumped) == spec
+    assert stored_run_spec(dumped) == spec
+    # Stored before the fix: the unused planar rotation fields at their defaults beside it.
+    old = {**dumped, "scene": {**dumped["scene"], "motion": {
+        **dumped["scene"]["motion"], "rotation_rad": 0.0, "rotation_rate_rad_s": 0.0}}}
+    with pytest.raises(ValidationError, match="not both"):
+        RunSpec.model_validate(old)
+    assert stored_run_spec(old) == spec
+    # A non-default one stored beside an orientation is still an error naming it.
+    bad = {**old, "scene": {**old["scene"], "motion": {**old["scene"]["motion"],
+                                                       "rotation_rate_rad_s": 1.0}}}
+    with pytest.raises(ValidationError, match="rotation_rate_rad_s"):
+        stored_run_spec(bad)
+
+
+def test_a_motion_without_an_orientation_keeps_its_rotation_in_the_dump():
+    spec = RunSpec.model_validate({"scene": _scene(motion={
+        "kind": "line", "start_m": [0, 0, 1], "end_m": [1, 0, 1], "rotation_rate_rad_s": 2.0})})
+    motion = spec.model_dump(mode="json")["scene"]["motion"]
+    assert motion["rotation_rate_rad_s"] == 2.0 and motion["rotation_rad"] == 0.0
+    assert RunSpec.model_validate(spec.model_dump(mode="json")) == spec
