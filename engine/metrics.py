@@ -50,8 +50,9 @@ def marker_statistics(errors_mm: FloatArray, radii_mm: list[float]) -> list[dict
 class PosteriorMass:
     """Observer accumulating the posterior probability within r of the truth, per frame.
 
-    mass[r, k, m] = sum_i w_i 1(|x_i - x_true| <= r) for marker m's posterior at frame k;
-    NaN where the truth is unknown.
+    mass[r, k, m] = sum_i w_i 1(|x_i - x_true| <= r) for marker m's posterior at frame k,
+    clipped to [0, 1] (a sum of normalised weights can round to 1.0000000000000004); NaN where
+    the truth is unknown.
     """
 
     def __init__(self, truth_m: FloatArray, radii_mm: list[float]) -> None:
@@ -62,6 +63,7 @@ class PosteriorMass:
     def __call__(self, frame: int, positions_m: FloatArray, weights: FloatArray) -> None:
         mass = np.empty((self.radii_m.size, positions_m.shape[1]))
         _mass_within(positions_m, weights, self.truth_m[frame], self.radii_m**2, mass)
+        np.clip(mass, 0.0, 1.0, out=mass)  # a probability, whatever the rounding of the sum
         known = ~np.isnan(self.truth_m[frame, :, 0])
         self.mass[:, frame] = np.where(known, mass, np.nan)
 
@@ -69,7 +71,8 @@ class PosteriorMass:
         """Mass averaged over the frames with truth: ``(R, M)`` (NaN for a marker with none)."""
         counts = np.sum(~np.isnan(self.mass), axis=1)
         totals = np.nansum(self.mass, axis=1)
-        return np.where(counts > 0, totals / np.maximum(counts, 1), np.nan)
+        means = np.where(counts > 0, totals / np.maximum(counts, 1), np.nan)
+        return np.clip(means, 0.0, 1.0)
 
 
 class CloudSampler:
@@ -186,13 +189,18 @@ def _mass_within(
     radii_squared_m2: FloatArray,
     out: FloatArray,
 ) -> None:
-    """out[r, m] = sum_i w_i 1(|x_i,m - truth_m|^2 <= radius_r^2), one pass over ``(N, M)``."""
+    """out[r, m] = sum_i w_i 1(|x_i,m - truth_m|^2 <= radius_r^2), one pass over ``(N, M)``
+    (every one of the D coordinates: x, y in a planar scene, x, y, z in a 3D one)."""
     n, markers = weights.shape
+    dimension = positions_m.shape[2]
     out[:] = 0.0
     for i in range(n):
         for m in range(markers):
             dx = positions_m[i, m, 0] - truth_m[m, 0]
             dy = positions_m[i, m, 1] - truth_m[m, 1]
-            squared = dx * dx + dy * dy
+            squared = dx * dx + dy * dy  # planar: the sum it always was, bit for bit
+            for j in range(2, dimension):
+                dz = positions_m[i, m, j] - truth_m[m, j]
+                squared += dz * dz
             for r in range(radii_squared_m2.size):
                 out[r, m] += weights[i, m] * (squared <= radii_squared_m2[r])

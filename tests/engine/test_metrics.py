@@ -49,6 +49,29 @@ def test_posterior_mass_within_radius():
     np.testing.assert_allclose(mass.marker_means()[:, 0], [0.2, 0.5])
 
 
+def test_posterior_mass_is_a_probability_whatever_the_rounding():
+    # 21 weights of 1/21 sum to 1.0000000000000004 in floating point: the mass stays <= 1
+    weights = np.full((21, 1), 1.0 / 21)
+    total = 0.0
+    for w in weights[:, 0]:
+        total += w
+    assert total > 1.0  # the rounding the clip is for
+    truth = np.zeros((1, 1, 2))
+    mass = PosteriorMass(truth, [100.0])
+    mass(0, np.zeros((21, 1, 2)), weights)
+    assert mass.mass[0, 0, 0] == 1.0
+    assert mass.marker_means()[0, 0] == 1.0
+
+
+def test_posterior_mass_counts_every_coordinate_in_3d():
+    # a particle 0.5 m above the truth is not within 100 mm of it (z counts too)
+    truth = np.zeros((1, 1, 3))
+    mass = PosteriorMass(truth, [100.0])
+    positions = np.array([[[0.0, 0.0, 0.5]], [[0.01, 0.0, 0.02]]])  # N=2, M=1, D=3
+    mass(0, positions, np.array([[0.25], [0.75]]))
+    np.testing.assert_allclose(mass.mass[0, 0, 0], 0.75)
+
+
 def test_cloud_sampler_is_bounded_and_follows_weights():
     sampler = CloudSampler(frames=1000, every=1, particles=10, max_frames=50)
     assert sampler.frames.size == 50
