@@ -748,6 +748,7 @@ class SceneSpec(_Spec):
             base = preset_scene(data["preset"])
             for key in _replaced_by_data(overrides):
                 base.pop(key, None)
+            _scene_noise_over_preset_cameras(base, overrides)
             data = _deep_merge(base, overrides)
         return _frames_from_data(data)
 
@@ -784,6 +785,7 @@ class SceneSpec(_Spec):
     def _consistent(self) -> SceneSpec:
         self._one_kind_of_camera()
         _check_dimension(self)
+        _check_scene_noise_applies(self)
         if self.recording is not None:
             self._nothing_simulated()
             _check_recording(self.recording, len(self.cameras), self.dimension)
@@ -881,6 +883,52 @@ def _frames_from_data(scene: dict[str, Any]) -> dict[str, Any]:
             "out (it is the data's length) or make them equal",
         )
     return scene
+
+
+SCENE_NOISE_FIELDS = ("noise_std_rad", "noise_std_px")
+"""The scene's noise levels (planar, 3D): the default of each camera that gives none of its
+own (the camera field of the same name)."""
+
+
+def _scene_noise_over_preset_cameras(base: dict[str, Any], overrides: dict[str, Any]) -> None:
+    """A scene noise level given beside a preset whose cameras it keeps (no ``cameras`` among
+    ``overrides``) applies to those cameras: their own value of it (the 3D presets give each
+    camera ``noise_std_px``) is dropped from ``base``, as a planar preset's cameras have none
+    and take ``noise_std_rad``."""
+    cameras = base.get("cameras")
+    if "cameras" in overrides or not isinstance(cameras, list):
+        return
+    given = [name for name in SCENE_NOISE_FIELDS if name in overrides]
+    if given:
+        base["cameras"] = [
+            {k: v for k, v in camera.items() if k not in given}
+            if isinstance(camera, dict) else camera
+            for camera in cameras
+        ]
+
+
+def _noise_field(scene: SceneSpec) -> str:
+    return "noise_std_rad" if scene.dimension == 2 else "noise_std_px"
+
+
+def _every_camera_has_its_noise(cameras: list[Any], name: str) -> bool:
+    return all(
+        (camera.get(name) if isinstance(camera, dict) else getattr(camera, name, None))
+        is not None
+        for camera in cameras
+    )
+
+
+def _check_scene_noise_applies(scene: SceneSpec) -> None:
+    """SpecError naming the scene's noise level when it is not its default and applies to no
+    camera (every camera gives its own): a value set there would silently change nothing."""
+    name = _noise_field(scene)
+    if getattr(scene, name) == SceneSpec.model_fields[name].default:
+        return
+    if _every_camera_has_its_noise(scene.cameras, name):
+        raise SpecError(f"scene.{name}", f"not used: every camera gives its own "
+                        f"scene.cameras.i.{name}, which it is only the default of; set the "
+                        f"cameras' {name} or leave theirs out")
 
 
 def _check_dimension(scene: SceneSpec) -> None:
@@ -1443,6 +1491,13 @@ def stored_run_spec(stored: dict[str, Any]) -> RunSpec:
     if isinstance(filt, dict):
         stored = {**stored, "filter": method_fields(filt, scene_dimension(stored.get("scene")))}
     scene = stored.get("scene")
+    cameras = scene.get("cameras") if isinstance(scene, dict) else None
+    if isinstance(scene, dict) and isinstance(cameras, list) and cameras:
+        # Stored before a scene noise level that no camera takes was an error: it was unused.
+        name = "noise_std_px" if scene_dimension(scene) == 3 else "noise_std_rad"
+        if name in scene and _every_camera_has_its_noise(cameras, name):
+            scene = {k: v for k, v in scene.items() if k != name}
+            stored = {**stored, "scene": scene}
     motion = scene.get("motion") if isinstance(scene, dict) else None
     if isinstance(motion, dict) and motion.get("orientation") is not None:
         # Stored before the dump left them out beside an orientation: at their defaults.

@@ -336,3 +336,17 @@ def test_ragged_explicit_positions_name_the_frame():
     motion = {"kind": "explicit", "positions_m": [[[0, 0], [1, 1]], [[0, 0], [1, 1]], [[0, 0]]]}
     ((field, msg),) = _spec_error_fields({"scene": {"cameras": CAMERAS, "motion": motion}})
     assert field == "scene.motion.positions_m.2" and "frame 2 has 1 markers" in msg
+
+
+def test_a_scene_bearing_noise_no_camera_takes_is_an_error_naming_it():
+    """Issue-13 audit: a scene noise level that applies to no camera is an error, never
+    silently unused (planar: every camera with its own noise_std_rad)."""
+    cameras = [{"position_m": [0, 5], "noise_std_rad": 0.01},
+               {"position_m": [5, 0], "noise_std_rad": 0.02}]
+    scene = {"cameras": cameras, "body": {"kind": "cube"}, "motion": {"kind": "reference"},
+             "noise_std_rad": 0.05}
+    with pytest.raises(ValidationError, match=r"scene\.noise_std_rad: not used: every camera"):
+        RunSpec.model_validate({"scene": scene})
+    spec = RunSpec.model_validate({"scene": {**scene, "cameras": [cameras[0], {
+        "position_m": [5, 0]}]}})
+    assert spec.scene.noise_std_rad == 0.05

@@ -519,3 +519,44 @@ def test_a_motion_without_an_orientation_keeps_its_rotation_in_the_dump():
     motion = spec.model_dump(mode="json")["scene"]["motion"]
     assert motion["rotation_rate_rad_s"] == 2.0 and motion["rotation_rad"] == 0.0
     assert RunSpec.model_validate(spec.model_dump(mode="json")) == spec
+
+
+def test_a_scene_noise_over_a_3d_preset_sets_every_preset_camera():
+    from engine.scene import scene_sensor
+    from engine.spec import stored_run_spec
+
+    spec = RunSpec.model_validate({"scene": {"preset": "lab-8-cams", "frames": 20,
+                                             "noise_std_px": 1.0},
+                                   "filter": {"method": "triangulate"}})
+    assert all(c.noise_std_px is None for c in spec.scene.pinhole_cameras)
+    np.testing.assert_array_equal(scene_sensor(spec.scene).noise_std_px, np.full(8, 1.0))
+    dumped = spec.model_dump(mode="json")
+    assert RunSpec.model_validate(dumped) == spec == stored_run_spec(dumped)
+    # Without it the preset's cameras keep their own 0.3 px.
+    plain = RunSpec.model_validate({"scene": {"preset": "lab-8-cams", "frames": 20}})
+    assert all(c.noise_std_px == 0.3 for c in plain.scene.pinhole_cameras)
+    np.testing.assert_array_equal(scene_sensor(plain.scene).noise_std_px, np.full(8, 0.3))
+
+
+def test_a_scene_noise_no_camera_takes_is_an_error_naming_it():
+    own = {**CAMERA, "noise_std_px": 0.5}
+    _named(_scene(cameras=[own, {**own, "position_m": [-4.5, 0, 2.6]}], noise_std_px=1.0),
+           "scene.noise_std_px", "every camera gives its own")
+    # Cameras given with the preset replace its cameras: theirs is what applies.
+    _named({"preset": "lab-8-cams", "cameras": [own, own], "noise_std_px": 1.0},
+           "scene.noise_std_px", "every camera gives its own")
+    # One camera without its own takes the scene's.
+    spec = RunSpec.model_validate({"scene": _scene(cameras=[own, CAMERA], noise_std_px=1.0)})
+    assert spec.scene.noise_std_px == 1.0
+
+
+def test_a_stored_spec_with_an_unused_scene_noise_still_validates():
+    """Stored before the preset's cameras took the scene's noise: it was unused, so it goes."""
+    from engine.spec import stored_run_spec
+
+    plain = RunSpec.model_validate({"scene": {"preset": "lab-8-cams", "frames": 20}})
+    old = plain.model_dump(mode="json")
+    old["scene"]["noise_std_px"] = 1.0
+    with pytest.raises(ValidationError, match="every camera gives its own"):
+        RunSpec.model_validate(old)
+    assert stored_run_spec(old) == plain
