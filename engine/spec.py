@@ -149,6 +149,20 @@ class _Spec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
+MIN_DIRECTION_LENGTH = 1e-9
+"""The shortest ``up`` (and ``look_at_m - position_m``, in m) a camera takes: shorter ones
+underflow the norms of its look-at rotation (``engine.sensors.pinhole.look_at_rotation``)."""
+
+
+def _field_error(model: str, field: str, value: Any, message: str) -> None:
+    """Raise the ValidationError of ``message`` at ``field`` of ``model`` (from an
+    after-validator, whose own errors name the model, not the field)."""
+    error = ValueError(message)
+    raise ValidationError.from_exception_data(model, [{
+        "type": "value_error", "loc": (field,), "input": value, "ctx": {"error": error},
+    }])
+
+
 class CameraSpec(_Spec):
     """A camera measuring bearings in the plane (``kind`` "bearing", the default)."""
 
@@ -218,13 +232,24 @@ class PinholeCameraSpec(_Spec):
             view = np.subtract(self.look_at_m, self.position_m)
             if not np.any(view):
                 raise ValueError("look_at_m must differ from position_m")
+            view_norm = float(np.linalg.norm(view))
+            if view_norm < MIN_DIRECTION_LENGTH:
+                _field_error("PinholeCameraSpec", "look_at_m", self.look_at_m, (
+                    f"look_at_m must be at least {MIN_DIRECTION_LENGTH:g} m from position_m "
+                    f"(it is {view_norm:.3g} m away)"))
             up = np.asarray(self.up, dtype=float)
             if not np.any(up):
-                raise ValueError("up must be a non-zero direction")
-            sine = np.linalg.norm(np.cross(view, up)) / (np.linalg.norm(view) * np.linalg.norm(up))
+                _field_error("PinholeCameraSpec", "up", self.up, "up must be a non-zero "
+                             "direction")
+            up_norm = float(np.linalg.norm(up))
+            if up_norm < MIN_DIRECTION_LENGTH:
+                _field_error("PinholeCameraSpec", "up", self.up, (
+                    f"up must have length at least {MIN_DIRECTION_LENGTH:g} (any direction "
+                    f"works scaled up; its length is {up_norm:.3g})"))
+            sine = np.linalg.norm(np.cross(view, up)) / (view_norm * up_norm)
             if sine < 1e-6:
-                raise ValueError("up must not be parallel to the view direction "
-                                 "(look_at_m - position_m)")
+                _field_error("PinholeCameraSpec", "up", self.up, "up must not be parallel to "
+                             "the view direction (look_at_m - position_m)")
         elif self.up != (0.0, 0.0, 1.0):
             raise ValueError("up orients a look_at_m camera: leave it out with "
                              "rotation_rodrigues + translation_m")

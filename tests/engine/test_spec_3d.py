@@ -86,8 +86,6 @@ def test_planar_specs_are_unchanged_and_default_to_bearing_cameras():
         ({"look_at_m": None}, "exactly one complete camera pose"),
         ({"rotation_rodrigues": [0, 0, 0], "translation_m": [0, 0, 1]}, "not both"),
         ({"look_at_m": [4.5, 0, 2.6]}, "look_at_m must differ from position_m"),
-        ({"look_at_m": [4.5, 0, 0]}, "up must not be parallel"),
-        ({"up": [0, 0, 0]}, "up must be a non-zero direction"),
         ({"fx_px": 1000}, "exactly one focal length"),
         ({"focal_px": None, "fx_px": 1000}, "exactly one focal length"),
     ],
@@ -108,6 +106,12 @@ def test_bad_pinhole_cameras_name_the_rule(camera, words):
         ({"position_m": [0, 0]}, "scene.cameras.0.position_m.2", "Field required"),
         ({"kind": "fisheye"}, "scene.cameras.0", "unknown camera kind 'fisheye'"),
         ({"heading_rad": 1}, "scene.cameras.0.heading_rad", "Extra inputs"),
+        ({"look_at_m": [4.5, 0, 0]}, "scene.cameras.0.up", "up must not be parallel"),
+        ({"up": [0, 0, 0]}, "scene.cameras.0.up", "up must be a non-zero direction"),
+        ({"up": [0, 0, 1e-300]}, "scene.cameras.0.up", "up must have length at least 1e-09"),
+        ({"up": [1e-200, 0, 1e-200]}, "scene.cameras.0.up", "up must have length at least"),
+        ({"position_m": [1e-300, 0, 0], "look_at_m": [0, 0, 0]}, "scene.cameras.0.look_at_m",
+         "look_at_m must be at least 1e-09 m from position_m"),
         ({"principal_point_px": [3000, 10]}, "scene.cameras.0.principal_point_px",
          "inside the image"),
         ({"principal_point_px": [10, -1]}, "scene.cameras.0.principal_point_px",
@@ -560,3 +564,15 @@ def test_a_stored_spec_with_an_unused_scene_noise_still_validates():
     with pytest.raises(ValidationError, match="every camera gives its own"):
         RunSpec.model_validate(old)
     assert stored_run_spec(old) == plain
+
+
+def test_a_tiny_up_that_validates_builds_its_camera():
+    """An up just above MIN_DIRECTION_LENGTH is a direction like any other: the worker's
+    look-at rotation takes what validation accepts."""
+    from engine.scene import scene_sensor
+    from engine.spec import MIN_DIRECTION_LENGTH
+
+    spec = RunSpec.model_validate({"scene": _scene(cameras=[
+        {**CAMERA, "up": [0, 0, 2 * MIN_DIRECTION_LENGTH]}, CAMERA])})
+    sensor = scene_sensor(spec.scene)
+    np.testing.assert_allclose(sensor.rotation[0], sensor.rotation[1], atol=1e-12)
