@@ -262,6 +262,8 @@ class Preset(BaseModel):
     """A named reference scene."""
 
     name: str
+    description: str = Field(description="One line on the scene, as `python -m engine presets` "
+                             "prints it (engine.presets.PRESETS).")
     scene: dict[str, Any]
 
 

@@ -29,7 +29,7 @@ def _presets_json() -> bytes:
     listed = []
     for name in sorted(PRESETS):
         try:
-            listed.append(Preset(name=name, scene=preset_scene(name)))
+            listed.append(Preset(name=name, description=PRESETS[name], scene=preset_scene(name)))
         except SpecError:
             continue
     return orjson.dumps(PresetList(presets=listed).model_dump(mode="json"))
@@ -37,7 +37,8 @@ def _presets_json() -> bytes:
 
 @router.get("/presets", response_model=PresetList, dependencies=[Read])
 def presets() -> Response:
-    """The named reference scenes, in full (those whose data this host has)."""
+    """The named reference scenes, each with its description (the one ``python -m engine
+    presets`` prints) and its scene in full (those whose data this host has)."""
     return Response(_presets_json(), media_type="application/json")
 
 

@@ -11,6 +11,7 @@ import httpx
 import numpy as np
 
 from engine import RunSpec, run
+from engine.presets import PRESETS
 from engine.spec import method_fields
 from tests.service.fixtures import TINY_JOB, Backend, Processes, wait_status
 
@@ -227,6 +228,11 @@ def test_presets_health_and_openapi(api: httpx.Client) -> None:
     names = [p["name"] for p in presets]
     assert "seed-cube" in names
     assert next(p for p in presets if p["name"] == "seed-cube")["scene"]["frames"] == 201
+    # each with the description `python -m engine presets` prints (one source)
+    assert {p["name"]: p["description"] for p in presets} == {
+        name: PRESETS[name] for name in names}
+    occluded = next(p for p in presets if p["name"] == "lab-8-cams-occluded")["description"]
+    assert "seen by exactly one camera" in occluded
     _submit(api)
     health = api.get("/health").json()
     assert health["status"] == "ok" and health["database"] is True
