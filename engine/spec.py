@@ -659,7 +659,8 @@ def _null_pair(value: Any) -> Any:
 
 
 Centroid = Annotated[tuple[Pixel | None, Pixel | None], BeforeValidator(_null_pair)]
-"""A recorded centroid (u, v) in pixels; null (or a null coordinate) = not observed."""
+"""A recorded centroid (u, v) in pixels inside its camera's image; null = not observed (a
+centroid with one null coordinate is an error, ``_check_centroids``)."""
 
 
 class RecordingSpec(_Spec):
@@ -814,6 +815,8 @@ class SceneSpec(_Spec):
         if self.recording is not None:
             self._nothing_simulated()
             _check_recording(self.recording, len(self.cameras), self.dimension)
+            if self.dimension == 3:
+                _check_centroids(self.recording, self.pinhole_cameras)
         elif self.motion is None:
             raise ValueError("a scene needs a motion (with a body) or a recording")
         elif self.motion.kind == "explicit":
@@ -1059,6 +1062,31 @@ def _check_recording(recording: RecordingSpec, cameras: int, dimension: int) -> 
                 raise SpecError(f"{path}.{k}.{m}", f"{expected}: frame {k}, marker {m + 1} has "
                                 f"{len(position)} coordinates")
             _whole_point(f"{path}.{k}.{m}", position)
+
+
+def _check_centroids(recording: RecordingSpec, cameras: list[PinholeCameraSpec]) -> None:
+    """SpecError naming the first centroid (of a recording of the right shape) with one
+    coordinate null and the other a number, then the first that lies outside its camera's
+    image [0, width) x [0, height) (a camera reports only what it images)."""
+    path = "scene.recording.centroids_px"
+    pixels = np.array(recording.measurements, dtype=float)  # (T, M, C, 2), null -> NaN
+    missing = np.isnan(pixels)
+    half = np.argwhere(missing[..., 0] != missing[..., 1])
+    if half.size:
+        k, m, c = (int(i) for i in half[0])
+        shown = ", ".join("null" if math.isnan(x) else f"{x:g}" for x in pixels[k, m, c])
+        raise SpecError(f"{path}.{k}.{m}.{c}", f"a centroid is null (not seen) or two numbers: "
+                        f"got [{shown}] (frame {k}, marker {m + 1}, camera {c})")
+    size = np.array([camera.image_size_px for camera in cameras], dtype=float)  # (C, 2)
+    with np.errstate(invalid="ignore"):
+        outside = ((pixels < 0) | (pixels >= size)).any(axis=-1)  # NaN: False (not seen)
+    where = np.argwhere(outside)
+    if where.size:
+        k, m, c = (int(i) for i in where[0])
+        u, v = pixels[k, m, c]
+        width, height = cameras[c].image_size_px
+        raise SpecError(f"{path}.{k}.{m}.{c}", f"centroid ({u:g}, {v:g}) lies outside camera "
+                        f"{c}'s image [0, {width}) x [0, {height}) (frame {k}, marker {m + 1})")
 
 
 def _deep_merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:

@@ -255,7 +255,7 @@ def test_explicit_3d_positions_segments_and_prior_points():
 
 def test_recorded_centroids_for_pinhole_cameras():
     two = [CAMERA, {**CAMERA, "position_m": [-4.5, 0, 2.6]}]
-    centroids = [[[[100.5, 200.0], None]], [[[None, 3.0], [5.0, 6.0]]]]
+    centroids = [[[[100.5, 200.0], None]], [[[None, None], [5.0, 6.0]]]]
     spec = SceneSpec.model_validate({"cameras": two, "recording": {
         "centroids_px": centroids, "truth_m": [[[0, 0, 1]], [[None, None, None]]]}})
     assert spec.frames == 2 and spec.recording is not None
@@ -576,3 +576,29 @@ def test_a_tiny_up_that_validates_builds_its_camera():
         {**CAMERA, "up": [0, 0, 2 * MIN_DIRECTION_LENGTH]}, CAMERA])})
     sensor = scene_sensor(spec.scene)
     np.testing.assert_allclose(sensor.rotation[0], sensor.rotation[1], atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("centroid", "words"),
+    [
+        ([956.29, None], "a centroid is null (not seen) or two numbers: got [956.29, null]"),
+        ([None, 3.0], "got [null, 3]"),
+        ([-5000, 500], "centroid (-5000, 500) lies outside camera 1's image [0, 2048) x [0, 1088)"),
+        ([2048, 500], "lies outside camera 1's image"),
+        ([100, 1088], "lies outside camera 1's image"),
+        ([100, -0.5], "lies outside camera 1's image"),
+    ],
+)
+def test_a_half_null_or_outside_centroid_is_an_error_naming_it(centroid, words):
+    two = _scene()["cameras"]
+    centroids = [[[[100.5, 200.0], None]], [[[5.0, 6.0], centroid]]]
+    _named({"cameras": two, "recording": {"centroids_px": centroids}},
+           "scene.recording.centroids_px.1.0.1", words)
+
+
+def test_centroids_on_the_image_edges_and_null_cameras_are_accepted():
+    two = _scene()["cameras"]
+    centroids = [[[[0, 0], [2047.999, 1087.999]]], [[None, [None, None]]]]
+    spec = SceneSpec.model_validate({"cameras": two, "recording": {"centroids_px": centroids}})
+    assert spec.recording is not None
+    assert spec.recording.measurements[1][0] == [(None, None), (None, None)]
