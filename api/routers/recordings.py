@@ -356,12 +356,19 @@ def submit_repair(
                            title="Idempotency-Key reused") from None
 
 
+FRAME_PERIOD_REL_TOL = 1e-6
+"""A given ``scene.frame_period_s`` agrees with a recording's ``1 / rate_hz`` within this
+relative tolerance (0.008333 s for 120 Hz does not; 0.0083333333 does)."""
+
+
 def scene_from_recording(db: Database, body: JobBody) -> JobBody:
     """A job whose scene names ``recording_id``: the recording's trajectories become the scene's
     3D truth, ``motion: {"kind": "explicit", "positions_m": ...}`` (null where the recording
     has no sample: no truth there), the rest of the scene (cameras, occluders, a preset, ...)
-    as given. 422 naming ``scene.recording_id`` for an unknown recording, ``scene.motion`` when
-    a motion is given too."""
+    as given; its frame rate sets ``frame_period_s`` (``1 / rate_hz``, over a preset's). 422
+    naming ``scene.recording_id`` for an unknown recording, ``scene.motion`` when a motion is
+    given too, ``scene.frame_period_s`` when one is given that contradicts the recording's rate
+    (as a contradicting ``scene.frames`` is)."""
     scene = dict(body.scene or {})
     recording_id = scene.pop("recording_id")
     if not isinstance(recording_id, int) or isinstance(recording_id, bool) or not (
@@ -373,9 +380,19 @@ def scene_from_recording(db: Database, body: JobBody) -> JobBody:
     recording = recordings.load(db, recording_id)
     if recording is None:
         raise _invalid("scene.recording_id", "unknown_recording", f"no recording {recording_id}")
+    period_s = 1.0 / float(recording.rate_hz)
+    given = scene.get("frame_period_s")
+    if given is not None and not (
+            isinstance(given, int | float) and not isinstance(given, bool)
+            and math.isclose(float(given), period_s, rel_tol=FRAME_PERIOD_REL_TOL)):
+        raise _invalid("scene.frame_period_s", "contradicts_recording",
+                       f"{given!r} contradicts recording {recording_id}, recorded at "
+                       f"{float(recording.rate_hz):g} Hz (a frame every {period_s:.6g} s): "
+                       "leave scene.frame_period_s out or give the recording's")
     positions = [[[None, None, None] if math.isnan(sample[0]) else [float(v) for v in sample]
                   for sample in frame] for frame in recording.positions_m.tolist()]
     scene["motion"] = {"kind": "explicit", "positions_m": positions}
+    scene["frame_period_s"] = period_s
     return body.model_copy(update={"scene": scene})
 
 
