@@ -39,7 +39,14 @@ from engine.resampling import RESAMPLERS
 from engine.robustness import ROBUSTNESS_STUDY, robustness_command
 from engine.run import check_runnable, run
 from engine.spec import FilterSpec, RunSpec, method_fields, scene_dimension
-from engine.studies import STUDIES, check_study, default_base, run_study, study_on_preset
+from engine.studies import (
+    PRESET_STUDIES,
+    STUDIES,
+    check_study,
+    default_base,
+    run_study,
+    study_on_preset,
+)
 from engine.summary import MotionSelectionInfo, RunSummary
 from engine.sweeps import apply_overrides
 from engine.ungm import add_ungm_parser, int_at_least
@@ -507,6 +514,10 @@ def _print_study(rows: list[dict[str, Any]], parameter: str) -> None:
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
+    if args.name in (ROBUSTNESS_STUDY, GAPFILL_STUDY) and args.preset is not None:
+        source = "random unseen scenes" if args.name == ROBUSTNESS_STUDY else "--recording"
+        raise SpecError("scene.preset", f"study {args.name} runs on its own scenes ({source}); "
+                        f"{', '.join(PRESET_STUDIES)} take a preset")
     if args.name == ROBUSTNESS_STUDY:
         return robustness_command(args)
     if args.name == GAPFILL_STUDY:

@@ -215,6 +215,11 @@ BAD_ARGUMENTS = [
     (["study", "noise", "--seed", "-1"], "--seed"),
     (["study", "noise", "--seed", "9223372036854775807", "--repeats", "2"], "--seed"),
     (["study", "noise", "--json", "{dir}/no-such-folder/rows.json"], "--json"),
+    # the studies with scenes of their own refuse --preset (as obstacles, cameras, beyond do)
+    (["study", "obstacles", "--preset", "lab-8-cams", "--repeats", "1"], "--preset"),
+    (["study", "robustness", "--preset", "lab-8-cams", "--repeats", "1"], "--preset"),
+    (["study", "gapfill", "--recording", "{dir}/spec.json", "--preset", "lab-8-cams"],
+     "--preset"),
     # ungm
     (["ungm", "--params", "nope"], "--params"),
     (["ungm", "--repeats", "0"], "--repeats"),
