@@ -32,14 +32,22 @@ def inverse_cdf(weights: FloatArray, uniforms: FloatArray) -> IntArray:
     uniforms = np.ascontiguousarray(uniforms, dtype=float)
     if uniforms.shape[0] == 0:
         return np.empty(uniforms.shape, dtype=np.intp)
-    cumulative = _cumulative_weights(weights)
     if _columns_sorted(uniforms):
-        out = np.empty((uniforms.shape[0] + 1, uniforms.shape[1]), dtype=np.intp)
-        _merge_sorted(cumulative, uniforms, out)
-        return out[:-1]
+        return _inverse_cdf_sorted(weights, uniforms)
     out = np.empty(uniforms.shape, dtype=np.intp)
-    _bisect(cumulative, uniforms, out)
+    _bisect(_cumulative_weights(weights), uniforms, out)
     return out
+
+
+def _inverse_cdf_sorted(weights: FloatArray, uniforms: FloatArray) -> IntArray:
+    """``inverse_cdf`` of uniforms sorted along axis 0 (the schemes that draw them sorted:
+    the check is skipped), by the merge."""
+    weights = np.ascontiguousarray(weights, dtype=float)
+    uniforms = np.ascontiguousarray(uniforms, dtype=float)
+    out = np.empty((uniforms.shape[0] + 1, uniforms.shape[1]), dtype=np.intp)
+    if uniforms.shape[0] > 0:
+        _merge_sorted(weights, uniforms, out)
+    return out[:-1]
 
 
 @kernel
@@ -68,23 +76,32 @@ def _columns_sorted(values: FloatArray) -> bool:
 
 
 @kernel
-def _merge_sorted(cumulative: FloatArray, uniforms: FloatArray, out: IntArray) -> None:
-    """Merge each column's sorted uniforms with its C: an event either answers uniform r with
-    bin i (u_r < C_i, then r + 1) or moves to the next bin (then i + 1). Written without
-    branches, and all columns advanced in lockstep, so that the processor overlaps the columns'
-    independent event chains: K + N - 1 events finish every column. ``out`` has K + 1 rows;
-    the last takes the writes of finished columns."""
-    n, m = cumulative.shape
+def _merge_sorted(weights: FloatArray, uniforms: FloatArray, out: IntArray) -> None:
+    """Merge each column's sorted uniforms with its cumulative weights C (as
+    ``_cumulative_weights``: C_{i+1} = C_i + w_{i+1}, summed here as the walk reaches bin
+    i + 1, the same additions in the same order, and C_{N-1} = inf): an event either answers
+    uniform r with bin i (u_r < C_i, then r + 1) or moves to the next bin (then i + 1).
+    Written without branches, and all columns advanced in lockstep, so that the processor
+    overlaps the columns' independent event chains: K + N - 1 events finish every column.
+    ``out`` has K + 1 rows; the last takes the writes of finished columns. No C array: at
+    50 000 particles it is one more pass through memory."""
+    n, m = weights.shape
     k = uniforms.shape[0]
     row = np.zeros(m, dtype=np.intp)
     bin_ = np.zeros(m, dtype=np.intp)
+    edge = np.full(m, math.inf)  # C_i of each column's bin i
+    if n > 1:
+        edge[:] = weights[0]
     for _ in range(k + n - 1):
         for j in range(m):
             r, i = row[j], bin_[j]
-            answered = (uniforms[min(r, k - 1), j] < cumulative[i, j]) & (r < k)
+            answered = (uniforms[min(r, k - 1), j] < edge[j]) & (r < k)
             out[r, j] = i
             row[j] = r + answered
-            bin_[j] = min(i + 1 - answered, n - 1)
+            following = min(i + 1, n - 1)
+            moved = math.inf if following == n - 1 else edge[j] + weights[following, j]
+            edge[j] = edge[j] if answered else moved
+            bin_[j] = i if answered else following
 
 
 @kernel
@@ -110,7 +127,7 @@ def multinomial(weights: FloatArray, rng: np.random.Generator) -> IntArray:
     Sorted uniforms come from normalised cumulative sums of N + 1 exponentials (O(N), no sort).
     """
     n, m = weights.shape
-    return inverse_cdf(weights, exponential_spacings(n, m, rng))
+    return _inverse_cdf_sorted(weights, exponential_spacings(n, m, rng))
 
 
 def exponential_spacings(n: int, m: int, rng: np.random.Generator) -> FloatArray:
@@ -144,14 +161,14 @@ def stratified(weights: FloatArray, rng: np.random.Generator) -> IntArray:
     """One uniform in each stratum [i/N, (i+1)/N)."""
     n, m = weights.shape
     uniforms = (np.arange(n)[:, None] + rng.random((n, m))) / n
-    return inverse_cdf(weights, uniforms)
+    return _inverse_cdf_sorted(weights, uniforms)
 
 
 def systematic(weights: FloatArray, rng: np.random.Generator) -> IntArray:
     """One uniform shared by every stratum: u_i = (i + U) / N."""
     n, m = weights.shape
     uniforms = (np.arange(n)[:, None] + rng.random(m)) / n
-    return inverse_cdf(weights, uniforms)
+    return _inverse_cdf_sorted(weights, uniforms)
 
 
 def residual(weights: FloatArray, rng: np.random.Generator) -> IntArray:

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from engine.resampling import RESAMPLERS, multinomial
+from engine.resampling import RESAMPLERS, exponential_spacings, inverse_cdf, multinomial
 
 N, M = 50, 4
 
@@ -66,3 +66,29 @@ def test_multinomial_is_the_thesis_scheme():
     theory = N * w * (1 - w)
     big = theory > 0.5
     np.testing.assert_allclose(counts.var(axis=0)[big], theory[big], rtol=0.15)
+
+
+@pytest.mark.parametrize("name", ["multinomial", "stratified", "systematic"])
+def test_sorted_schemes_are_inverse_cdf_of_their_uniforms(name):
+    """The schemes that draw sorted uniforms skip ``inverse_cdf``'s check and merge with the
+    cumulative weights summed on the way: the indices of the checked path (bisection where
+    the uniforms are not sorted) for their own uniforms, zero-weight and single-particle
+    columns included."""
+    w = _weights(np.random.default_rng(4))
+    uniforms_of = {
+        "multinomial": lambda n, m, rng: exponential_spacings(n, m, rng),
+        "stratified": lambda n, m, rng: (np.arange(n)[:, None] + rng.random((n, m))) / n,
+        "systematic": lambda n, m, rng: (np.arange(n)[:, None] + rng.random(m)) / n,
+    }
+    for weights in (w, np.ones((1, 3))):
+        n, m = weights.shape
+        got = RESAMPLERS[name](weights, np.random.default_rng(6))
+        uniforms = uniforms_of[name](n, m, np.random.default_rng(6))
+        np.testing.assert_array_equal(got, inverse_cdf(weights, uniforms))
+        cumulative = np.cumsum(weights, axis=0)
+        cumulative[-1] = np.inf
+        oracle = np.stack(
+            [np.searchsorted(cumulative[:, j], uniforms[:, j], side="right") for j in range(m)],
+            axis=1,
+        )
+        np.testing.assert_array_equal(got, oracle)
