@@ -27,7 +27,7 @@ from engine.filters.collectors import NO_HISTORY, CloudHistory, HistoryCollector
 from engine.filters.collectors import weighted_moments as weighted_moments  # re-exported
 from engine.filters.proposals import Linearization, LinearizedProposal, standard_normal
 from engine.geometry import BoolArray, FloatArray
-from engine.motion_models import MotionModel, motion_model_of
+from engine.motion_models import MotionModel, RandomWalk, motion_model_of
 from engine.resampling import RESAMPLERS
 from engine.spec import FilterSpec
 
@@ -55,9 +55,33 @@ def normalise_log_weights(
     below it is exactly 0 (else only those exp underflows to 0).
     """
     floor = EXP_UNDERFLOW if floor is None else floor
-    shifted = np.empty(log_weights.shape)
+    return _normalised(log_weights, column_max(log_weights), floor, np.empty(log_weights.shape))
+
+
+def update_log_weights(
+    log_weights: FloatArray, increments: FloatArray, floor: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(best, log-weights, weights): the increments' column max ``(M,)`` (NaN or +-inf
+    anywhere in a column shows in it) and ``normalise_log_weights`` of log w + increment in
+    the columns where best is finite (``add_usable``). The sum and both maxima in one pass
+    (``_add_with_peaks``; at 50 000 particles each pass reads the arrays from memory), the
+    same numbers as the separate passes. May update ``log_weights`` in place."""
+    summed = np.empty(log_weights.shape)
+    best, peak = _add_with_peaks(log_weights, increments, summed)
+    usable = np.isfinite(best)
+    if not usable.all():  # the columns skipped keep log w: the passes one by one
+        log_weights = add_usable(log_weights, increments, usable)
+        return best, *normalise_log_weights(log_weights, floor)
+    return best, *_normalised(summed, peak, floor, summed)
+
+
+def _normalised(
+    log_weights: FloatArray, peak: FloatArray, floor: float, shifted: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """``normalise_log_weights`` given the column maxima ``peak`` ``(M,)``, the log-weights
+    written into ``shifted`` (which may be ``log_weights``)."""
     arguments = np.empty(log_weights.shape)
-    _subtract_column_max(log_weights, shifted, arguments, floor)
+    _subtract_peak(log_weights, peak, shifted, arguments, floor)
     # numpy's exp is vectorised, a compiled loop's is not; but an argument whose exp underflows
     # takes its slow path (17x slower: most of a 3D bootstrap's weights underflow). So the
     # arguments at or below EXP_UNDERFLOW are replaced by 0 and their weights set to exactly 0
@@ -98,13 +122,32 @@ underflow (their numbers bit for bit)."""
 
 
 @kernel
-def _subtract_column_max(
-    values: FloatArray, out: FloatArray, arguments: FloatArray, floor: float
+def _add_with_peaks(
+    log_weights: FloatArray, increments: FloatArray, out: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """out = log_weights + increments; returns ``column_max`` of the increments and of out."""
+    n, markers = log_weights.shape
+    best = np.full(markers, -np.inf)
+    peak = np.full(markers, -np.inf)
+    for i in range(n):
+        for m in range(markers):
+            increment = increments[i, m]
+            total = log_weights[i, m] + increment
+            out[i, m] = total
+            if increment > best[m] or math.isnan(increment):  # as column_max
+                best[m] = increment
+            if total > peak[m] or math.isnan(total):
+                peak[m] = total
+    return best, peak
+
+
+@kernel
+def _subtract_peak(
+    values: FloatArray, peak: FloatArray, out: FloatArray, arguments: FloatArray, floor: float
 ) -> None:
-    """out[:, m] = values[:, m] - max(values[:, m]); ``arguments`` the same but 0 where ``out``
-    is at or below ``floor`` (exp of it is then fast and replaced by 0)."""
+    """out[:, m] = values[:, m] - peak[m] (``out`` may be ``values``); ``arguments`` the same
+    but 0 where ``out`` is at or below ``floor`` (exp of it is then fast and replaced by 0)."""
     n, markers = values.shape
-    peak = column_max(values)
     for i in range(n):
         for m in range(markers):
             shifted = values[i, m] - peak[m]
@@ -177,13 +220,26 @@ def proposal_of(
 
 
 def gather_rows(
-    states: FloatArray, ancestors: NDArray[np.intp], out: FloatArray | None = None
+    states: FloatArray,
+    ancestors: NDArray[np.intp],
+    out: FloatArray | None = None,
+    step_std_m: float = 0.0,
+    rng: np.random.Generator | None = None,
 ) -> FloatArray:
     """``states[ancestors[i, m], m]`` for ``(N, M, D)`` states and ``(N, M)`` ancestors (into
-    ``out``, an array of the states' shape other than ``states``, if given)."""
+    ``out``, an array of the states' shape other than ``states``, if given).
+
+    With ``rng``, every gathered row also takes a random-walk step, + step_std_m eps with eps
+    drawn as ``rng.standard_normal(states.shape)`` draws (row-major), the same arithmetic as
+    ``RandomWalk.propagate`` on the gathered array: the next frame's propagation in the same
+    pass (``MarkerClouds.resample_columns``; at 50 000 particles the states outgrow the cache
+    and a separate propagation is one more pass through memory)."""
     if out is None or out.shape != states.shape or out is states:
         out = np.empty_like(states)
-    _gather_rows(states, ancestors, out)
+    if rng is None:
+        _gather_rows(states, ancestors, out)
+    else:
+        _gather_rows_stepped(states, ancestors, out, step_std_m, rng)
     return out
 
 
@@ -203,6 +259,31 @@ def _gather_rows(states: FloatArray, ancestors: NDArray[np.intp], out: FloatArra
             source = ancestors[i, m]
             for d in range(dim):
                 out[i, m, d] = states[source, m, d]
+
+
+@kernel
+def _gather_rows_stepped(
+    states: FloatArray,
+    ancestors: NDArray[np.intp],
+    out: FloatArray,
+    scale: float,
+    rng: np.random.Generator,
+) -> None:
+    """``_gather_rows``, then out[i, m, d] += scale * eps_imd in row-major draw order."""
+    n, markers, dim = states.shape
+    if dim == 3:
+        for i in range(n):
+            for m in range(markers):
+                source = ancestors[i, m]
+                out[i, m, 0] = states[source, m, 0] + scale * rng.standard_normal()
+                out[i, m, 1] = states[source, m, 1] + scale * rng.standard_normal()
+                out[i, m, 2] = states[source, m, 2] + scale * rng.standard_normal()
+        return
+    for i in range(n):
+        for m in range(markers):
+            source = ancestors[i, m]
+            for d in range(dim):
+                out[i, m, d] = states[source, m, d] + scale * rng.standard_normal()
 
 
 def kernel_bandwidth(particles: int, dim: int) -> float:
@@ -263,6 +344,8 @@ class MarkerClouds:
     whose every particle likelihood underflows is flagged degenerate; the log domain still
     ranks its particles, so no weight becomes NaN. A non-finite likelihood skips the update.
     With ``regularised``, resampled particles are jittered by the optimal Gaussian kernel.
+    A random walk's propagation of frame k + 1 is drawn in frame k's resampling pass
+    (``walk_ahead``: the same numbers, one pass through the states fewer).
     The step hands the weighted cloud to its collectors (``OutputBuffers.collect``, and
     ``history.save`` once a smoother called ``record_history``); with ``ess_fraction`` inf,
     random-walk motion and multinomial resampling it is ``reference.bootstrap_step``.
@@ -304,6 +387,14 @@ class MarkerClouds:
         # instead of a new array (at 50 000 particles fresh arrays cost page faults each frame)
         self.spare: FloatArray | None = None
         self.history: HistoryCollector = NO_HISTORY  # record_history, before the first step
+        # A random walk as the proposal (the bootstrap), nothing drawn between the resampling
+        # of frame k and the propagation of frame k + 1 (no jitter): the resampling's gather
+        # propagates too (``gather_rows``), the same draws in the same
+        # order, and frame k + 1's step skips its propagation
+        walk = self.model if isinstance(self.model, RandomWalk) else None
+        self.walk_ahead = walk if self.proposal is None and not regularised else None
+        self.frames = problem.shape[0]
+        self.propagated = False  # the states already hold the next frame's propagation
 
     def record_history(self, frames: int) -> CloudHistory:
         """Keep every frame's particles from now on (for an offline smoother)."""
@@ -325,13 +416,13 @@ class MarkerClouds:
             log_lik = self.propose(frame, self.proposal)
             positions = self.states[..., : self.dimension]
         else:
-            if frame > 0:
+            if frame > 0 and not self.propagated:
                 self.states = self.model.propagate(self.states, self.rng)
+            self.propagated = False
             positions = self.states[..., : self.dimension]
             log_lik = self.log_likelihood(frame, positions)
-        best = column_max(log_lik)  # NaN or +-inf anywhere in a column shows here
-        self.log_weights, weights = normalise_log_weights(
-            add_usable(self.log_weights, log_lik, np.isfinite(best)), self.weight_floor
+        best, self.log_weights, weights = update_log_weights(
+            self.log_weights, log_lik, self.weight_floor
         )
         ess = effective_sample_size(weights)
         due = ess < self.ess_fraction * self.n
@@ -370,7 +461,14 @@ class MarkerClouds:
         if not due.all():
             ancestors = np.where(due, ancestors, self.identity)
         self.history.save_ancestors(frame, ancestors)
-        resampled = gather_rows(self.states, ancestors, out=self.spare)
+        walk = self.walk_ahead if frame + 1 < self.frames else None  # none after the last
+        if walk is None:
+            resampled = gather_rows(self.states, ancestors, out=self.spare)
+        else:  # frame k + 1's propagation, drawn now: nothing draws in between
+            resampled = gather_rows(
+                self.states, ancestors, out=self.spare, step_std_m=walk.step_std_m, rng=self.rng
+            )
+        self.propagated = walk is not None
         if self.regularised:
             resampled = regularise(
                 resampled, self.states, weights, due, self.spec.bandwidth_scale, self.rng,

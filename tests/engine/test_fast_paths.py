@@ -10,6 +10,7 @@ import pytest
 from engine.filters import collectors, particle, proposals
 from engine.filters.particle import EXP_UNDERFLOW, NEGLIGIBLE_LOG_WEIGHT, normalise_log_weights
 from engine.filters.proposals import linearize, pinhole_table, standard_normal
+from engine.motion_models import RandomWalk
 from engine.sensors.pinhole import PinholeCamera, look_at_rotation
 
 
@@ -149,3 +150,45 @@ def test_3d_weight_floor_zeroes_only_negligible_weights():
     assert not np.any((weights > 0) & (weights < np.finfo(float).tiny))
     np.testing.assert_allclose(weights[~below], exact[~below], rtol=1e-14)
     np.testing.assert_allclose(shifted, exact_shifted, rtol=1e-14)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_gather_with_a_step_is_gather_then_random_walk(dim):
+    """``gather_rows`` with a random-walk step: the gathered rows propagated by
+    ``RandomWalk.propagate``, bit for bit, the Generator left where propagate leaves it."""
+    rng = np.random.default_rng(10)
+    states = rng.normal(0.0, 1.0, (400, 5, dim))
+    ancestors = np.sort(rng.integers(0, 400, (400, 5)), axis=0)
+    walk = RandomWalk(0.02, dim)
+    fused_rng, plain_rng = np.random.default_rng(11), np.random.default_rng(11)
+    fused = particle.gather_rows(states, ancestors, step_std_m=0.02, rng=fused_rng)
+    plain = walk.propagate(particle.gather_rows(states, ancestors), plain_rng)
+    np.testing.assert_array_equal(fused, plain)
+    assert fused_rng.bit_generator.state == plain_rng.bit_generator.state
+
+
+def test_weight_update_in_one_pass_is_the_passes_one_by_one():
+    """``update_log_weights`` (sum and maxima in one pass) against ``column_max``,
+    ``add_usable`` and ``normalise_log_weights``: the same numbers, bit for bit, with every
+    column usable and with a NaN, an all -inf and a +inf column (those keep their log w)."""
+    rng = np.random.default_rng(12)
+    log_weights = normalise_log_weights(rng.uniform(-50.0, 0.0, (300, 6)))[0]
+    increments = rng.uniform(-900.0, 0.0, (300, 6))
+    increments[4, 1] = -np.inf
+    broken = increments.copy()
+    broken[7, 2] = np.nan
+    broken[:, 3] = -np.inf
+    broken[9, 4] = np.inf
+    for incr in (increments, broken):
+        best = particle.column_max(incr)
+        expected = normalise_log_weights(
+            particle.add_usable(log_weights.copy(), incr, np.isfinite(best)),
+            NEGLIGIBLE_LOG_WEIGHT,
+        )
+        got_best, *got = particle.update_log_weights(
+            log_weights.copy(), incr, NEGLIGIBLE_LOG_WEIGHT
+        )
+        np.testing.assert_array_equal(got_best, best)
+        for a, b in zip(got, expected, strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert np.isfinite(particle.column_max(increments)).all()

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from engine.filters import FILTERS, FilterHooks, TrackingProblem
-from engine.filters.particle import LOG_UNDERFLOW, run_particle_filter
+from engine.filters.particle import LOG_UNDERFLOW, MarkerClouds, run_clouds, run_particle_filter
 from engine.spec import FilterSpec
 from tests.engine.linear_gaussian import P0_M, Q_M, gaussian_log_likelihood, kalman_rts, simulate
 from tests.engine.linear_gaussian import problem as linear_problem
@@ -126,3 +126,29 @@ def test_particle_methods_honour_the_interface(method):
     assert progress == [(k + 1, 12) for k in range(12)]
     assert [k for k, _, _ in seen] == list(range(12))
     assert all(shape == (300, 2, 2) and np.allclose(total, 1) for _, shape, total in seen)
+
+
+@pytest.mark.parametrize("ess_fraction", [np.inf, 0.5])
+def test_propagation_in_the_resampling_gather_changes_nothing(ess_fraction):
+    """A random walk's next propagation done in the resampling's gather (``MarkerClouds
+    .walk_ahead``) against the separate propagation: the same outputs bit for bit, and the
+    Generator left in the same state (nothing drawn for a frame after the last)."""
+    truth, observations = _linear_gaussian_data()
+    spec = FilterSpec(particles=300, process_noise_m=Q_M, prior_std_m=P0_M)
+    runs = []
+    for ahead in (True, False):
+        rng = np.random.default_rng(3)
+        cloud = MarkerClouds(
+            _problem(truth[0]), spec, rng, ess_fraction,
+            log_likelihood=_gaussian_log_likelihood(observations),
+        )
+        assert cloud.walk_ahead is not None
+        if not ahead:
+            cloud.walk_ahead = None
+        out = run_clouds([cloud], _problem(truth[0]), FilterHooks())
+        runs.append((out, rng.bit_generator.state))
+    (fused, fused_state), (plain, plain_state) = runs
+    assert plain.resampled.sum() > 0 and (ess_fraction == np.inf) == plain.resampled.all()
+    for field in ("estimates_m", "covariances_m2", "ess", "resampled", "degenerate"):
+        np.testing.assert_array_equal(getattr(fused, field), getattr(plain, field))
+    assert fused_state == plain_state
