@@ -156,7 +156,10 @@ def check_runnable(spec: RunSpec) -> None:
 def prior_mean(scene: Scene, capture: Capture, spec: FilterSpec) -> FloatArray:
     """Prior mean ``(M, D)``: the truth at frame 0 plus ``prior_offset_m``; else the spec's
     ``prior_mean_m``; else the first triangulated position of the marker
-    (``scene.sensor.triangulate``)."""
+    (``scene.sensor.triangulate``). A marker with none of those: a SpecError naming
+    ``filter.prior_mean_m``, except for method ``triangulate``, which needs no prior (its row
+    is NaN: the method holds such a marker elsewhere, ``engine.filters.triangulation``) while
+    some marker has one."""
     markers = scene.markers
     if spec.prior_mean_m is not None:
         if len(spec.prior_mean_m) != markers:
@@ -177,6 +180,8 @@ def prior_mean(scene: Scene, capture: Capture, spec: FilterSpec) -> FloatArray:
         truth0 = scene.truth_m[0] + np.asarray(spec.prior_offset_m)
         mean = np.where(np.isnan(truth0), fallback, truth0)
     missing = np.flatnonzero(np.isnan(mean).any(axis=1))
+    if spec.method == "triangulate" and missing.size < markers:
+        missing = missing[:0]
     if missing.size:
         raise SpecError(
             "filter.prior_mean_m",

@@ -1630,6 +1630,7 @@ class RunSpec(_Spec):
         if offset != self.filter.prior_offset_m:
             object.__setattr__(self, "filter", self.filter.model_copy(
                 update={"prior_offset_m": offset}))
+        _check_prior_possible(self)
         if d == 3 and "radii_mm" not in self.model_fields_set:
             object.__setattr__(self, "radii_mm", list(RADII_3D_MM))
         if d == 3:
@@ -1649,6 +1650,54 @@ class RunSpec(_Spec):
         if unused and isinstance(dumped.get("filter"), dict):
             dumped["filter"] = {k: v for k, v in dumped["filter"].items() if k not in unused}
         return dumped
+
+
+def _markers_without_prior(scene: SceneSpec) -> tuple[list[int], str]:
+    """The markers (0-based) that the spec alone leaves without a prior mean when the filter
+    gives no ``prior_mean_m`` (``engine.run.prior_mean``: the truth at frame 0, else the first
+    frame two cameras see the marker at once), and why: an explicit motion's marker null in
+    every frame (never seen), a recorded marker with no truth at frame 0 that no frame has two
+    cameras' measurements of. Other scenes: none (what is seen is drawn at run time)."""
+    motion, recording = scene.motion, scene.recording
+    if isinstance(motion, ExplicitMotion):
+        known = ~np.isnan(np.array(motion.positions_m, dtype=float)).any(axis=-1)  # (T, M)
+        never = np.flatnonzero(~known.any(axis=0))
+        return [int(m) for m in never], ("scene.motion.positions_m has no position of it in "
+                                         "any frame (no camera sees it)")
+    if recording is None:
+        return [], ""
+    measured = ~np.isnan(np.array(recording.measurements, dtype=float))
+    if scene.dimension == 3:
+        measured = measured.all(axis=-1)  # (T, M, C)
+    twice = (measured.sum(axis=-1) >= 2).any(axis=0)  # (M,)
+    truth0 = np.ones(twice.shape, dtype=bool)
+    if recording.truth_m is not None:
+        truth0 = np.isnan(np.array(recording.truth_m[0], dtype=float)).any(axis=-1)
+    none = np.flatnonzero(truth0 & ~twice)
+    return [int(m) for m in none], (
+        "no truth at frame 0 (scene.recording.truth_m) and no frame of scene.recording."
+        f"{recording.measurement_name} with two cameras' measurements of it at once")
+
+
+def _check_prior_possible(spec: RunSpec) -> None:
+    """SpecError naming ``filter.prior_mean_m`` where the spec alone leaves a marker without
+    a prior mean (``_markers_without_prior``) and gives none: the run could not start. Method
+    ``triangulate`` needs no prior, unless no marker has one (nothing to place any at)."""
+    if spec.filter.prior_mean_m is not None:
+        return
+    scene = spec.scene
+    missing, why = _markers_without_prior(scene)
+    if not missing:
+        return
+    if spec.filter.method == "triangulate":
+        markers = len(scene.recording.measurements[0]) if scene.recording is not None else (
+            len(scene.motion.positions_m[0]) if isinstance(scene.motion, ExplicitMotion)
+            else 0)
+        if len(missing) < markers:
+            return
+    shown = ", ".join(str(m + 1) for m in missing)
+    raise SpecError("filter.prior_mean_m", f"no prior for marker(s) {shown}: {why}; give "
+                    "filter.prior_mean_m (one point per marker)")
 
 
 def _motion_defaults_3d(spec: FilterSpec, frame_period_s: float) -> dict[str, Any]:

@@ -8,10 +8,11 @@ information of the cameras that saw it). Where fewer than two cameras see the ma
 no fix; then, with ``gap_fill`` "spline", the interior gaps are filled by each marker's cubic
 spline through its fixes (``engine.gap_fill.spline_fill``: the commercial systems' default).
 A frame still without a position (a gap at either end, or no gap fill) holds the nearest fix
-in time (the previous one, else the next; a marker never triangulated holds the prior mean),
-so that every frame has an estimate, and is flagged ``degenerate`` (the method lost the marker
-there: its error counts). Filled and held frames
-have no covariance (NaN).
+in time (the previous one, else the next; a marker never triangulated holds the prior mean,
+and, without one (no truth at frame 0, no ``prior_mean_m``), the mean of the other markers'
+estimates in that frame: the body's position, truth-free), so that every frame has an
+estimate, and is flagged ``degenerate`` (the method lost the marker there: its error counts).
+Filled and held frames have no covariance (NaN).
 
 A per-frame reconstruction predicts nothing, so it has no consistency test of its own: its
 trace tests no measurement (NIS 0 with 0 degrees of freedom in every frame).
@@ -66,6 +67,9 @@ def triangulate_filter(
     estimates, held = hold_nearest(points)
     never = np.isnan(estimates).any(axis=-1).all(axis=0)  # (M,): not one fix in the run
     estimates[:, never] = problem.prior_mean_m[never]
+    unplaced = never & np.isnan(problem.prior_mean_m).any(axis=-1)  # no prior either
+    if unplaced.any() and not unplaced.all():
+        estimates[:, unplaced] = estimates[:, ~unplaced].mean(axis=1, keepdims=True)
     weights = np.ones((1, markers))
     for k in range(frames):
         hooks.observe(k, estimates[k][None], weights)

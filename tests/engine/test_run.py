@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from engine import Cancelled, RunSpec, SpecError, run
 from engine.result import ARRAY_AXES
@@ -205,15 +206,10 @@ def test_work_budget():
 
 def test_prior_needed_when_never_triangulable():
     cameras = [{"position_m": [0.0, 15.0]}]
-    spec = RunSpec.model_validate(
-        {
-            "scene": {"cameras": cameras, "recording": {"bearings_rad": [[[0.1]], [[0.2]]]}},
-            "filter": {"particles": 10},
-        }
-    )
-    with pytest.raises(SpecError, match="prior_mean_m"):
-        run(spec)
+    scene = {"cameras": cameras, "recording": {"bearings_rad": [[[0.1]], [[0.2]]]}}
+    with pytest.raises(ValidationError, match="prior_mean_m"):  # the spec alone decides it
+        RunSpec.model_validate({"scene": scene, "filter": {"particles": 10}})
     ok = RunSpec.model_validate(
-        {**spec.model_dump(), "filter": {"particles": 10, "prior_mean_m": [[1.0, 1.0]]}}
+        {"scene": scene, "filter": {"particles": 10, "prior_mean_m": [[1.0, 1.0]]}}
     )
     assert run(ok).arrays["estimates_m"].shape == (2, 1, 2)

@@ -350,3 +350,14 @@ def test_a_scene_bearing_noise_no_camera_takes_is_an_error_naming_it():
     spec = RunSpec.model_validate({"scene": {**scene, "cameras": [cameras[0], {
         "position_m": [5, 0]}]}})
     assert spec.scene.noise_std_rad == 0.05
+
+
+def test_a_recorded_planar_marker_never_seen_by_two_cameras_needs_a_prior():
+    """Issue-13 audit: the spec alone leaves marker 2 without a prior (no truth, one bearing
+    per frame): an error naming filter.prior_mean_m at validation, not a failed job."""
+    scene = {"cameras": [{"position_m": [0, 5]}, {"position_m": [5, 0]}],
+             "recording": {"bearings_rad": [[[0.1, 0.2], [0.3, None]], [[0.1, 0.2], [None, 0.4]]]}}
+    with pytest.raises(ValidationError, match=r"filter\.prior_mean_m: no prior for marker\(s\) 2"):
+        RunSpec.model_validate({"scene": scene})
+    spec = RunSpec.model_validate({"scene": scene, "filter": {"prior_mean_m": [[0, 0], [1, 1]]}})
+    assert spec.filter.prior_mean_m == [(0, 0), (1, 1)]

@@ -602,3 +602,68 @@ def test_centroids_on_the_image_edges_and_null_cameras_are_accepted():
     spec = SceneSpec.model_validate({"cameras": two, "recording": {"centroids_px": centroids}})
     assert spec.recording is not None
     assert spec.recording.measurements[1][0] == [(None, None), (None, None)]
+
+
+RING = [{"kind": "pinhole", "position_m": [4.5 * math.cos(a), 4.5 * math.sin(a), 2.6],
+         "look_at_m": [0, 0, 0.9], "focal_px": 1400, "image_size_px": [2048, 1088]}
+        for a in (0.0, 1.6, 3.2, 4.8)]
+UNSEEN_SECOND = {"cameras": RING, "frame_period_s": 0.01, "motion": {
+    "kind": "explicit",
+    "positions_m": [[[0.1 * k, 0, 1], [None, None, None], [0, 0.1 * k, 1.2]] for k in range(10)],
+}}
+
+
+@pytest.mark.parametrize("method", ["bootstrap", "ekf", "rigid", "grid"])
+def test_an_explicit_marker_null_in_every_frame_needs_a_prior(method):
+    with pytest.raises(ValidationError) as info:
+        RunSpec.model_validate({"scene": UNSEEN_SECOND, "filter": {"method": method}})
+    errors = info.value.errors()
+    assert len(errors) == 1, errors
+    error = errors[0]["ctx"]["error"]
+    assert error.field == "filter.prior_mean_m"
+    assert "marker(s) 2: scene.motion.positions_m has no position of it in any frame" in str(
+        error)
+    given = [[0, 0, 1], [0, 0, 1], [0, 0, 1.2]]
+    spec = RunSpec.model_validate({"scene": UNSEEN_SECOND, "filter": {"method": method,
+                                                                      "prior_mean_m": given}})
+    assert spec.filter.prior_mean_m is not None
+
+
+def _recording(centroids, truth=None):
+    return {"cameras": RING[:2], "frame_period_s": 0.01,
+            "recording": {"centroids_px": centroids, **({} if truth is None else
+                                                       {"truth_m": truth})}}
+
+
+def test_a_recorded_marker_never_seen_by_two_cameras_needs_a_prior():
+    once = [[[[1000, 500], [1000, 500]], [[900, 400], None]],
+            [[[1001, 500], [1001, 500]], [None, [900, 400]]]]
+    with pytest.raises(ValidationError, match=r"filter\.prior_mean_m: no prior for marker"
+                       r"\(s\) 2: no truth at frame 0"):
+        RunSpec.model_validate({"scene": _recording(once), "filter": {"method": "ekf"}})
+    # A truth at frame 0 is its prior; two cameras in one frame can triangulate it.
+    truth = [[[0, 0, 1], [0.1, 0, 1]], [[0, 0, 1], [None, None, None]]]
+    RunSpec.model_validate({"scene": _recording(once, truth), "filter": {"method": "ekf"}})
+    twice = [once[0], [[[1001, 500], [1001, 500]], [[900, 400], [900, 400]]]]
+    RunSpec.model_validate({"scene": _recording(twice), "filter": {"method": "ekf"}})
+    # triangulate needs no prior while some marker has one; none at all: still the error.
+    RunSpec.model_validate({"scene": _recording(once), "filter": {"method": "triangulate"}})
+    alone = [[[[1000, 500], None], [[900, 400], None]]] * 2
+    with pytest.raises(ValidationError, match=r"marker\(s\) 1, 2: no truth"):
+        RunSpec.model_validate({"scene": _recording(alone), "filter": {"method": "triangulate"}})
+
+
+def test_triangulate_holds_a_never_seen_marker_without_a_prior_at_the_others_mean():
+    """No truth, no prior_mean_m: a marker never triangulated holds the mean of the other
+    markers' estimates of its frame (truth-free), flagged degenerate, no metric."""
+    from engine.run import run
+
+    spec = RunSpec.model_validate({"scene": UNSEEN_SECOND, "filter": {"method": "triangulate"}})
+    result = run(spec)
+    estimates = result.arrays["estimates_m"]
+    assert np.isfinite(estimates).all()
+    np.testing.assert_allclose(estimates[:, 1], estimates[:, [0, 2]].mean(axis=1))
+    np.testing.assert_allclose(estimates[:, 0], [[0.1 * k, 0, 1] for k in range(10)], atol=0.01)
+    assert result.arrays["degenerate"][:, 1].all()
+    assert not result.arrays["degenerate"][:, 0].any()
+    assert result.run_summary.markers[1].frames_evaluated == 0
