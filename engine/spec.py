@@ -1533,31 +1533,35 @@ def scene_dimension(scene: Any) -> int:
     return 3 if isinstance(first, dict) and first.get("kind") == "pinhole" else 2
 
 
+def _stored_scene(scene: dict[str, Any]) -> dict[str, Any]:
+    """A stored scene without what older dumps kept that no longer validates: a scene noise
+    level no camera takes (it was unused), a motion's ``rotation_rad`` /
+    ``rotation_rate_rad_s`` at their defaults beside an ``orientation``."""
+    cameras = scene.get("cameras")
+    if isinstance(cameras, list) and cameras:
+        name = "noise_std_px" if scene_dimension(scene) == 3 else "noise_std_rad"
+        if name in scene and _every_camera_has_its_noise(cameras, name):
+            scene = {k: v for k, v in scene.items() if k != name}
+    motion = scene.get("motion")
+    if isinstance(motion, dict) and motion.get("orientation") is not None:
+        defaults = [key for key in PLANAR_ROTATION_FIELDS if motion.get(key, 0.0) == 0.0]
+        if defaults:
+            scene = {**scene, "motion": {k: v for k, v in motion.items() if k not in defaults}}
+    return scene
+
+
 def stored_run_spec(stored: dict[str, Any]) -> RunSpec:
     """A stored job's spec, validated: one stored before a field stopped applying to its
     method in its scene's dimension (a 3D rigid spec with its particle count, accepted before
-    the 3D rigid filter stopped taking particle fields) without it, and one stored before a
-    motion with ``orientation`` was dumped without its unused ``rotation_rad`` /
-    ``rotation_rate_rad_s`` (at their defaults) without those, so a job accepted then is still
-    run, retried and shown."""
+    the 3D rigid filter stopped taking particle fields) without it, and a scene stored with
+    fields it no longer takes without those (``_stored_scene``), so a job accepted then is
+    still run, retried and shown."""
     filt = stored.get("filter")
     if isinstance(filt, dict):
         stored = {**stored, "filter": method_fields(filt, scene_dimension(stored.get("scene")))}
     scene = stored.get("scene")
-    cameras = scene.get("cameras") if isinstance(scene, dict) else None
-    if isinstance(scene, dict) and isinstance(cameras, list) and cameras:
-        # Stored before a scene noise level that no camera takes was an error: it was unused.
-        name = "noise_std_px" if scene_dimension(scene) == 3 else "noise_std_rad"
-        if name in scene and _every_camera_has_its_noise(cameras, name):
-            scene = {k: v for k, v in scene.items() if k != name}
-            stored = {**stored, "scene": scene}
-    motion = scene.get("motion") if isinstance(scene, dict) else None
-    if isinstance(motion, dict) and motion.get("orientation") is not None:
-        # Stored before the dump left them out beside an orientation: at their defaults.
-        defaults = [key for key in PLANAR_ROTATION_FIELDS if motion.get(key, 0.0) == 0.0]
-        if defaults:
-            motion = {k: v for k, v in motion.items() if k not in defaults}
-            stored = {**stored, "scene": {**scene, "motion": motion}}
+    if isinstance(scene, dict):
+        stored = {**stored, "scene": _stored_scene(scene)}
     return RunSpec.model_validate(stored)
 
 
