@@ -24,7 +24,9 @@ ARRAY_AXES: dict[str, str] = {
     "cameras_not_seeing": "(T, M) occlusion chronogram",
     "observable": "(T, M) two cameras that see the marker have lines of sight crossing at "
     "min_crossing_angle_deg or more (geometry from the truth where known, else the estimates)",
-    "ess": "(T, M) effective sample size",
+    "ess": "(T, M) effective sample size; NaN (null) in every frame for a method that ran no "
+    "particle cloud (the summary's mean_ess null: a Kalman filter, a triangulation, the 3D "
+    "rigid filter): it has none",
     "resampled": "(T, M) the marker's filter resampled",
     "degenerate": "(T, M) degenerate update (likelihood underflow or singular innovation)",
     "inconsistent": "(T,) the filter failed its consistency test (engine.consistency: the NIS "
@@ -50,6 +52,13 @@ class RunResult:
     run_summary: RunSummary
     arrays: dict[str, np.ndarray] = field(repr=False)
 
+    def __post_init__(self) -> None:
+        """A run without a particle cloud has no effective sample size: its ``ess`` is NaN
+        (the filters fill one for every method; a Gaussian filter's is a made-up constant)."""
+        ess = self.arrays.get("ess")
+        if ess is not None and not ran_particles(self.run_summary):
+            self.arrays["ess"] = np.full(ess.shape, np.nan)
+
     @cached_property
     def summary(self) -> dict[str, Any]:
         """The summary's JSON: ``RunSummary.to_json()`` (flat ``p_within_{r}mm``, nested
@@ -62,6 +71,13 @@ class RunResult:
         if include_arrays:
             out["arrays"] = {name: to_jsonable(value) for name, value in self.arrays.items()}
         return out
+
+
+def ran_particles(summary: RunSummary) -> bool:
+    """Whether the run had a particle cloud, hence an effective sample size: some marker has a
+    ``mean_ess`` (null for every marker of a Kalman filter, a triangulation, the 3D rigid
+    filter)."""
+    return any(marker.mean_ess is not None for marker in summary.markers)
 
 
 def finite_or_none(value: float) -> float | None:

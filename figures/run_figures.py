@@ -13,6 +13,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 
+from engine.result import ran_particles
 from engine.scene import Scene, build_scene
 from engine.spec import RunSpec
 from engine.summary import RunSummary
@@ -366,7 +367,16 @@ def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
 
 
 def ess_figure(spec: RunSpec, arrays: Arrays, summary: RunSummary) -> Figure:
-    """Effective sample size per marker over frames."""
+    """Effective sample size per marker over frames; a method that ran no particles (the
+    summary's mean_ess null: ``engine.result.ran_particles``) has none: the figure says so."""
+    if not ran_particles(summary) or np.isnan(arrays["ess"]).all():
+        figure = Figure(figsize=REPORT_SIZE_IN)
+        ax = figure.subplots()
+        ax.set_axis_off()
+        ax.text(0.5, 0.5, f"no ESS: {summary.method or 'the method'} ran no particles here",
+                ha="center", va="center", transform=ax.transAxes)
+        ax.set_title("ESS")
+        return figure
     figure, ax = _marker_series(arrays["ess"])
     ax.set_yscale("log")
     ax.set_xlabel("frame")

@@ -176,7 +176,10 @@ def trajectories(job_id: JobId, db: DbDep, request: Request, format: Format = No
 
 @router.get("/{job_id}/ess", **SERIES_DOCS)  # type: ignore[arg-type]
 def ess(job_id: JobId, db: DbDep, request: Request, format: Format = None) -> Response:
-    """Effective sample size per marker per frame, with the resampled and degenerate flags."""
+    """Effective sample size per marker per frame, with the resampled and degenerate flags.
+    A method that ran no particle cloud (a Kalman filter, a triangulation, the 3D rigid
+    filter: the result's `mean_ess` null) has no ESS: `ess` is null in every frame (its
+    degenerate flags still apply)."""
     return _series("ess", job_id, db, request, format)
 
 

@@ -1,7 +1,8 @@
 """A recording as a job's 3D truth keeps its frame rate (SQLite, a real server and worker): a
 50 Hz clip of Eb015pi on the 100 Hz lab-8-cams preset runs at frame_period_s 0.02, a given
 frame_period_s that agrees is accepted, one that contradicts the recording is a 422 naming
-scene.frame_period_s (as a contradicting scene.frames is)."""
+scene.frame_period_s (as a contradicting scene.frames is). Its triangulation has no effective
+sample size: GET /jobs/{id}/ess is null in every frame."""
 
 from __future__ import annotations
 
@@ -62,3 +63,12 @@ def test_a_recordings_rate_sets_the_scenes_frame_period(
             assert job["spec"]["scene"]["frames"] == 20
         first, second = (api.get(f"/jobs/{i}/result").json() for i in ids)
         assert first["markers"] == second["markers"]  # the same run
+        # triangulate ran no particles: no ESS (null every frame, not a made-up 1.0)
+        assert first["particles"] is None and all(m["mean_ess"] is None
+                                                  for m in first["markers"])
+        series = api.get(f"/jobs/{ids[0]}/ess").json()["markers"]
+        assert len(series) == len(clip.labels)
+        assert all(m["ess"] == [None] * 20 and len(m["degenerate"]) == 20 for m in series)
+        csv_text = api.get(f"/jobs/{ids[0]}/ess", params={"format": "csv"}).text
+        header, row = csv_text.splitlines()[:2]
+        assert row.split(",")[header.split(",").index("ess")] == ""

@@ -50,10 +50,15 @@ def _projection(spec: RunSpec, points: np.ndarray) -> np.ndarray:
 def test_every_run_figure_draws_a_3d_job(stored: tuple[Any, ...], name: str) -> None:
     figure = RUN_FIGURES[name](*stored)
     ax = figure.axes[0]
-    assert ax.get_title() and (ax.lines or ax.images or ax.collections)
+    if name == "ess":  # ekf ran no particles: no ESS, said in words instead of a made-up line
+        assert not ax.lines and [t.get_text() for t in ax.texts] == [
+            "no ESS: ekf ran no particles here"]
+    else:
+        assert ax.get_title() and (ax.lines or ax.images or ax.collections)
     png = render(figure, "png")
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
-    assert imread(io.BytesIO(png), format="png")[..., :3].std() > 0.05
+    ink = 0.01 if name == "ess" else 0.05  # a line of words has less ink than a plot
+    assert imread(io.BytesIO(png), format="png")[..., :3].std() > ink
     if name == "errors":
         assert "<svg" in render(figure, "svg").decode()
 
