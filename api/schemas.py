@@ -256,6 +256,10 @@ class BatchOut(BaseModel):
         "One row per sweep point over the jobs finished so far (null before the first): "
         "params, jobs, succeeded (so far), runtime_s_mean/std, and per marker mean/std "
         "across repeats of mean_error_mm and each p_within_{r}mm."))
+    thesis_reference: bool = Field(description=(
+        "Every run is on one of the thesis' planar presets (seed-cube, its variants, the "
+        "corridors): only then does the batch page (and its study figure) draw the thesis' "
+        "own numbers (GET /studies/reference) over the table."))
 
 
 class Preset(BaseModel):

@@ -315,3 +315,28 @@ def batch_state(
             [(int(j[1]), str(j[2]), summaries.get(int(j[0]))) for j in jobs],
         )
     return batch, counts, table, finished == batch.job_count
+
+
+def on_thesis_presets(base: dict[str, Any], sweep: dict[str, list[Any]]) -> bool:
+    """Whether every run of a batch is on one of the thesis' planar presets (seed-cube and its
+    variants, the corridors: ``engine.presets.PLANAR_PRESETS``, bearing cameras): only then
+    are the thesis' own numbers (``engine.thesis_reference``) drawn over its table. A base or
+    point on a 3D preset, with pinhole cameras or without a preset is not. The swept scene
+    paths (``scene``, ``scene.preset``, ``scene.cameras``) are checked value by value."""
+    from engine.presets import PLANAR_PRESETS
+    from engine.spec import scene_dimension
+
+    scene = base.get("scene")
+    scene = scene if isinstance(scene, dict) else {}
+    looks = [{"preset": scene.get("preset"), "cameras": scene.get("cameras")}]
+    for key, values in sweep.items():
+        for value in values:
+            if key == "scene" and isinstance(value, dict):
+                looks.append({"preset": value.get("preset"), "cameras": value.get("cameras")})
+            elif key == "scene.preset":
+                looks.append({**looks[0], "preset": value})
+            elif key == "scene.cameras":
+                looks.append({**looks[0], "cameras": value})
+    return all(isinstance(look["preset"], str) and look["preset"] in PLANAR_PRESETS
+               and scene_dimension({k: v for k, v in look.items() if v is not None}) == 2
+               for look in looks)

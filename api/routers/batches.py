@@ -62,4 +62,5 @@ def get_batch(
                                type_="/problems/not-finished", title="Not finished")
         return Response(table_csv(table), media_type="text/csv")
     return BatchOut(id=batch_id, name=batch.name, job_count=batch.job_count, repeats=batch.repeats,
-                    sweep=batch.sweep, counts=counts, done=done, table=table)
+                    sweep=batch.sweep, counts=counts, done=done, table=table,
+                    thesis_reference=services.on_thesis_presets(batch.base, batch.sweep))

@@ -407,7 +407,8 @@ async def batch_figure(
                 for m in range(count)
             }
         title = f"Batch {batch_id}: {label} against {parameter}"
-        thesis = reference_values(parameter, field, values)
+        thesis = (reference_values(parameter, field, values)  # the thesis' planar scenes only
+                  if services.on_thesis_presets(batch.base, batch.sweep) else None)
         reference = None if thesis is None else Reference(
             f"thesis table {thesis[0].table} ({thesis[0].conditions})", thesis[1])
         return render(study_figure(parameter, values, lines, label, title, reference), fmt)

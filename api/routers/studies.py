@@ -6,7 +6,7 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Path, Response
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from api import services
 from api.bodies import JsonBodyRoute
@@ -14,8 +14,9 @@ from api.deps import DbDep, Read, SettingsDep, Write
 from api.problems import FieldError, ProblemError
 from api.responses import problems
 from api.schemas import BatchAccepted, BatchBody, JobBody, Label
+from engine.errors import SpecError
 from engine.spec import Integer
-from engine.studies import DEFAULT_PRESET, STUDIES, NotASweepError, Study
+from engine.studies import DEFAULT_PRESET, STUDIES, NotASweepError, Study, study_on_preset
 from engine.thesis_reference import SOURCE, THESIS_TABLES, ThesisTable
 
 router = APIRouter(prefix="/studies", tags=["studies"], route_class=JsonBodyRoute)
@@ -92,6 +93,28 @@ def studies() -> StudyList:
 StudyName = Annotated[str, Path(max_length=100, description="A study name (GET /studies).")]
 
 
+def _on_base_preset(study: Study, base: dict[str, Any]) -> Study:
+    """``study`` on the base's ``scene.preset`` as ``python -m engine study NAME --preset P``
+    runs it (``engine.studies.study_on_preset``: particles, noise and compare on any preset,
+    3D ones too); a 422 naming ``base.scene.preset`` for a study that sweeps presets of its own
+    (obstacles, cameras, beyond: the base's preset would be silently replaced) or an unknown
+    preset. A base without a preset, or on seed-cube, runs the study as it is."""
+    scene = base.get("scene")
+    preset = scene.get("preset") if isinstance(scene, dict) else None
+    if not isinstance(preset, str):
+        return study
+    try:
+        return study_on_preset(study, preset)
+    except SpecError as error:
+        message = error.message
+    except ValidationError as error:
+        message = str(error.errors()[0]["msg"])
+    raise ProblemError(422, f"base.scene.preset: {message}", type_="/problems/invalid-request",
+                       title="Invalid request", errors=[FieldError(
+                           field="base.scene.preset", pointer="#/base/scene/preset",
+                           rule="study_preset", message=message)])
+
+
 @router.post("/{name}/batches", status_code=202, response_model=BatchAccepted,
              dependencies=[Write], responses=problems(401, 404, 413, 422))
 def run_as_batch(name: StudyName, body: StudyBatchBody, response: Response, db: DbDep,
@@ -99,12 +122,16 @@ def run_as_batch(name: StudyName, body: StudyBatchBody, response: Response, db: 
     """Queue study NAME as a batch on `base` (`Study.as_sweep`): the batch's `base` is yours
     with the study's fixed paths set, its `sweep` the study's, `repeats` x points jobs, as
     `POST /batches` with that body (the same validation, the same table at `GET
-    /batches/{id}`, the same numbers as `python -m engine study NAME`)."""
+    /batches/{id}`, the same numbers as `python -m engine study NAME`). A base on another
+    preset than seed-cube runs particles, noise and compare there (as `study NAME --preset`:
+    compare on a 3D preset with triangulate + spline first); the other studies sweep presets
+    of their own: a 422 naming `base.scene.preset`."""
     study = STUDIES.get(name)
     if study is None:
         raise ProblemError(404, f"no study {name!r}; the studies are {', '.join(STUDIES)}",
                            type_="/problems/not-found")
     base = body.base.model_dump(mode="json", exclude_none=True)
+    study = _on_base_preset(study, base)
     try:
         sweep = study.as_sweep(base)
     except NotASweepError as error:

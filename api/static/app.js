@@ -1029,7 +1029,9 @@ function studyPlot(root, batch, metric, reference) {
       series.push({ label: `M${m + 1}`, stroke: colour(m), width: 1, alpha: 0.5, show: false });
     }
   }
-  const thesis = thesisPoints(reference, parameter, field, order.map((i) => values[i]));
+  // The thesis' numbers only over a batch on its planar presets (not a 3D lab batch).
+  const thesis = batch.thesis_reference === false ? null
+    : thesisPoints(reference, parameter, field, order.map((i) => values[i]));
   if (thesis) {
     data.push(thesis.numbers.map((n) => (n === null ? null : Array.isArray(n) ? average(n) : n)));
     series.push({ label: `thesis table ${thesis.table.table} (${thesis.table.conditions})`,

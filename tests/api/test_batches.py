@@ -88,3 +88,19 @@ def test_the_table_fills_in_while_the_batch_runs(
     procs.worker(clean)
     done = wait_for(lambda: (b := api.get(f"/batches/{batch_id}").json())["done"] and b, 120)
     assert sorted(row["succeeded"] for row in done["table"]) == [0, 1]
+
+
+def test_the_thesis_reference_applies_only_on_its_planar_presets() -> None:
+    from api.services import on_thesis_presets
+
+    assert on_thesis_presets({"scene": {"preset": "seed-cube"}}, {"filter.particles": [100]})
+    assert on_thesis_presets({"scene": {"preset": "seed-cube"}},
+                             {"scene.preset": ["corridor-5-cams", "corridor-7-cams"]})
+    assert not on_thesis_presets({"scene": {"preset": "lab-8-cams"}}, {"filter.particles": [100]})
+    assert not on_thesis_presets({"scene": {"preset": "seed-cube"}},
+                                 {"scene.preset": ["corridor-5-cams", "seed-cube-3d"]})
+    assert not on_thesis_presets({"scene": {"preset": "seed-cube"}},
+                                 {"scene": [{"preset": "gait-lab"}]})
+    assert not on_thesis_presets({"scene": {"preset": "seed-cube", "cameras": [
+        {"kind": "pinhole"}]}}, {})
+    assert not on_thesis_presets({"scene": {"cameras": [{"position_m": [0, 0]}]}}, {})

@@ -21,7 +21,7 @@ import httpx
 import pytest
 
 from api.routers.studies import LISTING_BASE
-from engine.studies import STUDIES
+from engine.studies import STUDIES, study_on_preset
 from engine.sweeps import sweep_points
 from engine.thesis_reference import THESIS_TABLES
 from tests.service.fixtures import REPO, Backend, Processes, wait_for
@@ -140,7 +140,38 @@ def test_a_study_batch_refuses_bad_input_naming_the_field(service: httpx.Client)
         fields = [e["field"] for e in bad.json()["errors"]]
         assert field in fields, (body, fields)
         assert all({"field", "pointer", "rule", "message"} <= set(e) for e in bad.json()["errors"])
+    for name, preset in (("obstacles", "lab-8-cams"), ("cameras", "lab-8-cams"),
+                         ("beyond", "corridor-5-cams"), ("noise", "no-such-preset")):
+        # the studies sweeping presets of their own would silently replace the base's
+        bad = service.post(f"/studies/{name}/batches", json={"base": {"scene": {
+            "preset": preset}}})
+        assert bad.status_code == 422, (name, bad.text)
+        error = bad.json()["errors"][0]
+        assert (error["field"], error["pointer"]) == ("base.scene.preset",
+                                                      "#/base/scene/preset"), (name, error)
+        assert error["rule"] in ("study_preset", "unknown_preset"), error
     not_json = service.post("/studies/noise/batches", content=b"repeats=2",
                             headers={"content-type": "text/plain"})
     assert not_json.status_code == 415 and "application/json" in not_json.json()["detail"]
     assert service.get("/jobs").json()["items"] == []  # nothing was queued
+
+
+def test_a_compare_batch_runs_on_its_base_preset(service: httpx.Client) -> None:
+    """compare on a lab-8-cams base runs on lab-8-cams (triangulate + spline first), as
+    ``python -m engine study compare --preset lab-8-cams``, not on seed-cube and the corridors."""
+    accepted = service.post("/studies/compare/batches", json={"base": {
+        "scene": {"preset": "lab-8-cams", "frames": 10}, "seed": 0}})
+    assert accepted.status_code == 202, accepted.text
+    batch_id = accepted.json()["id"]
+    expected = study_on_preset(STUDIES["compare"], "lab-8-cams")
+    assert accepted.json()["job_count"] == len(expected.points)
+    batch = service.get(f"/batches/{batch_id}").json()
+    methods = [point["method"] for point in batch["sweep"]["filter"]]
+    assert methods == ["triangulate", "ekf", "ukf", "bootstrap"], batch["sweep"]
+    assert "scene.preset" not in batch["sweep"]
+    jobs = service.get("/jobs", params={"limit": 50}).json()["items"]
+    specs = [service.get(f"/jobs/{j['id']}").json()["spec"] for j in jobs]
+    assert len(specs) == len(methods)
+    assert all(len(spec["scene"]["cameras"]) == 8 for spec in specs)  # lab-8-cams, 3D
+    assert all(spec["scene"]["cameras"][0]["kind"] == "pinhole" for spec in specs)
+    service.post(f"/batches/{batch_id}/cancel")
