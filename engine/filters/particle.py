@@ -389,8 +389,8 @@ class MarkerClouds:
         self.history: HistoryCollector = NO_HISTORY  # record_history, before the first step
         # A random walk as the proposal (the bootstrap), nothing drawn between the resampling
         # of frame k and the propagation of frame k + 1 (no jitter): the resampling's gather
-        # propagates too (``gather_rows``), the same draws in the same
-        # order, and frame k + 1's step skips its propagation
+        # propagates too (``gather_rows``, the same draws in the same order) and frame k + 1's
+        # step skips its propagation
         walk = self.model if isinstance(self.model, RandomWalk) else None
         self.walk_ahead = walk if self.proposal is None and not regularised else None
         self.frames = problem.shape[0]
@@ -456,7 +456,9 @@ class MarkerClouds:
 
     def resample_columns(self, frame: int, due: BoolArray, weights: FloatArray) -> None:
         """Resample the columns ``due`` (their weights become uniform); the others keep their
-        particles. With ``regularised``, the resampled particles are jittered."""
+        particles. With ``regularised``, the resampled particles are jittered; with
+        ``walk_ahead`` (before the last frame), every particle also takes frame k + 1's
+        random-walk step."""
         ancestors = self.resample(weights, self.rng)
         if not due.all():
             ancestors = np.where(due, ancestors, self.identity)
