@@ -10,7 +10,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.service.fixtures import Backend, Processes, wait_status
+from tests.service.fixtures import Backend, Processes, module_server, reset_client, wait_status
 
 PROBLEM = "application/problem+json"
 BUDGET = 1_000_000_000
@@ -21,16 +21,13 @@ OTHER = {**CAMERA, "position_m": [-4.5, 0, 2.6]}
 
 @pytest.fixture(scope="module")
 def server_3d(sqlite_backend: Backend, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    processes = Processes(logs=tmp_path_factory.mktemp("hardening-3d"))
-    yield processes.server(sqlite_backend, MOCAP_MAX_WORK_UNITS=str(BUDGET))
-    processes.stop_all()
+    yield from module_server(sqlite_backend, tmp_path_factory.mktemp("hardening-3d"),
+                             MOCAP_MAX_WORK_UNITS=str(BUDGET))
 
 
 @pytest.fixture
 def client(sqlite_backend: Backend, server_3d: str) -> Iterator[httpx.Client]:
-    sqlite_backend.reset()
-    with httpx.Client(base_url=server_3d, timeout=60) as http:
-        yield http
+    yield from reset_client(sqlite_backend, server_3d)
 
 
 def _error(response: httpx.Response, field: str) -> dict[str, Any]:

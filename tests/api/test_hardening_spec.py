@@ -12,7 +12,14 @@ import pytest
 
 from engine import RunSpec
 from store import queue
-from tests.service.fixtures import TINY_JOB, Backend, Processes, wait_status
+from tests.service.fixtures import (
+    TINY_JOB,
+    Backend,
+    Processes,
+    module_server,
+    reset_client,
+    wait_status,
+)
 
 PROBLEM = "application/problem+json"
 BUDGET = 1_000_000
@@ -23,16 +30,13 @@ HUGE = 1e300
 def hardening_server(
     sqlite_backend: Backend, tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[str]:
-    processes = Processes(logs=tmp_path_factory.mktemp("hardening"))
-    yield processes.server(sqlite_backend, MOCAP_MAX_WORK_UNITS=str(BUDGET))
-    processes.stop_all()
+    yield from module_server(sqlite_backend, tmp_path_factory.mktemp("hardening"),
+                             MOCAP_MAX_WORK_UNITS=str(BUDGET))
 
 
 @pytest.fixture
 def client(sqlite_backend: Backend, hardening_server: str) -> Iterator[httpx.Client]:
-    sqlite_backend.reset()
-    with httpx.Client(base_url=hardening_server, timeout=60) as http:
-        yield http
+    yield from reset_client(sqlite_backend, hardening_server)
 
 
 def _problem(response: httpx.Response, status: int) -> dict[str, Any]:

@@ -11,8 +11,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-from engine.formats import MarkerRecording, markers_bytes, read_markers
-from tests.api.test_recordings import _problem, eb015pi, empty_recordings
+from engine.formats import MarkerRecording, read_markers
+from tests.api.test_recordings import _problem, eb015pi, empty_recordings, upload_csv
 from tests.service.fixtures import Backend, Processes, wait_status
 
 __all__ = ["eb015pi"]  # the fixture, shared with test_recordings
@@ -29,11 +29,8 @@ def test_a_recordings_rate_sets_the_scenes_frame_period(
                            positions_m=original.positions_m[35:55])
     url = procs.server(sqlite_backend)
     with httpx.Client(base_url=url, timeout=60) as api:
-        response = api.post("/recordings?name=clip", content=markers_bytes(clip, "csv"),
-                            headers={"content-type": "text/csv"})
-        assert response.status_code == 201, response.text
-        clip_id = response.json()["id"]
-        assert response.json()["rate_hz"] == pytest.approx(50.0)
+        clip_id = upload_csv(api, clip)
+        assert api.get(f"/recordings/{clip_id}").json()["rate_hz"] == pytest.approx(50.0)
         scene = {"preset": "lab-8-cams", "recording_id": clip_id}  # the preset: 100 Hz
         job_filter = {"method": "triangulate", "gap_fill": "spline"}
 

@@ -37,6 +37,15 @@ def empty_recordings(backend: Backend) -> None:
         connection.exec_driver_sql("DELETE FROM recordings")
 
 
+def upload_csv(api: httpx.Client, recording: MarkerRecording, name: str = "clip") -> int:
+    """POST ``recording`` as the long marker CSV; its id (201 asserted)."""
+    response = api.post(f"/recordings?name={name}", content=markers_bytes(recording, "csv"),
+                        headers={"content-type": "text/csv"})
+    assert response.status_code == 201, response.text
+    recording_id: int = response.json()["id"]
+    return recording_id
+
+
 @pytest.fixture
 def fresh(clean: Backend) -> Backend:
     """The backend, emptied, recordings included."""

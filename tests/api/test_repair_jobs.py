@@ -16,8 +16,8 @@ import ezc3d
 import httpx
 import numpy as np
 
-from engine.formats import MarkerRecording, markers_bytes, read_markers
-from tests.api.test_recordings import _problem, eb015pi, empty_recordings, upload
+from engine.formats import MarkerRecording, read_markers
+from tests.api.test_recordings import _problem, eb015pi, empty_recordings, upload, upload_csv
 from tests.service.fixtures import Backend, Processes, wait_status
 
 __all__ = ["eb015pi"]  # the fixture, shared with test_recordings
@@ -140,10 +140,7 @@ def test_a_repair_job_runs_in_the_worker_and_serves_repaired_files(
         clip = MarkerRecording(labels=original.labels, rate_hz=original.rate_hz,
                                positions_m=original.positions_m[35:60])
         assert clip.missing[0].sum() == 2 and not clip.missing[-1].any()
-        response = api.post("/recordings?name=clip", content=markers_bytes(clip, "csv"),
-                            headers={"content-type": "text/csv"})
-        assert response.status_code == 201, response.text
-        clip_id = response.json()["id"]
+        clip_id = upload_csv(api, clip)
         for scene, field, rule in [
             ({"preset": "lab-8-cams", "recording_id": clip_id + 1000}, "scene.recording_id",
              "unknown_recording"),

@@ -22,10 +22,10 @@ from matplotlib.collections import PolyCollection
 from matplotlib.lines import Line2D
 from matplotlib.patches import Rectangle
 
-from engine.formats import MarkerRecording, markers_bytes, read_markers
+from engine.formats import MarkerRecording, read_markers
 from figures import render
 from figures.repair_figure import Z_95, repair_figure, runs
-from tests.api.test_recordings import _problem, eb015pi, empty_recordings
+from tests.api.test_recordings import _problem, eb015pi, empty_recordings, upload_csv
 from tests.service.fixtures import Backend, Processes, wait_status
 
 __all__ = ["eb015pi"]
@@ -125,10 +125,7 @@ def test_a_repair_jobs_figure_through_the_service(
                            positions_m=positions)
     url = procs.server(sqlite_backend)
     with httpx.Client(base_url=url, timeout=60) as api:
-        response = api.post("/recordings?name=clip", content=markers_bytes(clip, "csv"),
-                            headers={"content-type": "text/csv"})
-        assert response.status_code == 201, response.text
-        rid = response.json()["id"]
+        rid = upload_csv(api, clip)
         response = api.post("/jobs", json={"repair": {
             "recording_id": rid, "method": "smoother", "max_gap_frames": 10}})
         assert response.status_code == 202, response.text

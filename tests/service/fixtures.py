@@ -214,6 +214,23 @@ def procs(tmp_path: Path) -> Iterator[Processes]:
     processes.stop_all()
 
 
+def module_server(backend: Backend, logs: Path, **env: str) -> Iterator[str]:
+    """The body of a module-scoped server fixture: a server over ``backend`` with ``env``
+    (``yield from``), stopped when the module's tests are done."""
+    processes = Processes(logs=logs)
+    try:
+        yield processes.server(backend, **env)
+    finally:
+        processes.stop_all()
+
+
+def reset_client(backend: Backend, url: str) -> Iterator[httpx.Client]:
+    """The body of a per-test client fixture on a module's server: the backend emptied first."""
+    backend.reset()
+    with httpx.Client(base_url=url, timeout=60) as http:
+        yield http
+
+
 @pytest.fixture(scope="session")
 def session_procs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Processes]:
     """Subprocesses that live for the whole session (the shared API servers)."""
