@@ -54,6 +54,12 @@ class MethodCapabilities:
         return self.smoothers if dimension != 3 or self.smoothers_3d is None else self.smoothers_3d
 
     @property
+    def needs_prior(self) -> bool:
+        """Whether the method starts from a prior mean of every marker (a per-frame
+        reconstruction, kind 'direct', places only the markers it sees)."""
+        return self.kind != "direct"
+
+    @property
     def any_smoothers(self) -> tuple[str, ...]:
         """The smoothers it takes in some dimension (the spec's Literal)."""
         extra = () if self.smoothers_3d is None else self.smoothers_3d

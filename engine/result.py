@@ -52,13 +52,6 @@ class RunResult:
     run_summary: RunSummary
     arrays: dict[str, np.ndarray] = field(repr=False)
 
-    def __post_init__(self) -> None:
-        """A run without a particle cloud has no effective sample size: its ``ess`` is NaN
-        (the filters fill one for every method; a Gaussian filter's is a made-up constant)."""
-        ess = self.arrays.get("ess")
-        if ess is not None and not ran_particles(self.run_summary):
-            self.arrays["ess"] = np.full(ess.shape, np.nan)
-
     @cached_property
     def summary(self) -> dict[str, Any]:
         """The summary's JSON: ``RunSummary.to_json()`` (flat ``p_within_{r}mm``, nested

@@ -16,6 +16,7 @@ from engine.filters.rigid import resolve_layout
 from engine.geometry import FloatArray
 from engine.limits import DEFAULT_MAX_WORK_UNITS, WORK_UNITS_FORMULA
 from engine.measurement import Capture, recorded_capture, simulate_capture
+from engine.methods import CAPABILITIES
 from engine.metrics import (
     CloudSampler,
     PosteriorMass,
@@ -157,7 +158,7 @@ def prior_mean(scene: Scene, capture: Capture, spec: FilterSpec) -> FloatArray:
     """Prior mean ``(M, D)``: the truth at frame 0 plus ``prior_offset_m``; else the spec's
     ``prior_mean_m``; else the first triangulated position of the marker
     (``scene.sensor.triangulate``). A marker with none of those: a SpecError naming
-    ``filter.prior_mean_m``, except for method ``triangulate``, which needs no prior (its row
+    ``filter.prior_mean_m``, except for a method that needs no prior (``triangulate``: its row
     is NaN: the method holds such a marker elsewhere, ``engine.filters.triangulation``) while
     some marker has one."""
     markers = scene.markers
@@ -180,7 +181,7 @@ def prior_mean(scene: Scene, capture: Capture, spec: FilterSpec) -> FloatArray:
         truth0 = scene.truth_m[0] + np.asarray(spec.prior_offset_m)
         mean = np.where(np.isnan(truth0), fallback, truth0)
     missing = np.flatnonzero(np.isnan(mean).any(axis=1))
-    if spec.method == "triangulate" and missing.size < markers:
+    if not CAPABILITIES[spec.method].needs_prior and missing.size < markers:
         missing = missing[:0]
     if missing.size:
         raise SpecError(
@@ -475,7 +476,9 @@ def assemble_result(
         "occluded": capture.occluded,
         "cameras_not_seeing": not_seeing,
         "observable": observable,
-        "ess": output.ess,
+        # A run without a particle cloud has no effective sample size (the filter records'
+        # ``ess`` is a constant there): NaN, null in every frame (``engine.result.ran_particles``)
+        "ess": output.ess if ran_cloud else np.full(output.ess.shape, np.nan),
         "resampled": output.resampled,
         "degenerate": output.degenerate,
         "inconsistent": consistency.inconsistent,

@@ -1685,15 +1685,16 @@ def _markers_without_prior(scene: SceneSpec) -> tuple[list[int], str]:
 
 def _check_prior_possible(spec: RunSpec) -> None:
     """SpecError naming ``filter.prior_mean_m`` where the spec alone leaves a marker without
-    a prior mean (``_markers_without_prior``) and gives none: the run could not start. Method
-    ``triangulate`` needs no prior, unless no marker has one (nothing to place any at)."""
+    a prior mean (``_markers_without_prior``) and gives none: the run could not start. A method
+    that needs no prior (``MethodCapabilities.needs_prior``: ``triangulate``) needs one marker
+    with a prior at least (nothing to place the others at)."""
     if spec.filter.prior_mean_m is not None:
         return
     scene = spec.scene
     missing, why = _markers_without_prior(scene)
     if not missing:
         return
-    if spec.filter.method == "triangulate":
+    if not CAPABILITIES[spec.filter.method].needs_prior:
         markers = len(scene.recording.measurements[0]) if scene.recording is not None else (
             len(scene.motion.positions_m[0]) if isinstance(scene.motion, ExplicitMotion)
             else 0)
