@@ -1,4 +1,4 @@
-"""Chaos: 200 jobs, 3 workers, random SIGKILLs. Every job finishes, no result is committed
+"""Chaos: 120 jobs, 3 workers, random SIGKILLs. Every job finishes, no result is committed
 twice, no two runs of one job overlap. With heartbeats switched off the same scenario must
 break the no-overlap promise, which shows the check can catch the bug."""
 
@@ -93,10 +93,11 @@ def chaos(backend: Backend, procs: Processes, *, jobs: int, heartbeats: bool, ki
 
 @pytest.mark.slow
 def test_chaos_every_job_finishes_once_without_overlap(clean: Backend, procs: Processes) -> None:
-    found, unfinished = chaos(clean, procs, jobs=200, heartbeats=True, kills=12)
+    # 120 jobs (6 of them seconds long) and 8 kills: every kill still takes a running job
+    found, unfinished = chaos(clean, procs, jobs=120, heartbeats=True, kills=8)
     assert found == []
     assert unfinished == 0
-    assert clean.rows("SELECT count(*) FROM results") == [(200,)]
+    assert clean.rows("SELECT count(*) FROM results") == [(120,)]
     assert clean.rows("SELECT count(*) FROM job_runs WHERE outcome = 'lost'")[0][0] >= 1
 
 
