@@ -66,6 +66,27 @@ def _distort(
     return xd, yd
 
 
+@inline_kernel
+def _distortion_jacobian(
+    a: float, b: float, k1: float, k2: float, p1: float, p2: float, k3: float
+) -> tuple[float, float, float]:
+    """d(x_d, y_d)/d(a, b) of ``_distort``: (dx_d/da, dx_d/db = dy_d/da, dy_d/db), with
+    r^2 = a^2 + b^2, radial = 1 + k1 r^2 + k2 r^4 + k3 r^6 and
+    slope = d radial / d(r^2) x 2 = 2 (k1 + 2 k2 r^2 + 3 k3 r^4)::
+
+        dx_d/da = radial + a^2 slope + 2 p1 b + 6 p2 a
+        dx_d/db = a b slope + 2 p1 a + 2 p2 b
+        dy_d/db = radial + b^2 slope + 6 p1 b + 2 p2 a
+    """
+    r2 = a * a + b * b
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    slope = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2))
+    dxa = radial + a * a * slope + 2.0 * p1 * b + 6.0 * p2 * a
+    dxb = a * b * slope + 2.0 * p1 * a + 2.0 * p2 * b
+    dyb = radial + b * b * slope + 6.0 * p1 * b + 2.0 * p2 * a
+    return dxa, dxb, dyb
+
+
 @kernel
 def accumulate_log_likelihood(
     positions_m: FloatArray,
@@ -171,12 +192,7 @@ def linearize_points(
                 xd, yd = _distort(a, b, k1, k2, p1, p2, k3)
                 residual[i, m, c, 0] = measured_px[m, c, 0] - (fx * xd + cx)
                 residual[i, m, c, 1] = measured_px[m, c, 1] - (fy * yd + cy)
-                r2 = a * a + b * b
-                radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-                slope = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2))
-                dxa = radial + a * a * slope + 2.0 * p1 * b + 6.0 * p2 * a
-                dxb = a * b * slope + 2.0 * p1 * a + 2.0 * p2 * b
-                dyb = radial + b * b * slope + 6.0 * p1 * b + 2.0 * p2 * a
+                dxa, dxb, dyb = _distortion_jacobian(a, b, k1, k2, p1, p2, k3)
                 su, sv = fx * iz, fy * iz
                 e0, e1, e2 = su * dxa, su * dxb, -su * (dxa * a + dxb * b)
                 h0, h1, h2 = sv * dxb, sv * dyb, -sv * (dxb * a + dyb * b)
@@ -317,12 +333,7 @@ def triangulate_points(
                 xd, yd = _distort(a, b, k1, k2, p1, p2, k3)
                 ru = (u - (fx * xd + cx)) * w
                 rv = (v - (fy * yd + cy)) * w
-                r2 = a * a + b * b
-                radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-                slope = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2))
-                dxa = radial + a * a * slope + 2.0 * p1 * b + 6.0 * p2 * a
-                dxb = a * b * slope + 2.0 * p1 * a + 2.0 * p2 * b
-                dyb = radial + b * b * slope + 6.0 * p1 * b + 2.0 * p2 * a
+                dxa, dxb, dyb = _distortion_jacobian(a, b, k1, k2, p1, p2, k3)
                 # d(u, v)/d(x_cam), whitened: rows (e0, e1, e2), (h0, h1, h2)
                 su, sv = fx * w * iz, fy * w * iz
                 e0, e1, e2 = su * dxa, su * dxb, -su * (dxa * a + dxb * b)

@@ -9,8 +9,7 @@ import httpx
 import pytest
 
 from engine.robustness import robustness_scenes
-from tests.dashboard.browser import ARTIFACTS
-from tests.service.fixtures import wait_for
+from tests.dashboard.browser import ARTIFACTS, finished_job
 
 TIMEOUT_MS = 90_000
 
@@ -19,13 +18,6 @@ TIMEOUT_MS = 90_000
 def service(module_service: str) -> str:
     return module_service
 
-
-def _finished(url: str, body: dict[str, Any]) -> int:
-    job_id = int(httpx.post(f"{url}/jobs", json=body, timeout=30).json()["id"])
-    wait_for(lambda: httpx.get(f"{url}/jobs/{job_id}", timeout=30).json()["status"]
-             in {"succeeded", "failed"}, timeout_s=120)
-    assert httpx.get(f"{url}/jobs/{job_id}", timeout=30).json()["status"] == "succeeded"
-    return job_id
 
 
 def _show(page: Any, url: str, job_id: int) -> tuple[str, Any]:
@@ -47,7 +39,7 @@ def test_a_lost_filter_is_shown_inconsistent_on_the_job_page(service: str, page:
         "filter": {"method": "rigid", "rigid_noise": "fixed", "particles": 300},
         "seed": 0,
     }
-    job_id = _finished(service, body)
+    job_id = finished_job(service, body)
     result = httpx.get(f"{service}/jobs/{job_id}/result", timeout=30).json()
     count = result["inconsistent_frame_count"]
     assert count > 20  # the scene does lose the fixed filter
@@ -63,7 +55,7 @@ def test_a_lost_filter_is_shown_inconsistent_on_the_job_page(service: str, page:
 def test_a_consistent_filter_says_so(service: str, page: Any) -> None:
     body = {"scene": {"preset": "seed-cube", "frames": 40},
             "filter": {"method": "rigid", "particles": 300}, "seed": 1}
-    job_id = _finished(service, body)
+    job_id = finished_job(service, body)
     result = httpx.get(f"{service}/jobs/{job_id}/result", timeout=30).json()
     assert result["inconsistent_frame_count"] == 0
     text, line = _show(page, service, job_id)

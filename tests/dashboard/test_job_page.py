@@ -9,7 +9,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.dashboard.browser import ARTIFACTS
+from tests.dashboard.browser import ARTIFACTS, finished_job, run_rows
 from tests.service.fixtures import wait_for
 
 TIMEOUT_MS = 90_000
@@ -20,18 +20,6 @@ def service(module_service: str) -> str:
     return module_service
 
 
-def _finished(url: str, body: dict[str, Any]) -> int:
-    job_id = int(httpx.post(f"{url}/jobs", json=body, timeout=30).json()["id"])
-    wait_for(lambda: httpx.get(f"{url}/jobs/{job_id}", timeout=30).json()["status"]
-             in {"succeeded", "failed"}, timeout_s=120)
-    assert httpx.get(f"{url}/jobs/{job_id}", timeout=30).json()["status"] == "succeeded"
-    return job_id
-
-
-def _run_rows(page: Any) -> dict[str, str]:
-    rows = page.locator(".run-table tbody tr")
-    return {rows.nth(i).get_attribute("data-field"): rows.nth(i).locator("td").nth(1).inner_text()
-            for i in range(rows.count())}
 
 
 def test_job_page_says_what_ran_and_shows_the_smoother_and_the_bound(
@@ -43,12 +31,12 @@ def test_job_page_says_what_ran_and_shows_the_smoother_and_the_bound(
                    "smoother": "ffbsi", "smoother_trajectories": 30},
         "seed": 3,
     }
-    job_id = _finished(service, body)
+    job_id = finished_job(service, body)
     result = httpx.get(f"{service}/jobs/{job_id}/result", timeout=30).json()
     page.goto(f"{service}/#/jobs/{job_id}")
     page.locator("#summary-table tbody tr").nth(7).wait_for(timeout=TIMEOUT_MS)
 
-    run = _run_rows(page)
+    run = run_rows(page)
     assert run["method"] == "bootstrap" and run["particles"] == "300"
     assert run["resampling"] == "systematic" and run["seed"] == "3"
     assert run["motion model"].startswith("random_walk")
@@ -93,7 +81,7 @@ def test_co_located_cameras_pass_the_count_check_but_not_the_geometric_one(
         "filter": {"particles": 200},
         "seed": 1,
     }
-    job_id = _finished(service, body)
+    job_id = finished_job(service, body)
     result = httpx.get(f"{service}/jobs/{job_id}/result", timeout=30).json()
     assert result["hypothesis_holds"] and not result["observable_holds"]
     page.goto(f"{service}/#/jobs/{job_id}")
@@ -138,4 +126,4 @@ def test_submit_form_defaults_to_the_thesis_scene_and_reads_pi_fractions(
     assert spec["scene"]["noise_std_rad"] == pytest.approx(math.pi / 540, rel=1e-15)
     assert len(spec["scene"]["cameras"]) == 5 and len(spec["scene"]["obstacles"]) == 3
     page.locator(".run-table tbody tr").first.wait_for(timeout=TIMEOUT_MS)
-    assert _run_rows(page)["noise"] == "pi/540 (0.00582 rad)"
+    assert run_rows(page)["noise"] == "pi/540 (0.00582 rad)"

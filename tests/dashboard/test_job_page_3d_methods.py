@@ -12,7 +12,7 @@ import httpx
 import numpy as np
 import pytest
 
-from tests.dashboard.browser import ARTIFACTS
+from tests.dashboard.browser import ARTIFACTS, finished_job, run_rows
 from tests.service.fixtures import wait_for
 
 TIMEOUT_MS = 90_000
@@ -32,22 +32,6 @@ def _explicit_positions() -> list[list[list[float]]]:
 @pytest.fixture(scope="module")
 def service(module_service: str) -> str:
     return module_service
-
-
-def _finished(url: str, body: dict[str, Any]) -> int:
-    answer = httpx.post(f"{url}/jobs", json=body, timeout=30)
-    assert answer.status_code == 202, answer.text
-    job_id = int(answer.json()["id"])
-    wait_for(lambda: httpx.get(f"{url}/jobs/{job_id}", timeout=30).json()["status"]
-             in {"succeeded", "failed"}, timeout_s=180)
-    assert httpx.get(f"{url}/jobs/{job_id}", timeout=30).json()["status"] == "succeeded"
-    return job_id
-
-
-def _run_rows(page: Any) -> dict[str, str]:
-    rows = page.locator(".run-table tbody tr")
-    return {rows.nth(i).get_attribute("data-field"): rows.nth(i).locator("td").nth(1).inner_text()
-            for i in range(rows.count())}
 
 
 def _open(page: Any, url: str, job_id: int, markers: int) -> None:
@@ -72,14 +56,14 @@ def test_a_triangulated_explicit_motion_shows_its_markers_and_no_motion_model(
     body = {"scene": {**LAB, "motion": {"kind": "explicit", "positions_m": _explicit_positions()}},
             "filter": {"method": "triangulate", "gap_fill": "spline"}}
     body["scene"].pop("frames")  # the data's length
-    job_id = _finished(service, body)
+    job_id = finished_job(service, body)
     result = httpx.get(f"{service}/jobs/{job_id}/result", timeout=30).json()
     assert result["marker_count"] == MARKERS and result["radii_mm"] == [5.0, 20.0, 100.0]
     assert result["particles"] is None and result["resampling"] is None
     assert all(m["mean_ess"] is None for m in result["markers"])
     _open(page, service, job_id, MARKERS)
 
-    run = _run_rows(page)
+    run = run_rows(page)
     assert "particles" not in run and "resampling" not in run
     assert run["motion model"] == "none (per-frame triangulation)"
     assert run["gap fill"] == "spline"
@@ -102,11 +86,11 @@ def test_a_triangulated_explicit_motion_shows_its_markers_and_no_motion_model(
 
 
 def test_a_3d_rigid_job_shows_the_body_noise_not_particles(service: str, page: Any) -> None:
-    job_id = _finished(service, {"scene": LAB, "filter": {"method": "rigid", "smoother": "rts"}})
+    job_id = finished_job(service, {"scene": LAB, "filter": {"method": "rigid", "smoother": "rts"}})
     spec = httpx.get(f"{service}/jobs/{job_id}", timeout=30).json()["spec"]
     assert not {"particles", "resampling", "ess_threshold"} & set(spec["filter"])
     _open(page, service, job_id, 8)
-    run = _run_rows(page)
+    run = run_rows(page)
     assert "particles" not in run and "resampling" not in run
     assert run["motion model"].startswith("rigid body, constant velocity (accel 150")
     assert "random_walk" not in run["motion model"]
@@ -118,7 +102,7 @@ def test_a_3d_rigid_job_shows_the_body_noise_not_particles(service: str, page: A
 
 def test_a_3d_ekf_job_shows_the_motion_model_the_data_chose(service: str, page: Any) -> None:
     # ekf's 3D default is motion_noise 'selected' (engine.spec.SELECTED_3D_METHODS)
-    job_id = _finished(service, {"scene": LAB, "filter": {"method": "ekf"}})
+    job_id = finished_job(service, {"scene": LAB, "filter": {"method": "ekf"}})
     result = httpx.get(f"{service}/jobs/{job_id}/result", timeout=30).json()
     chosen = result["motion_selection"]
     assert chosen is not None and result["markers"][0]["mean_ess"] is None
@@ -127,15 +111,16 @@ def test_a_3d_ekf_job_shows_the_motion_model_the_data_chose(service: str, page: 
     wait_for(lambda: "chosen by the data" in motion.inner_text()
              and motion.inner_text().startswith(chosen["motion_model"]), timeout_s=30)
     assert chosen["level_field"] in motion.inner_text()
-    fixed = _finished(service, {"scene": LAB, "filter": {"method": "iekf"}})  # fixed: its default
+    # iekf: the fixed random walk is its 3D default
+    fixed = finished_job(service, {"scene": LAB, "filter": {"method": "iekf"}})
     _open(page, service, fixed, 8)
     spec = httpx.get(f"{service}/jobs/{fixed}", timeout=30).json()["spec"]["filter"]
-    assert _run_rows(page)["motion model"] == f"random_walk (step {spec['process_noise_m']} m)"
-    ou = _finished(service, {"scene": LAB, "filter": {
+    assert run_rows(page)["motion model"] == f"random_walk (step {spec['process_noise_m']} m)"
+    ou = finished_job(service, {"scene": LAB, "filter": {
         "method": "ukf", "motion_model": "ornstein_uhlenbeck", "velocity_std_m_s": 0.5,
         "velocity_time_constant_s": 2.0}})
     _open(page, service, ou, 8)
-    assert _run_rows(page)["motion model"] == (
+    assert run_rows(page)["motion model"] == (
         "ornstein_uhlenbeck (velocity std 0.5 m/s, time constant 2 s)")
 
 
